@@ -1,0 +1,249 @@
+"""PushObj: the PushT pushing task (pymunk 7) with a choice of block shapes and test-time shifts.
+
+Physics follows the PushT design (Diffusion Policy / DINO-WM): a 512 x 512 world with walls at
+5..506, zero gravity, ``space.damping = 0`` (pymunk keeps that fraction of velocity per second, so the
+block stops as soon as it is not pushed: quasi-static), 100 Hz physics and 10 Hz control. The agent is
+a kinematic circle (r = 15) driven by PD control (k_p = 100, k_v = 20) toward ``position + 100 * a``
+for a relative action ``a`` in [-1, 1]^2 (the target is clamped so the agent stays inside the walls,
+since a kinematic body is not stopped by static walls). The block has mass 1, friction 1, and a true
+centre of gravity and moment of inertia for its composite shape (see :meth:`Shape.moment`).
+
+State (7-D): agent x, y, block x, y, block angle, agent vx, vy. The block position is its local
+origin (for T: the middle of the bar's top edge), not its centre of gravity.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pymunk
+from PIL import Image, ImageDraw
+
+from .shapes import Shape, get_shape
+from .shifts import COLOUR_SHIFTS, apply_pixel_shift, check_shift
+
+WORLD = 512.0
+WALL_LO, WALL_HI = 5.0, 506.0
+AGENT_RADIUS = 15.0
+K_P, K_V = 100.0, 20.0
+SIM_HZ, CONTROL_HZ = 100, 10
+ACTION_SCALE = 100.0
+MAX_SPEED = 1.0e4  # a loose bound on the agent's speed (px/s) for the observation space
+ANCHOR_POSE = (256.0, 256.0, math.pi / 4)
+SUCCESS_POS_TOL = 20.0
+SUCCESS_ANGLE_TOL = math.pi / 9
+
+WHITE = (255, 255, 255)
+BLOCK_COLOUR = (119, 136, 153)   # LightSlateGray
+AGENT_COLOUR = (65, 105, 225)    # RoyalBlue
+ANCHOR_COLOUR = (144, 238, 144)  # LightGreen
+RED = (255, 0, 0)
+
+_AGENT_CT, _BLOCK_CT, _WALL_CT = 1, 2, 3
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
+    """Wrap angles to [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def success(state: np.ndarray, goal: np.ndarray) -> np.ndarray | bool:
+    """The official PushT criterion on 7-D states (batched over leading dims).
+
+    Success when ||(agent x, y, block x, y) - goal||_2 < 20 and the wrapped block-angle error < pi/9.
+    """
+    state, goal = np.asarray(state, dtype=np.float64), np.asarray(goal, dtype=np.float64)
+    pos_err = np.linalg.norm(state[..., :4] - goal[..., :4], axis=-1)
+    ang_err = np.abs(wrap_angle(state[..., 4] - goal[..., 4]))
+    out = (pos_err < SUCCESS_POS_TOL) & (ang_err < SUCCESS_ANGLE_TOL)
+    return bool(out) if out.ndim == 0 else out
+
+
+class PushObjEnv(gym.Env):
+    """Push a rigid block of a chosen shape with a round pusher; pixel + proprio observations.
+
+    Args:
+        shape: one of ``T, L, Z, +, I, smallT, square``.
+        shift: None or one of ``blur, snp1, snp5, dark, red_block, red_anchor, red_agent``.
+        shift_level: strength of a pixel shift (see :mod:`adajepa_mini.envs.shifts`); None = paper level.
+        image_size: side of the rendered observation in pixels (drawn directly at that size).
+        render_mode: None or ``"rgb_array"`` (``render()`` returns the current observation image).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
+
+    def __init__(self, shape: str = "T", shift: str | None = None, shift_level: float | None = None,
+                 image_size: int = 64, render_mode: str | None = None):
+        self.shape: Shape = get_shape(shape)
+        self.shift = shift
+        self.shift_level = check_shift(shift, shift_level)
+        if not isinstance(image_size, int) or image_size < 8:
+            raise ValueError(f"image_size must be an int >= 8, got {image_size!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"unknown render_mode {render_mode!r}; valid: None, 'rgb_array'")
+        self.image_size = image_size
+        self.render_mode = render_mode
+        self.observation_space = gym.spaces.Dict({
+            "pixels": gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8),
+            "proprio": gym.spaces.Box(np.array([0, 0, -MAX_SPEED, -MAX_SPEED], np.float32),
+                                      np.array([WORLD, WORLD, MAX_SPEED, MAX_SPEED], np.float32)),
+        })
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.goal_state: np.ndarray | None = None
+        self._colours = {"block": BLOCK_COLOUR, "agent": AGENT_COLOUR, "anchor": ANCHOR_COLOUR}
+        if shift in COLOUR_SHIFTS:
+            self._colours[shift.removeprefix("red_")] = RED
+        self._local_polys = np.stack(self.shape.polygons)  # (boxes, 4, 2)
+        self._background = self._draw_background()
+        self._build_space()
+
+    # ----------------------------------------------------------------- physics
+    def _build_space(self) -> None:
+        self.space = pymunk.Space()
+        self.space.gravity = (0.0, 0.0)
+        self.space.damping = 0.0
+        walls = [((WALL_LO, WALL_HI), (WALL_LO, WALL_LO)), ((WALL_LO, WALL_LO), (WALL_HI, WALL_LO)),
+                 ((WALL_HI, WALL_LO), (WALL_HI, WALL_HI)), ((WALL_LO, WALL_HI), (WALL_HI, WALL_HI))]
+        for a, b in walls:
+            seg = pymunk.Segment(self.space.static_body, a, b, 2.0)
+            seg.collision_type = _WALL_CT
+            self.space.add(seg)
+        self.agent = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+        circle = pymunk.Circle(self.agent, AGENT_RADIUS)
+        circle.friction = 1.0
+        circle.collision_type = _AGENT_CT
+        self.space.add(self.agent, circle)
+        mass = 1.0
+        self.block = pymunk.Body(mass, self.shape.moment(mass))
+        self.block.center_of_gravity = tuple(self.shape.centroid)
+        self.block_shapes = []
+        for poly in self.shape.polygons:
+            s = pymunk.Poly(self.block, [tuple(p) for p in poly])
+            s.friction = 1.0
+            s.collision_type = _BLOCK_CT
+            self.block_shapes.append(s)
+        self.space.add(self.block, *self.block_shapes)
+        self._touching = False
+        self.space.on_collision(_AGENT_CT, _BLOCK_CT, post_solve=self._on_contact)
+
+    def _on_contact(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
+        self._touching = True
+
+    def get_state(self) -> np.ndarray:
+        """The 7-D state: agent x, y, block x, y, block angle (wrapped), agent vx, vy."""
+        (ax, ay), (bx, by), (vx, vy) = self.agent.position, self.block.position, self.agent.velocity
+        angle = (self.block.angle + math.pi) % (2 * math.pi) - math.pi
+        return np.array([ax, ay, bx, by, angle, vx, vy], dtype=np.float64)
+
+    def set_state(self, state: np.ndarray) -> None:
+        """Place agent and block exactly (pymunk's contact caches are lost, as in the reference)."""
+        state = np.asarray(state, dtype=np.float64)
+        if state.shape != (7,) or not np.all(np.isfinite(state)):
+            raise ValueError(f"state must be 7 finite numbers, got shape {state.shape}")
+        self.agent.position = (state[0], state[1])
+        self.agent.velocity = (state[5], state[6])
+        self.block.angle = state[4]          # the angle first: it rotates about the centre of gravity
+        self.block.position = (state[2], state[3])
+        self.block.velocity = (0.0, 0.0)
+        self.block.angular_velocity = 0.0
+        self.space.reindex_shapes_for_body(self.block)
+        self.space.reindex_shapes_for_body(self.agent)
+
+    def _random_state(self) -> np.ndarray:
+        rng = self.np_random
+        while True:
+            s = np.array([*rng.uniform(50, 450, 2), *rng.uniform(100, 400, 2),
+                          rng.uniform(-np.pi, np.pi), 0.0, 0.0])
+            self.set_state(s)
+            if all(sh.point_query(tuple(s[:2])).distance > AGENT_RADIUS + 2 for sh in self.block_shapes):
+                return s
+
+    # --------------------------------------------------------------- rendering
+    def _polygons_px(self, x: float, y: float, angle: float) -> list[list[float]]:
+        """The block's boxes at pose (x, y, angle) in image pixels, each as a flat [x0, y0, ...] list."""
+        c, s = math.cos(angle), math.sin(angle)
+        k = self.image_size / WORLD
+        rot = np.array([[c * k, s * k], [-s * k, c * k]])
+        # PIL puts pixel centres at integer coordinates: shift by half a pixel so that a box covers
+        # exactly the pixels whose centres it contains (rendered area = true area).
+        pts = self._local_polys @ rot + np.array([x * k - 0.5, y * k - 0.5])
+        return pts.reshape(len(pts), -1).tolist()
+
+    def _draw_background(self, clean: bool = False) -> Image.Image:
+        img = Image.new("RGB", (self.image_size, self.image_size), WHITE)
+        draw = ImageDraw.Draw(img)
+        colour = ANCHOR_COLOUR if clean else self._colours["anchor"]
+        for poly in self._polygons_px(*ANCHOR_POSE):
+            draw.polygon(poly, fill=colour)
+        return img
+
+    def render_state(self, state: np.ndarray, clean: bool = False) -> np.ndarray:
+        """Draw a state as a uint8 HxWx3 image; the env's shift is applied unless ``clean``."""
+        n = self.image_size
+        img = (self._draw_background(clean=True) if clean else self._background).copy()
+        draw = ImageDraw.Draw(img)
+        colours = self._colours if not clean else {"block": BLOCK_COLOUR, "agent": AGENT_COLOUR}
+        for poly in self._polygons_px(state[2], state[3], state[4]):
+            draw.polygon(poly, fill=colours["block"])
+        k = n / WORLD
+        ax, ay, r = state[0] * k - 0.5, state[1] * k - 0.5, AGENT_RADIUS * k
+        draw.ellipse((ax - r, ay - r, ax + r, ay + r), fill=colours["agent"])
+        pixels = np.asarray(img)
+        if clean:
+            return pixels
+        return apply_pixel_shift(pixels, self.shift, self.shift_level, self.np_random)
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode == "rgb_array":
+            return self.render_state(self.get_state(), clean=True)
+        return None
+
+    # --------------------------------------------------------------------- API
+    def _obs(self, state: np.ndarray) -> dict[str, np.ndarray]:
+        return {"pixels": self.render_state(state),
+                "proprio": np.array([state[0], state[1], state[5], state[6]], dtype=np.float32)}
+
+    def _info(self, state: np.ndarray, contacts: int) -> dict[str, Any]:
+        info: dict[str, Any] = {"state": state, "contacts": contacts}
+        if self.goal_state is not None:
+            info["is_success"] = bool(success(state, self.goal_state))
+        return info
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Reset to a random state, or to ``options["state"]``; ``options["goal_state"]`` sets a goal."""
+        super().reset(seed=seed)
+        options = options or {}
+        if options.get("state") is not None:
+            self.set_state(options["state"])
+        else:
+            self._random_state()
+        goal = options.get("goal_state")
+        self.goal_state = None if goal is None else np.asarray(goal, dtype=np.float64).copy()
+        state = self.get_state()
+        return self._obs(state), self._info(state, 0)
+
+    def step(self, action):
+        action = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1.0, 1.0)
+        lo, hi = WALL_LO + AGENT_RADIUS, WALL_HI - AGENT_RADIUS
+        px, py = self.agent.position
+        vx, vy = self.agent.velocity
+        tx = min(max(px + ACTION_SCALE * float(action[0]), lo), hi)
+        ty = min(max(py + ACTION_SCALE * float(action[1]), lo), hi)
+        dt = 1.0 / SIM_HZ
+        contacts = 0
+        agent, space = self.agent, self.space
+        for _ in range(SIM_HZ // CONTROL_HZ):
+            # PD control of the kinematic agent; pymunk then moves it by p += v dt.
+            vx += (K_P * (tx - px) - K_V * vx) * dt
+            vy += (K_P * (ty - py) - K_V * vy) * dt
+            agent.velocity = (vx, vy)
+            self._touching = False
+            space.step(dt)
+            px, py = agent.position
+            contacts += self._touching
+        state = self.get_state()
+        info = self._info(state, contacts)
+        terminated = bool(info.get("is_success", False))
+        return self._obs(state), float(terminated), terminated, False, info

@@ -1,0 +1,447 @@
+"""The JEPA latent world model: image encoder, proprio/action encoders, frame-causal predictor.
+
+One frame = one token ``[visual (D) | proprio emb (P) | action emb (A)]``. The predictor reads up to
+``history`` tokens and, at every position t, predicts the *observation* part ``[visual | proprio]`` of
+frame t+1 (the action part of the next token comes from the next action, so it is never predicted).
+Planners work in normalised action space: ``predict``/``rollout`` take normalised actions, and
+``normalize_actions``/``denormalize_actions`` convert to and from env units.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+from torch import Tensor
+
+
+@dataclass
+class ModelConfig:
+    image_size: int = 64
+    """Input images are image_size x image_size RGB."""
+    channels: tuple[int, ...] = (32, 32, 64, 128, 128)
+    """Output channels of rb1..rb5 (rb1 is the 3 -> channels[0] input block)."""
+    strides: tuple[int, ...] = (2, 2, 2, 2, 1)
+    """Strides of rb1..rb5 (product 16: a 64 px image becomes a 4x4 map before the head)."""
+    pool: str = "none"
+    """Head input: "none" flattens the final map, "avg" averages it to one vector per image."""
+    norm: str = "batch"
+    """Encoder normalisation: "batch" (BatchNorm2d) or "group" (GroupNorm, 8 groups)."""
+    proj_hidden: int = 512
+    """Hidden width of the projection head Linear -> GELU -> Linear -> LayerNorm."""
+    visual_dim: int = 96
+    """D: size of the visual latent."""
+    proprio_dim_in: int = 4
+    """Raw proprio size (agent x, y, vx, vy)."""
+    proprio_emb: int = 16
+    """Proprio embedding size (part of the predicted observation)."""
+    action_dim_in: int = 10
+    """Raw action size per model step (5 env actions x 2, concatenated)."""
+    action_emb: int = 16
+    """Action embedding size (part of the token, never predicted)."""
+    history: int = 3
+    """Frames the predictor sees (its context length)."""
+    depth: int = 2
+    """Number of predictor transformer blocks."""
+    heads: int = 4
+    """Attention heads per block (token dim must be divisible by it)."""
+    mlp_ratio: float = 4.0
+    """Predictor MLP hidden width = mlp_ratio x token dim."""
+    dropout: float = 0.0
+    """Dropout in the predictor (attention weights and residual branches)."""
+    predict_delta: bool = False
+    """If True the head predicts z[t+1] - z[t] (added to the input latent) instead of z[t+1]."""
+
+    @property
+    def obs_dim(self) -> int:
+        return self.visual_dim + self.proprio_emb
+
+    @property
+    def token_dim(self) -> int:
+        return self.visual_dim + self.proprio_emb + self.action_emb
+
+    def to_dict(self) -> dict:
+        """JSON-friendly dict (tuples become lists)."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ModelConfig":
+        """Inverse of to_dict; missing keys take defaults, unknown keys raise."""
+        names = {f.name for f in fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"unknown ModelConfig keys: {sorted(unknown)}")
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+# ----------------------------------------------------------------------------- encoder
+
+
+def _norm2d(kind: str, c: int) -> nn.Module:
+    if kind == "batch":
+        return nn.BatchNorm2d(c)
+    if kind == "group":
+        return nn.GroupNorm(min(8, c), c)
+    raise ValueError(f"unknown norm {kind!r}: use 'batch' or 'group'")
+
+
+class ResBlock(nn.Module):
+    """conv3x3(stride)-norm-ReLU-conv3x3-norm, plus a strided 1x1 conv + norm shortcut, then ReLU."""
+
+    def __init__(self, cin: int, cout: int, stride: int, norm: str):
+        super().__init__()
+        self.conv1 = nn.Conv2d(cin, cout, 3, stride, 1, bias=False)
+        self.norm1 = _norm2d(norm, cout)
+        self.conv2 = nn.Conv2d(cout, cout, 3, 1, 1, bias=False)
+        self.norm2 = _norm2d(norm, cout)
+        self.shortcut = nn.Identity()
+        if stride != 1 or cin != cout:
+            self.shortcut = nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), _norm2d(norm, cout))
+
+    def forward(self, x: Tensor) -> Tensor:
+        y = F.relu(self.norm1(self.conv1(x)), inplace=True)
+        y = self.norm2(self.conv2(y))
+        return F.relu(y + self.shortcut(x), inplace=True)
+
+
+class Encoder(nn.Module):
+    """Images (N, 3, H, W) in [-1, 1] -> visual latents (N, D).
+
+    Five strided residual blocks ``rb1..rb5``, ``pool`` (Identity + flatten, or global average), and
+    ``proj`` = Linear -> GELU -> Linear -> LayerNorm. Norm choice: BatchNorm2d by default. It is the
+    faster option on CPU, and at test time the model is adapted in eval mode from buffers of <= 6
+    frames, where BatchNorm is a fixed per-channel affine map (no statistics from tiny batches), so
+    nothing batch-dependent happens during planning or adaptation. GroupNorm ("group") is
+    batch-independent in train mode too, at a CPU cost (see benchmarks/train_speed.py).
+    """
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        if len(cfg.channels) != 5 or len(cfg.strides) != 5:
+            raise ValueError("channels and strides need 5 entries (rb1..rb5)")
+        cins = (3,) + tuple(cfg.channels[:-1])
+        for i, (cin, cout, s) in enumerate(zip(cins, cfg.channels, cfg.strides)):
+            self.add_module(f"rb{i + 1}", ResBlock(cin, cout, s, cfg.norm))
+        side = cfg.image_size // math.prod(cfg.strides)
+        if side < 1 or side * math.prod(cfg.strides) != cfg.image_size:
+            raise ValueError(f"image_size {cfg.image_size} is not divisible by total stride")
+        if cfg.pool == "none":
+            self.pool: nn.Module = nn.Identity()
+            feat = cfg.channels[-1] * side * side
+        elif cfg.pool == "avg":
+            self.pool = nn.AdaptiveAvgPool2d(1)
+            feat = cfg.channels[-1]
+        else:
+            raise ValueError(f"unknown pool {cfg.pool!r}: use 'none' or 'avg'")
+        self.feature_dim = feat
+        self.proj = nn.Sequential(
+            nn.Linear(feat, cfg.proj_hidden), nn.GELU(), nn.Linear(cfg.proj_hidden, cfg.visual_dim),
+            nn.LayerNorm(cfg.visual_dim),
+        )
+
+    def trunk(self, x: Tensor) -> Tensor:
+        """rb1..rb5 + pool, flattened: (N, 3, H, W) -> (N, feature_dim). Cacheable when only proj adapts."""
+        for i in range(1, 6):
+            x = getattr(self, f"rb{i}")(x)
+        return self.pool(x).flatten(1)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.proj(self.trunk(x))
+
+
+class ProprioEncoder(nn.Module):
+    """Normalised proprio (..., 4) -> (..., proprio_emb): Linear + LayerNorm."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.linear = nn.Linear(cfg.proprio_dim_in, cfg.proprio_emb)
+        self.norm = nn.LayerNorm(cfg.proprio_emb)
+
+    def forward(self, p: Tensor) -> Tensor:
+        return self.norm(self.linear(p))
+
+
+class ActionEncoder(nn.Module):
+    """Normalised actions (..., 10) -> (..., action_emb): one Linear."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.linear = nn.Linear(cfg.action_dim_in, cfg.action_emb)
+
+    def forward(self, a: Tensor) -> Tensor:
+        return self.linear(a)
+
+
+# ----------------------------------------------------------------------------- predictor
+
+
+class CausalSelfAttention(nn.Module):
+    """Multi-head self-attention over frames with a causal mask (one token per frame)."""
+
+    def __init__(self, dim: int, heads: int, dropout: float):
+        super().__init__()
+        if dim % heads:
+            raise ValueError(f"token dim {dim} not divisible by heads {heads}")
+        self.heads, self.dropout = heads, dropout
+        self.qkv = nn.Linear(dim, 3 * dim)
+        self.out = nn.Linear(dim, dim)
+
+    def forward(self, x: Tensor) -> Tensor:
+        B, T, C = x.shape
+        q, k, v = self.qkv(x).view(B, T, 3, self.heads, C // self.heads).permute(2, 0, 3, 1, 4)
+        y = F.scaled_dot_product_attention(
+            q, k, v, is_causal=True, dropout_p=self.dropout if self.training else 0.0
+        )
+        return self.out(y.transpose(1, 2).reshape(B, T, C))
+
+
+class Block(nn.Module):
+    """Pre-LN transformer block: x + attn(norm1(x)), then x + mlp(norm2(x))."""
+
+    def __init__(self, dim: int, heads: int, mlp_ratio: float, dropout: float):
+        super().__init__()
+        hidden = int(dim * mlp_ratio)
+        self.norm1 = nn.LayerNorm(dim)
+        self.attn = CausalSelfAttention(dim, heads, dropout)
+        self.norm2 = nn.LayerNorm(dim)
+        self.mlp = nn.Sequential(nn.Linear(dim, hidden), nn.GELU(), nn.Linear(hidden, dim))
+        self.drop = nn.Dropout(dropout)
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = x + self.drop(self.attn(self.norm1(x)))
+        return x + self.drop(self.mlp(self.norm2(x)))
+
+
+class Predictor(nn.Module):
+    """Tokens (B, T, token_dim), T <= history -> predicted next observation latents (B, T, obs_dim).
+
+    ``head`` maps the token dim to the observation dim only (visual + proprio): action dims are
+    never predicted. Position t only attends to positions <= t (frame-causal).
+    """
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        dim = cfg.token_dim
+        self.history = cfg.history
+        self.pos_embed = nn.Parameter(torch.zeros(1, cfg.history, dim))
+        self.blocks = nn.ModuleList(Block(dim, cfg.heads, cfg.mlp_ratio, cfg.dropout) for _ in range(cfg.depth))
+        self.norm = nn.LayerNorm(dim)
+        self.head = nn.Linear(dim, cfg.obs_dim)
+        self.apply(self._init)
+        nn.init.trunc_normal_(self.pos_embed, std=0.02)
+
+    @staticmethod
+    def _init(m: nn.Module) -> None:
+        if isinstance(m, nn.Linear):
+            nn.init.trunc_normal_(m.weight, std=0.02)
+            nn.init.zeros_(m.bias)
+
+    def forward(self, tokens: Tensor) -> Tensor:
+        T = tokens.shape[1]
+        if T > self.history:
+            raise ValueError(f"{T} frames given, predictor history is {self.history}")
+        x = tokens + self.pos_embed[:, :T]
+        for block in self.blocks:
+            x = block(x)
+        return self.head(self.norm(x))
+
+
+# ----------------------------------------------------------------------------- world model
+
+
+class WorldModel(nn.Module):
+    """Encoder + proprio/action encoders + predictor, with input normalisation buffers."""
+
+    def __init__(self, cfg: ModelConfig | None = None):
+        super().__init__()
+        self.cfg = cfg = cfg or ModelConfig()
+        self.encoder = Encoder(cfg)
+        self.proprio_encoder = ProprioEncoder(cfg)
+        self.action_encoder = ActionEncoder(cfg)
+        self.predictor = Predictor(cfg)
+        self.register_buffer("proprio_mean", torch.zeros(cfg.proprio_dim_in))
+        self.register_buffer("proprio_std", torch.ones(cfg.proprio_dim_in))
+        self.register_buffer("action_mean", torch.zeros(cfg.action_dim_in))
+        self.register_buffer("action_std", torch.ones(cfg.action_dim_in))
+
+    @property
+    def obs_dim(self) -> int:
+        return self.cfg.obs_dim
+
+    @property
+    def visual_dim(self) -> int:
+        return self.cfg.visual_dim
+
+    def set_normalization(self, proprio_mean, proprio_std, action_mean, action_std) -> None:
+        """Copy data statistics (array-likes of size 4, 4, 10, 10) into the buffers."""
+        for name, v in zip(("proprio_mean", "proprio_std", "action_mean", "action_std"),
+                           (proprio_mean, proprio_std, action_mean, action_std)):
+            buf = getattr(self, name)
+            buf.copy_(torch.as_tensor(v, dtype=buf.dtype).reshape(buf.shape))
+
+    # -- inputs
+    def normalize_actions(self, a_raw: Tensor) -> Tensor:
+        return (a_raw - self.action_mean) / self.action_std
+
+    def denormalize_actions(self, a_norm: Tensor) -> Tensor:
+        return a_norm * self.action_std + self.action_mean
+
+    def _pixels_to_float(self, pixels: Tensor) -> tuple[Tensor, torch.Size]:
+        """uint8 (..., H, W, 3) or float (..., 3, H, W) in [-1, 1] -> float (N, 3, H, W), leading shape."""
+        dev = self.proprio_mean.device
+        if pixels.dtype == torch.uint8:
+            lead = pixels.shape[:-3]
+            x = pixels.to(dev).reshape(-1, *pixels.shape[-3:]).permute(0, 3, 1, 2)
+            return x.float() / 127.5 - 1.0, lead
+        lead = pixels.shape[:-3]
+        return pixels.to(dev, torch.float32).reshape(-1, *pixels.shape[-3:]), lead
+
+    def encode_visual(self, pixels: Tensor) -> Tensor:
+        """Images (uint8 (..., H, W, 3) or float (..., 3, H, W)) -> visual latents (..., D)."""
+        x, lead = self._pixels_to_float(pixels)
+        return self.encoder(x).reshape(*lead, self.visual_dim)
+
+    def encode_proprio(self, proprio: Tensor) -> Tensor:
+        """Raw proprio (..., 4) -> embedding (..., proprio_emb), normalised with the buffers."""
+        p = proprio.to(self.proprio_mean.device, torch.float32)
+        return self.proprio_encoder((p - self.proprio_mean) / self.proprio_std)
+
+    def encode(self, pixels: Tensor, proprio: Tensor) -> Tensor:
+        """Observation latents (..., obs_dim) = [visual | proprio emb]."""
+        return torch.cat([self.encode_visual(pixels), self.encode_proprio(proprio)], dim=-1)
+
+    # -- dynamics
+    def predict(self, z: Tensor, actions: Tensor) -> Tensor:
+        """z (B, T, obs_dim), normalised actions (B, T, 10) -> predicted z[t+1] at every t (B, T, obs_dim)."""
+        tokens = torch.cat([z, self.action_encoder(actions)], dim=-1)
+        out = self.predictor(tokens)
+        return z + out if self.cfg.predict_delta else out
+
+    def rollout(self, z_hist: Tensor, a_hist: Tensor | None, actions: Tensor) -> Tensor:
+        """Autoregressive imagination: returns [current latent, z_1 .. z_H] as (B, H+1, obs_dim).
+
+        z_hist (B0, h, obs_dim), 1 <= h <= history, current frame last; a_hist (B0, h-1, 10) the
+        executed normalised actions between them (None or empty when h = 1); actions (B, H, 10)
+        planned normalised actions. B0 must be 1 (broadcast) or divide B: history row e serves rows
+        e*N .. e*N+N-1 with N = B // B0 (episode-major stacking, B = E*N).
+        """
+        B, H, _ = actions.shape
+        B0, h, _ = z_hist.shape
+        if not 1 <= h <= self.cfg.history:
+            raise ValueError(f"history length {h} not in 1..{self.cfg.history}")
+        if a_hist is None:
+            a_hist = actions.new_zeros(B0, 0, actions.shape[-1])
+        if a_hist.shape[:2] != (B0, h - 1):
+            raise ValueError(f"a_hist must be ({B0}, {h - 1}, 10), got {tuple(a_hist.shape)}")
+        if B % B0:
+            raise ValueError(f"history batch {B0} does not divide action batch {B}")
+        if B0 == 1:
+            z_hist, a_hist = z_hist.expand(B, -1, -1), a_hist.expand(B, -1, -1)
+        elif B0 != B:
+            z_hist, a_hist = z_hist.repeat_interleave(B // B0, 0), a_hist.repeat_interleave(B // B0, 0)
+        zw, aw = z_hist, torch.cat([a_hist, actions[:, :1]], dim=1)
+        out = [z_hist[:, -1]]
+        for k in range(H):
+            nxt = self.predict(zw, aw)[:, -1]
+            out.append(nxt)
+            if k + 1 < H:
+                zw = torch.cat([zw, nxt[:, None]], dim=1)[:, -self.cfg.history:]
+                aw = torch.cat([aw, actions[:, k + 1: k + 2]], dim=1)[:, -self.cfg.history:]
+        return torch.stack(out, dim=1)
+
+    def sequence_loss(self, z: Tensor, actions: Tensor, stop_grad: bool = True) -> Tensor:
+        """Teacher-forced one-step MSE on z (B, L, obs_dim), L >= 2, with actions (B, L-1, 10).
+
+        Sliding windows of h = min(history, L-1) frames starting at 0 .. L-1-h, batched into one
+        predictor call; every position predicts the next frame; targets detached when stop_grad.
+        """
+        B, L, C = z.shape
+        if L < 2 or actions.shape[:2] != (B, L - 1):
+            raise ValueError(f"need z (B, L>=2, C) and actions (B, L-1, A); got {tuple(z.shape)}, {tuple(actions.shape)}")
+        h = min(self.cfg.history, L - 1)
+        n = L - h  # number of windows
+        target = z.detach() if stop_grad else z
+        zin = z[:, :L - 1].unfold(1, h, 1)  # (B, n, C, h)
+        ain = actions.unfold(1, h, 1)
+        tgt = target[:, 1:].unfold(1, h, 1)
+        zin, ain, tgt = (t.permute(0, 1, 3, 2).reshape(B * n, h, -1) for t in (zin, ain, tgt))
+        return F.mse_loss(self.predict(zin, ain), tgt)
+
+
+# ----------------------------------------------------------------------------- losses / monitors
+
+
+def curvature(z_visual: Tensor, eps: float = 1e-6) -> Tensor:
+    """Mean of 1 - cos(z[t+1]-z[t], z[t+2]-z[t+1]) over (B, L, D) latents; steps with norm < eps masked."""
+    if z_visual.shape[1] < 3:
+        return z_visual.sum() * 0.0
+    v = z_visual[:, 1:] - z_visual[:, :-1]
+    n = v.norm(dim=-1)
+    valid = (n[:, :-1] >= eps) & (n[:, 1:] >= eps)
+    if not valid.any():
+        return z_visual.sum() * 0.0
+    cos = (v[:, :-1] * v[:, 1:]).sum(-1) / (n[:, :-1] * n[:, 1:]).clamp_min(eps)
+    return (1.0 - cos)[valid].mean()
+
+
+def latent_std(z: Tensor) -> Tensor:
+    """Per-dimension std over all leading dims: (..., C) -> (C,). Near 0 means collapse."""
+    return z.reshape(-1, z.shape[-1]).std(dim=0)
+
+
+def variance_hinge(z: Tensor, eps: float = 1e-4) -> Tensor:
+    """Anti-collapse term: mean over dims of relu(1 - std over the batch), z (..., C)."""
+    zf = z.reshape(-1, z.shape[-1])
+    return F.relu(1.0 - torch.sqrt(zf.var(dim=0) + eps)).mean()
+
+
+# ----------------------------------------------------------------------------- decoder
+
+
+class Decoder(nn.Module):
+    """Visual latent (..., D) -> image (..., 3, S, S) in [-1, 1]; trained on detached latents."""
+
+    def __init__(self, cfg: ModelConfig, width: int = 128):
+        super().__init__()
+        self.width, self.side = width, 4
+        ups, c, side = [], width, 4
+        while side < cfg.image_size:
+            cn = max(c // 2, 16)
+            ups += [nn.ConvTranspose2d(c, cn, 4, 2, 1), nn.GELU()]
+            c, side = cn, side * 2
+        if side != cfg.image_size:
+            raise ValueError("decoder needs image_size = 4 * 2^k")
+        self.fc = nn.Linear(cfg.visual_dim, width * 16)
+        self.up = nn.Sequential(*ups)
+        self.out = nn.Conv2d(c, 3, 3, 1, 1)
+
+    def forward(self, z: Tensor) -> Tensor:
+        lead = z.shape[:-1]
+        x = F.gelu(self.fc(z.reshape(-1, z.shape[-1]))).view(-1, self.width, self.side, self.side)
+        x = torch.tanh(self.out(self.up(x)))
+        return x.reshape(*lead, *x.shape[1:])
+
+
+def to_uint8_image(x: Tensor) -> Tensor:
+    """Float images (..., 3, H, W) in [-1, 1] -> uint8 (..., H, W, 3) on the CPU."""
+    x = ((x.detach().float().clamp(-1, 1) + 1.0) * 127.5).round().to(torch.uint8)
+    return x.movedim(-3, -1).cpu()
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def parameter_groups(model: WorldModel) -> dict[str, list[nn.Parameter]]:
+    """Parameters by optimiser group: "encoder", "predictor", "action_proprio"."""
+    return {
+        "encoder": list(model.encoder.parameters()),
+        "predictor": list(model.predictor.parameters()),
+        "action_proprio": list(model.action_encoder.parameters()) + list(model.proprio_encoder.parameters()),
+    }
+
+
+def count_parameters(module: nn.Module, trainable_only: bool = False) -> int:
+    """Number of parameters (optionally only those with requires_grad)."""
+    return sum(p.numel() for p in module.parameters() if p.requires_grad or not trainable_only)

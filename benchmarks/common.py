@@ -1,0 +1,37 @@
+"""Shared helpers for the benchmark scripts: timing and JSON output."""
+from __future__ import annotations
+
+import json
+import platform
+import statistics
+import time
+from pathlib import Path
+from typing import Callable
+
+import torch
+
+from adajepa_mini.storage import atomic_write_json
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def median_time(fn: Callable[[], object], repeats: int, warmup: int = 1) -> float:
+    """Median wall time of ``fn()`` in seconds over ``repeats`` runs after ``warmup`` runs."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+def report(name: str, result: dict) -> dict:
+    """Print ``result`` as JSON and write it to ``benchmarks/results/<name>.json`` atomically."""
+    result = {"benchmark": name, "machine": {"python": platform.python_version(), "torch": torch.__version__,
+                                             "threads": torch.get_num_threads(), "cpu": platform.processor()},
+              **result}
+    print(json.dumps(result, indent=2))
+    atomic_write_json(RESULTS / f"{name}.json", result)
+    return result

@@ -1,0 +1,148 @@
+"""Offline data: collection, atomic storage, windows and the goal sampler."""
+import json
+
+import numpy as np
+import pytest
+
+from adajepa_mini import data as D
+from adajepa_mini.cli import main as cli_main
+from adajepa_mini.envs import PushObjEnv
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ds") / "pushobj"
+    cfg = D.CollectConfig(out=str(out), shapes=("T", "L"), trajectories=24, steps=40, seed=7, test_fraction=0.25)
+    D.collect(cfg, progress=False)
+    return D.load_dataset(out)
+
+
+def test_collect_load_round_trip(dataset):
+    meta, train, test = dataset.meta, dataset["train"], dataset["test"]
+    assert meta["env_config"] == {"image_size": 64, "shapes": ["T", "L"]}
+    assert meta["config"]["seed"] == 7 and meta["version"] == D.VERSION
+    assert len(train) == 18 and len(test) <= 6
+    assert train.states.shape == (18, 41, 7) and train.actions.shape == (18, 40, 2)
+    assert train.frames.shape == (18, 41, 64, 64, 3) and train.frames.dtype == np.uint8
+    assert all(c.sum() > 0 for c in test.contacts)               # test trajectories touch the block
+    assert set(train.shapes) == {"T", "L"}
+    # frames are the clean renders of the recorded states
+    env = PushObjEnv(train.shapes[3])
+    np.testing.assert_array_equal(env.render_state(train.states[3, 17]), train.frames[3, 17])
+    assert 0.0 <= meta["summary"]["contact_fraction"] <= 1.0
+
+
+def test_policy_pushes_the_block_in_most_trajectories(dataset):
+    s = dataset.meta["summary"]
+    assert s["contact_fraction"] >= 0.5
+    assert 0.05 < s["action_std"][0] < 0.4          # the reference data's scale is about 0.2
+
+
+def test_same_seed_same_data(tmp_path, dataset):
+    out = tmp_path / "again"
+    D.collect(D.CollectConfig(out=str(out), shapes=("T", "L"), trajectories=24, steps=40, seed=7,
+                              test_fraction=0.25), progress=False)
+    again = D.load_dataset(out)
+    for split in D.SPLITS:
+        for name in D.ARRAYS:
+            np.testing.assert_array_equal(getattr(again[split], name), getattr(dataset[split], name))
+    D.collect(D.CollectConfig(out=str(tmp_path / "other"), shapes=("T", "L"), trajectories=24, steps=40,
+                              seed=8, test_fraction=0.25), progress=False)
+    assert not np.array_equal(D.load_dataset(tmp_path / "other")["train"].states, again["train"].states)
+
+
+def test_windows_have_frameskip_and_concatenated_actions(dataset):
+    split = dataset["train"]
+    w = D.WindowDataset(split)
+    assert len(w) == len(split) * (41 - 15)
+    item = w[5]
+    assert item["pixels"].shape == (4, 64, 64, 3) and item["proprio"].shape == (4, 4)
+    assert item["actions"].shape == (3, 10)
+    traj, t = w.index[5]
+    for k in range(4):
+        np.testing.assert_array_equal(item["state"][k].numpy(), split.states[traj, t + 5 * k])
+        np.testing.assert_array_equal(item["pixels"][k].numpy(), split.frames[traj, t + 5 * k])
+    for k in range(3):
+        np.testing.assert_array_equal(item["actions"][k].numpy(), split.actions[traj, t + 5 * k: t + 5 * k + 5].reshape(10))
+    np.testing.assert_array_equal(item["proprio"][:, :2].numpy(), split.states[traj, t:t + 16:5, :2].astype(np.float32))
+
+
+def test_normalised_windows_use_training_stats(dataset):
+    stats = dataset.stats
+    assert len(stats["action_mean"]) == 10 and len(stats["proprio_std"]) == 4
+    w = D.WindowDataset(dataset["train"], stats, normalize=True)
+    b = w.batch(np.arange(len(w)))
+    assert abs(float(b["actions"].mean())) < 0.2 and 0.7 < float(b["actions"].std()) < 1.3
+    assert abs(float(b["proprio"][..., :2].mean())) < 0.3
+
+
+def test_goal_sampler_is_reproducible_and_25_steps_ahead(dataset):
+    test = dataset["test"]
+    g1 = D.sample_goals(test, 6, seed=0)
+    g2 = D.sample_goals(test, 6, seed=0)
+    g3 = D.sample_goals(test, 6, seed=1)
+    assert [(g.traj, g.t) for g in g1] == [(g.traj, g.t) for g in g2] != [(g.traj, g.t) for g in g3]
+    for g in g1:
+        np.testing.assert_array_equal(g.start_state, test.states[g.traj, g.t])
+        np.testing.assert_array_equal(g.goal_state, test.states[g.traj, g.t + 25])
+        np.testing.assert_array_equal(g.goal_pixels, test.frames[g.traj, g.t + 25])
+    moving = D.sample_goals(test, 6, seed=0, min_block_move=5.0)
+    for g in moving:
+        assert np.linalg.norm(g.goal_state[2:4] - g.start_state[2:4]) >= 5.0
+    with pytest.raises(ValueError, match="valid shapes"):
+        D.sample_goals(test, 3, seed=0, shape="Q")
+
+
+def test_interrupted_write_leaves_no_loadable_dataset(tmp_path, monkeypatch, dataset):
+    out = tmp_path / "broken"
+    real_save, calls = np.save, []
+
+    def failing_save(path, arr, *a, **k):
+        calls.append(path)
+        if len(calls) == 3:
+            raise KeyboardInterrupt("simulated interruption")
+        return real_save(path, arr, *a, **k)
+
+    monkeypatch.setattr(D.np, "save", failing_save)
+    with pytest.raises(KeyboardInterrupt):
+        D.collect(D.CollectConfig(out=str(out), trajectories=4, steps=20), progress=False)
+    assert not out.exists() and not list(tmp_path.glob(".broken*"))
+    with pytest.raises(D.DatasetError, match="not a directory"):
+        D.load_dataset(out)
+    # an existing dataset survives a failed overwrite untouched
+    calls.clear()
+    with pytest.raises(KeyboardInterrupt):
+        D.collect(D.CollectConfig(out=str(dataset.path), trajectories=4, steps=20, overwrite=True), progress=False)
+    monkeypatch.setattr(D.np, "save", real_save)
+    assert len(D.load_dataset(dataset.path)["train"]) == 18
+
+
+def test_partial_or_corrupt_dataset_raises_clear_error(tmp_path, dataset):
+    import shutil
+    bad = tmp_path / "copy"
+    shutil.copytree(dataset.path, bad)
+    (bad / "train_frames.npy").write_bytes(b"\x93NUMPY garbage")
+    with pytest.raises(D.DatasetError, match="train_frames.npy is missing or corrupt"):
+        D.load_dataset(bad)
+    (bad / "meta.json").unlink()
+    with pytest.raises(D.DatasetError, match="no meta.json"):
+        D.load_dataset(bad)
+    (bad / "meta.json").write_text("{not json")
+    with pytest.raises(D.DatasetError, match="corrupt"):
+        D.load_dataset(bad)
+
+
+def test_existing_output_is_not_overwritten_by_default(tmp_path):
+    out = tmp_path / "d"
+    assert cli_main(["collect", "--trajectories", "2", "--steps", "20", "--out", str(out), "--quiet"]) == 0
+    before = (out / "meta.json").read_text()
+    assert cli_main(["collect", "--trajectories", "3", "--steps", "20", "--out", str(out), "--quiet"]) == 2
+    assert (out / "meta.json").read_text() == before
+    assert json.loads(before)["summary"]["trajectories"] == 2
+
+
+def test_cli_rejects_unknown_env_and_shape(tmp_path, capsys):
+    assert cli_main(["collect", "--env", "atari", "--out", str(tmp_path / "x")]) == 2
+    assert "valid envs: pushobj" in capsys.readouterr().err
+    assert cli_main(["collect", "--shapes", "T,Q", "--out", str(tmp_path / "x")]) == 2
+    assert "valid shapes" in capsys.readouterr().err
