@@ -24,6 +24,25 @@ def cmd_collect(args: argparse.Namespace) -> None:
     print(json.dumps({"dataset": str(path), **meta["summary"]}, indent=2))
 
 
+def cmd_train(args: argparse.Namespace) -> None:
+    from .train import TrainConfig, train
+
+    cfg = TrainConfig(data=args.data, out=args.out, minutes=args.minutes, epochs=args.epochs, preset=args.preset,
+                      batch_size=args.batch_size, lr_encoder=args.lr_encoder, lr_predictor=args.lr_predictor,
+                      lr_action_proprio=args.lr_action_proprio, seed=args.seed, device=args.device,
+                      resume=args.resume, probe=not args.no_probe)
+    m = train(cfg, progress=not args.quiet)
+    last = m["epochs"][-1]
+    print(json.dumps({"run": args.out, "steps": m["steps"], **last, "probe_r2": m.get("probe_r2")}, indent=2))
+
+
+def cmd_train_decoder(args: argparse.Namespace) -> None:
+    from .train import train_decoder
+
+    print(json.dumps(train_decoder(args.checkpoint, data=args.data, out=args.out, epochs=args.epochs,
+                                   minutes=args.minutes, seed=args.seed, progress=not args.quiet), indent=2))
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m adajepa_mini", description=__doc__)
     p.add_argument("--threads", type=int, default=None, help="torch threads (default $ADAJEPA_THREADS or 1)")
@@ -43,6 +62,37 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--overwrite", action="store_true", help="replace an existing dataset (atomically)")
     c.add_argument("--quiet", action="store_true", help="no progress bar")
     c.set_defaults(func=cmd_collect)
+
+    from .train import TrainConfig
+    d = TrainConfig(data="", out="")
+    t = sub.add_parser("train", help="train a JEPA world model",
+                       description="Train the world model; writes model.pt, metrics.json and loss.png to --out.")
+    t.add_argument("--data", required=True, help="dataset directory")
+    t.add_argument("--out", required=True, help="run directory")
+    t.add_argument("--minutes", type=float, default=None, help="wall-clock budget for training steps")
+    t.add_argument("--epochs", type=int, default=None, help="passes over the data (default 1 without --minutes)")
+    t.add_argument("--preset", default=d.preset, help="model size: default, tiny")
+    t.add_argument("--batch-size", type=int, default=d.batch_size, help="windows per step")
+    t.add_argument("--lr-encoder", type=float, default=d.lr_encoder, help="encoder learning rate")
+    t.add_argument("--lr-predictor", type=float, default=d.lr_predictor, help="predictor learning rate")
+    t.add_argument("--lr-action-proprio", type=float, default=d.lr_action_proprio, help="action/proprio encoder lr")
+    t.add_argument("--seed", type=int, default=d.seed, help="seed")
+    t.add_argument("--device", default="cpu", help="cpu or cuda")
+    t.add_argument("--resume", default=None, help="checkpoint to continue from")
+    t.add_argument("--no-probe", action="store_true", help="skip the linear probes")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.set_defaults(func=cmd_train)
+
+    e = sub.add_parser("train-decoder", help="train a visualisation decoder on frozen latents",
+                       description="Train a decoder from a checkpoint's latents to frames; saves decoder.pt beside it.")
+    e.add_argument("--checkpoint", required=True, help="world-model checkpoint (model.pt)")
+    e.add_argument("--data", default=None, help="dataset (default: the one the model was trained on)")
+    e.add_argument("--out", default=None, help="output file (default: decoder.pt beside the checkpoint)")
+    e.add_argument("--epochs", type=int, default=1, help="passes over the training frames")
+    e.add_argument("--minutes", type=float, default=None, help="wall-clock budget")
+    e.add_argument("--seed", type=int, default=0, help="seed")
+    e.add_argument("--quiet", action="store_true", help="no progress bar")
+    e.set_defaults(func=cmd_train_decoder)
     return p
 
 

@@ -21,10 +21,10 @@ from torch import Tensor
 class ModelConfig:
     image_size: int = 64
     """Input images are image_size x image_size RGB."""
-    channels: tuple[int, ...] = (32, 32, 64, 128, 128)
+    channels: tuple[int, ...] = (32, 48, 48, 48, 48)
     """Output channels of rb1..rb5 (rb1 is the 3 -> channels[0] input block)."""
-    strides: tuple[int, ...] = (2, 2, 2, 2, 1)
-    """Strides of rb1..rb5 (product 16: a 64 px image becomes a 4x4 map before the head)."""
+    strides: tuple[int, ...] = (4, 2, 1, 1, 1)
+    """Strides (1, 2 or 4) of rb1..rb5; product 8: a 64 px image becomes an 8x8 map before the head."""
     pool: str = "none"
     """Head input: "none" flattens the final map, "avg" averages it to one vector per image."""
     norm: str = "batch"
@@ -88,17 +88,28 @@ def _norm2d(kind: str, c: int) -> nn.Module:
 
 
 class ResBlock(nn.Module):
-    """conv3x3(stride)-norm-ReLU-conv3x3-norm, plus a strided 1x1 conv + norm shortcut, then ReLU."""
+    """conv-norm-ReLU-conv3x3-norm plus a strided shortcut, then ReLU.
+
+    Stride 1 or 2: conv1 is 3x3 with that stride. Stride 4 (the cheap 64 -> 16 px input block):
+    conv1 is a 4x4 stride-4 patchify conv (every pixel seen once; ~30% faster training than two
+    stride-2 3x3 convs, whose backward is slow in oneDNN). The shortcut is AvgPool(stride) + 1x1
+    conv + norm (the ResNet-D form of a strided 1x1 conv: no aliasing, and it avoids a torch 2.13
+    CPU segfault in the backward of strided 1x1 convs on channels_last inputs with few channels).
+    """
 
     def __init__(self, cin: int, cout: int, stride: int, norm: str):
         super().__init__()
-        self.conv1 = nn.Conv2d(cin, cout, 3, stride, 1, bias=False)
+        if stride not in (1, 2, 4):
+            raise ValueError(f"block stride must be 1, 2 or 4, got {stride}")
+        k, pad = (4, 0) if stride == 4 else (3, 1)
+        self.conv1 = nn.Conv2d(cin, cout, k, stride, pad, bias=False)
         self.norm1 = _norm2d(norm, cout)
         self.conv2 = nn.Conv2d(cout, cout, 3, 1, 1, bias=False)
         self.norm2 = _norm2d(norm, cout)
-        self.shortcut = nn.Identity()
+        self.shortcut: nn.Module = nn.Identity()
         if stride != 1 or cin != cout:
-            self.shortcut = nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), _norm2d(norm, cout))
+            pool = nn.AvgPool2d(stride) if stride > 1 else nn.Identity()
+            self.shortcut = nn.Sequential(pool, nn.Conv2d(cin, cout, 1, bias=False), _norm2d(norm, cout))
 
     def forward(self, x: Tensor) -> Tensor:
         y = F.relu(self.norm1(self.conv1(x)), inplace=True)
@@ -143,6 +154,7 @@ class Encoder(nn.Module):
 
     def trunk(self, x: Tensor) -> Tensor:
         """rb1..rb5 + pool, flattened: (N, 3, H, W) -> (N, feature_dim). Cacheable when only proj adapts."""
+        x = x.contiguous(memory_format=torch.channels_last)  # 1.8x faster convs on CPU
         for i in range(1, 6):
             x = getattr(self, f"rb{i}")(x)
         return self.pool(x).flatten(1)
@@ -294,7 +306,7 @@ class WorldModel(nn.Module):
         if pixels.dtype == torch.uint8:
             lead = pixels.shape[:-3]
             x = pixels.to(dev).reshape(-1, *pixels.shape[-3:]).permute(0, 3, 1, 2)
-            return x.float() / 127.5 - 1.0, lead
+            return x.float().contiguous() / 127.5 - 1.0, lead
         lead = pixels.shape[:-3]
         return pixels.to(dev, torch.float32).reshape(-1, *pixels.shape[-3:]), lead
 

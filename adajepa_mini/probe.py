@@ -1,0 +1,63 @@
+"""Linear probes: how much of the true state a latent carries (ridge regression, R^2 on held-out frames)."""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .data import Split, proprio_from_states
+from .model import WorldModel
+
+PROBE_TARGETS = ("block_x", "block_y", "block_cos", "block_sin", "agent_x", "agent_y")
+
+
+def probe_targets(states: np.ndarray) -> np.ndarray:
+    """(N, 7) states -> (N, 6): block x, y, cos and sin of the block angle, agent x, y."""
+    return np.stack([states[:, 2], states[:, 3], np.cos(states[:, 4]), np.sin(states[:, 4]),
+                     states[:, 0], states[:, 1]], axis=1)
+
+
+def ridge_r2(x_train: np.ndarray, y_train: np.ndarray, x_test: np.ndarray, y_test: np.ndarray,
+             lam: float = 1e-2) -> np.ndarray:
+    """Fit ridge regression on standardised features; return R^2 per target on the test set."""
+    mu, sd = x_train.mean(0), x_train.std(0) + 1e-6
+    a, b = (x_train - mu) / sd, (x_test - mu) / sd
+    a = np.concatenate([a, np.ones((len(a), 1))], 1)
+    b = np.concatenate([b, np.ones((len(b), 1))], 1)
+    reg = lam * len(a) * np.eye(a.shape[1])
+    reg[-1, -1] = 0.0
+    w = np.linalg.solve(a.T @ a + reg, a.T @ y_train)
+    resid = ((b @ w - y_test) ** 2).sum(0)
+    total = ((y_test - y_test.mean(0)) ** 2).sum(0) + 1e-12
+    return 1.0 - resid / total
+
+
+@torch.no_grad()
+def encode_frames(model: WorldModel, split: Split, n: int, rng: np.random.Generator,
+                  batch: int = 256) -> tuple[np.ndarray, np.ndarray]:
+    """Encode ``n`` random frames of a split; returns (latents (n, obs_dim), states (n, 7))."""
+    traj = rng.integers(0, len(split), n)
+    t = rng.integers(0, split.states.shape[1], n)
+    states = np.asarray(split.states[traj, t])
+    prop = torch.from_numpy(proprio_from_states(states))
+    zs = []
+    for i in range(0, n, batch):
+        pix = torch.from_numpy(np.ascontiguousarray(split.frames[traj[i:i + batch], t[i:i + batch]]))
+        zs.append(model.encode(pix, prop[i:i + batch]).cpu())
+    return torch.cat(zs).numpy().astype(np.float64), states
+
+
+def linear_probe(model: WorldModel, train: Split, test: Split, n_train: int = 4000, n_test: int = 1000,
+                 seed: int = 0) -> dict[str, dict[str, float]]:
+    """R^2 of ridge probes from the full latent (``z``) and from its visual part (``visual``)."""
+    was_training = model.training
+    model.eval()
+    rng = np.random.default_rng(seed)
+    ztr, str_ = encode_frames(model, train, n_train, rng)
+    zte, ste = encode_frames(model, test, n_test, rng)
+    model.train(was_training)
+    ytr, yte = probe_targets(str_), probe_targets(ste)
+    out = {}
+    for part, sl in (("z", slice(None)), ("visual", slice(0, model.visual_dim))):
+        r2 = ridge_r2(ztr[:, sl], ytr, zte[:, sl], yte)
+        out[part] = {k: round(float(v), 4) for k, v in zip(PROBE_TARGETS, r2)}
+    return out

@@ -1,0 +1,334 @@
+"""Training: the JEPA world model (stop-gradient latent prediction + curvature + variance hinge) and a
+post-hoc decoder on frozen latents.
+
+``python -m adajepa_mini train --data DIR --out RUN --minutes M`` writes to RUN: ``model.pt`` (the
+checkpoint), ``metrics.json`` (per-epoch validation, probes, throughput) and ``loss.png``.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm.auto import tqdm
+
+from .checkpoint import CheckpointError, config_mismatch, load_checkpoint, read_checkpoint, save_checkpoint
+from .data import OfflineDataset, WindowDataset, load_dataset
+from .model import Decoder, ModelConfig, WorldModel, curvature, latent_std, parameter_groups, variance_hinge
+from .probe import linear_probe
+from .settings import resolve_device
+from .storage import atomic_write_bytes, atomic_write_json
+
+MODEL_PRESETS: dict[str, ModelConfig] = {
+    "default": ModelConfig(),
+    "tiny": ModelConfig(channels=(8, 8, 16, 16, 16), proj_hidden=64, visual_dim=32, proprio_emb=8,
+                        action_emb=8, depth=1, heads=2),
+}
+
+
+def model_preset(name: str) -> ModelConfig:
+    """A named model size; unknown names raise a ValueError listing the valid ones."""
+    if name not in MODEL_PRESETS:
+        raise ValueError(f"unknown model preset {name!r}; valid presets: {', '.join(MODEL_PRESETS)}")
+    return MODEL_PRESETS[name]
+
+
+@dataclass
+class TrainConfig:
+    """Arguments of ``python -m adajepa_mini train``."""
+
+    data: str
+    """dataset directory (from ``collect``)"""
+    out: str
+    """run directory for model.pt, metrics.json and loss.png"""
+    minutes: float | None = None
+    """wall-clock budget for the optimisation steps (None: use ``epochs``)"""
+    epochs: int | None = None
+    """number of passes over the training windows (None with minutes None: 1)"""
+    preset: str = "default"
+    """model size (see MODEL_PRESETS)"""
+    batch_size: int = 64
+    """windows per step"""
+    lr_encoder: float = 5e-4
+    """Adam lr of the image encoder (paper: 1e-5 at 224 px / GPU scale)"""
+    lr_predictor: float = 1e-3
+    """AdamW lr of the predictor (paper: 5e-4)"""
+    lr_action_proprio: float = 1e-3
+    """AdamW lr of the action and proprio encoders (paper: 5e-4)"""
+    weight_decay: float = 1e-4
+    """AdamW weight decay (predictor, action/proprio encoders)"""
+    curvature_weight: float = 0.1
+    """weight of the temporal-straightening curvature term (paper: 0.1)"""
+    variance_weight: float = 1.0
+    """weight of the variance hinge that keeps latents from collapsing"""
+    seed: int = 0
+    """seed for initialisation and batch order"""
+    device: str = "cpu"
+    """torch device"""
+    val_windows: int = 1024
+    """validation windows (from the test split)"""
+    log_every: int = 25
+    """steps between train-loss records"""
+    resume: str | None = None
+    """checkpoint to continue from (its model config must match ``preset``)"""
+    probe: bool = True
+    """fit linear probes of the state at the end"""
+
+    def validate(self) -> None:
+        model_preset(self.preset)
+        for name in ("lr_encoder", "lr_predictor", "lr_action_proprio"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        if self.minutes is not None and self.minutes <= 0:
+            raise ValueError(f"minutes must be > 0, got {self.minutes}")
+        if self.epochs is not None and self.epochs < 1:
+            raise ValueError(f"epochs must be >= 1, got {self.epochs}")
+        if self.batch_size < 2:
+            raise ValueError("batch_size must be >= 2 (the variance hinge needs a batch)")
+
+
+def make_optimizer(model: WorldModel, cfg: TrainConfig) -> torch.optim.Optimizer:
+    g = parameter_groups(model)
+    return torch.optim.AdamW([
+        {"params": g["encoder"], "lr": cfg.lr_encoder, "weight_decay": 0.0, "name": "encoder"},
+        {"params": g["predictor"], "lr": cfg.lr_predictor, "weight_decay": cfg.weight_decay, "name": "predictor"},
+        {"params": g["action_proprio"], "lr": cfg.lr_action_proprio, "weight_decay": cfg.weight_decay,
+         "name": "action_proprio"},
+    ])
+
+
+def jepa_loss(model: WorldModel, batch: dict[str, torch.Tensor], cfg: TrainConfig) -> dict[str, torch.Tensor]:
+    """Prediction MSE to stop-gradient targets + curvature + variance hinge on one batch of windows."""
+    z = model.encode(batch["pixels"], batch["proprio"])                 # (B, 4, obs_dim)
+    actions = model.normalize_actions(batch["actions"].to(z.device))
+    pred = model.sequence_loss(z, actions, stop_grad=True)
+    zv = z[..., :model.visual_dim]
+    curv = curvature(zv)
+    var = variance_hinge(zv)
+    loss = pred + cfg.curvature_weight * curv + cfg.variance_weight * var
+    return {"loss": loss, "pred": pred, "curvature": curv, "variance": var}
+
+
+@torch.no_grad()
+def validate(model: WorldModel, windows: WindowDataset, rollouts: WindowDataset, n: int,
+             chunk: int = 256) -> dict[str, float]:
+    """Teacher-forced loss, copy-last baseline, 5-step open-loop error and latent spread on held-out data."""
+    model.eval()
+    rng = np.random.default_rng(1234)
+    idx = rng.choice(len(windows), min(n, len(windows)), replace=False)
+    sums = {"pred": 0.0, "copy_last": 0.0, "curvature": 0.0}
+    zs = []
+    for i in range(0, len(idx), chunk):
+        b = windows.batch(idx[i:i + chunk])
+        z = model.encode(b["pixels"], b["proprio"])
+        a = model.normalize_actions(b["actions"].to(z.device))
+        w = len(z) / len(idx)
+        sums["pred"] += w * float(model.sequence_loss(z, a))
+        sums["copy_last"] += w * float(F.mse_loss(z[:, :-1], z[:, 1:]))
+        sums["curvature"] += w * float(curvature(z[..., :model.visual_dim]))
+        zs.append(z[:, 0])
+    std = latent_std(torch.cat(zs)[:, :model.visual_dim])
+    ridx = rng.choice(len(rollouts), min(n, len(rollouts)), replace=False)
+    roll, roll_copy = 0.0, 0.0
+    for i in range(0, len(ridx), chunk):
+        b = rollouts.batch(ridx[i:i + chunk])
+        z = model.encode(b["pixels"], b["proprio"])                     # (B, 6, obs_dim)
+        a = model.normalize_actions(b["actions"].to(z.device))          # (B, 5, 10)
+        pred = model.rollout(z[:, :1], None, a)
+        w = len(z) / len(ridx)
+        roll += w * float(F.mse_loss(pred[:, 1:], z[:, 1:]))
+        roll_copy += w * float(F.mse_loss(z[:, :1].expand_as(z[:, 1:]), z[:, 1:]))
+    model.train()
+    return {"val_pred": sums["pred"], "val_copy_last": sums["copy_last"], "val_curvature": sums["curvature"],
+            "val_rollout5": roll, "val_rollout5_copy": roll_copy,
+            "latent_std_mean": float(std.mean()), "latent_std_min": float(std.min())}
+
+
+def plot_losses(metrics: dict, path: Path) -> None:
+    """Training loss (per log interval) and validation losses per epoch."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
+    tr = metrics["train_log"]
+    if tr:
+        ax[0].plot([r["step"] for r in tr], [r["pred"] for r in tr], label="prediction MSE")
+        ax[0].plot([r["step"] for r in tr], [r["loss"] for r in tr], label="total loss", alpha=0.7)
+    ax[0].set(title="Training", xlabel="step", ylabel="loss", yscale="log")
+    ax[0].legend()
+    ep = metrics["epochs"]
+    steps = [r["step"] for r in ep]
+    for key, label in (("val_pred", "teacher-forced"), ("val_copy_last", "copy last latent"),
+                       ("val_rollout5", "5-step open loop")):
+        ax[1].plot(steps, [r[key] for r in ep], marker="o", label=label)
+    ax[1].set(title="Validation (held-out trajectories)", xlabel="step", ylabel="latent MSE", yscale="log")
+    ax[1].legend()
+    fig.tight_layout()
+    import io
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def train(cfg: TrainConfig, progress: bool = True) -> dict:
+    """Train a world model as configured; returns the metrics dict (also written to RUN/metrics.json)."""
+    cfg.validate()
+    device = resolve_device(cfg.device)
+    out = Path(cfg.out)
+    ds: OfflineDataset = load_dataset(cfg.data)
+    mcfg = replace(model_preset(cfg.preset), image_size=ds.image_size)
+    torch.manual_seed(cfg.seed)
+    model = WorldModel(mcfg).to(device)
+    s = ds.stats
+    model.set_normalization(s["proprio_mean"], s["proprio_std"], s["action_mean"], s["action_std"])
+    opt = make_optimizer(model, cfg)
+    step, epoch, metrics = 0, 0, {"epochs": [], "train_log": []}
+    if cfg.resume:
+        payload = read_checkpoint(cfg.resume)
+        diff = config_mismatch(payload["model_config"], mcfg)
+        if diff:
+            raise CheckpointError(f"cannot resume from {cfg.resume}: another model config ({'; '.join(diff)})")
+        model.load_state_dict(payload["state_dict"])
+        opt.load_state_dict(payload["optimizer"])
+        step, epoch, metrics = payload["step"], payload["epoch"], payload["metrics"]
+    train_w = WindowDataset(ds["train"])
+    val_w, roll_w = WindowDataset(ds["test"]), WindowDataset(ds["test"], history=5)
+    epochs = cfg.epochs if cfg.epochs is not None else (10**9 if cfg.minutes else 1)
+    deadline = time.perf_counter() + 60 * cfg.minutes if cfg.minutes else math.inf
+    steps_per_epoch = math.ceil(len(train_w) / cfg.batch_size)
+    model.train()
+    t_start, windows_seen, log = time.perf_counter(), 0, []
+    bar = tqdm(total=None if cfg.minutes else epochs * steps_per_epoch, desc="train", unit="step",
+               disable=not progress)
+    for _ in range(epochs):
+        rng = np.random.default_rng([cfg.seed, epoch])
+        for batch in train_w.batches(cfg.batch_size, rng):
+            batch = {k: v.to(device) for k, v in batch.items()}
+            losses = jepa_loss(model, batch, cfg)
+            opt.zero_grad(set_to_none=True)
+            losses["loss"].backward()
+            opt.step()
+            step += 1
+            windows_seen += len(batch["pixels"])
+            log.append({k: float(v.detach()) for k, v in losses.items()})
+            if step % cfg.log_every == 0:
+                metrics["train_log"].append({"step": step, **{k: float(np.mean([r[k] for r in log])) for k in log[0]}})
+                log = []
+            rate = windows_seen / (time.perf_counter() - t_start)
+            bar.update(1)
+            bar.set_postfix(loss=f"{losses['loss'].item():.4f}", pred=f"{losses['pred'].item():.4f}",
+                            win_s=f"{rate:.0f}")
+            if time.perf_counter() > deadline:
+                break
+        epoch += 1
+        record = {"epoch": epoch, "step": step, "elapsed_s": round(time.perf_counter() - t_start, 1),
+                  "windows_per_s": round(windows_seen / (time.perf_counter() - t_start), 1),
+                  **validate(model, val_w, roll_w, cfg.val_windows)}
+        metrics["epochs"].append(record)
+        bar.write(f"epoch {epoch}: val_pred {record['val_pred']:.4f} (copy-last {record['val_copy_last']:.4f}), "
+                  f"rollout5 {record['val_rollout5']:.4f}, latent std {record['latent_std_mean']:.3f}")
+        save_checkpoint(out / "model.pt", model, optimizer=opt.state_dict(), step=step, epoch=epoch,
+                        metrics=metrics, train_config=asdict(cfg), dataset={"path": str(cfg.data), **ds.meta["env_config"]},
+                        normalization=s)
+        if time.perf_counter() > deadline:
+            break
+    bar.close()
+    if cfg.probe:
+        metrics["probe_r2"] = linear_probe(model.eval(), ds["train"], ds["test"])
+    metrics.update({"train_config": asdict(cfg), "model_config": mcfg.to_dict(), "steps": step,
+                    "dataset": ds.meta["summary"]})
+    save_checkpoint(out / "model.pt", model, optimizer=opt.state_dict(), step=step, epoch=epoch, metrics=metrics,
+                    train_config=asdict(cfg), dataset={"path": str(cfg.data), **ds.meta["env_config"]},
+                    normalization=s)
+    atomic_write_json(out / "metrics.json", metrics)
+    plot_losses(metrics, out / "loss.png")
+    return metrics
+
+
+# ------------------------------------------------------------------------------------ decoder
+def weights_fingerprint(model: torch.nn.Module) -> str:
+    """SHA-256 of a model's state (identifies the world model a decoder was trained on)."""
+    h = hashlib.sha256()
+    for k, v in sorted(model.state_dict().items()):
+        h.update(k.encode())
+        h.update(v.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def train_decoder(checkpoint: str, data: str | None = None, out: str | None = None, epochs: int = 1,
+                  minutes: float | None = None, batch_size: int = 64, lr: float = 1e-3, seed: int = 0,
+                  progress: bool = True) -> dict:
+    """Train a decoder from frozen visual latents to 64 px frames; saves ``decoder.pt`` beside the checkpoint."""
+    model, payload = load_checkpoint(checkpoint)
+    ds = load_dataset(data or payload["dataset"]["path"])
+    torch.manual_seed(seed)
+    dec = Decoder(model.cfg)
+    opt = torch.optim.Adam(dec.parameters(), lr=lr)
+    frames = ds["train"].frames.reshape(-1, *ds["train"].frames.shape[2:])
+    test = ds["test"].frames.reshape(-1, *ds["test"].frames.shape[2:])
+    with torch.no_grad():  # start from the mean colour (mostly white background), not from grey
+        mean = torch.from_numpy(frames[::97]).float().mean((0, 1, 2)) / 127.5 - 1
+        dec.out.bias.copy_(torch.atanh(mean.clamp(-0.95, 0.95)))
+    deadline = time.perf_counter() + 60 * minutes if minutes else math.inf
+    rng = np.random.default_rng(seed)
+    bar = tqdm(total=epochs * math.ceil(len(frames) / batch_size), desc="decoder", unit="step", disable=not progress)
+    for _ in range(epochs):
+        order = rng.permutation(len(frames))
+        for i in range(0, len(order), batch_size):
+            pix = torch.from_numpy(frames[np.sort(order[i:i + batch_size])])
+            with torch.no_grad():
+                z = model.encode_visual(pix)
+            target = pix.permute(0, 3, 1, 2).float() / 127.5 - 1
+            loss = F.mse_loss(dec(z), target)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            bar.update(1)
+            bar.set_postfix(mse=f"{loss.item():.4f}")
+            if time.perf_counter() > deadline:
+                break
+        if time.perf_counter() > deadline:
+            break
+    bar.close()
+    metrics = decoder_quality(model, dec, frames, test)
+    path = Path(out) if out else Path(checkpoint).with_name("decoder.pt")
+    buf = __import__("io").BytesIO()
+    torch.save({"format": "adajepa_mini.decoder", "model_config": model.cfg.to_dict(),
+                "world_model": weights_fingerprint(model), "state_dict": dec.state_dict(), "metrics": metrics}, buf)
+    atomic_write_bytes(path, buf.getvalue())
+    return {"decoder": str(path), **metrics}
+
+
+@torch.no_grad()
+def decoder_quality(model: WorldModel, dec: Decoder, train_frames: np.ndarray, test_frames: np.ndarray,
+                    n: int = 512) -> dict[str, float]:
+    """Decoder MSE on held-out frames against the mean-training-image baseline (pixels in [-1, 1])."""
+    rng = np.random.default_rng(0)
+    pick = torch.from_numpy(test_frames[np.sort(rng.choice(len(test_frames), min(n, len(test_frames)), replace=False))])
+    target = pick.permute(0, 3, 1, 2).float() / 127.5 - 1
+    mean_img = torch.from_numpy(train_frames[:: max(1, len(train_frames) // 2000)]).permute(0, 3, 1, 2).float().mean(0) / 127.5 - 1
+    return {"decoder_mse": float(F.mse_loss(dec(model.encode_visual(pick)), target)),
+            "mean_image_mse": float(F.mse_loss(mean_img.expand_as(target), target))}
+
+
+def load_decoder(path: str | Path, model: WorldModel) -> Decoder:
+    """Load a decoder and check it was trained on this world model."""
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise CheckpointError(f"decoder {path} is missing or corrupt: {e}") from e
+    if not isinstance(payload, dict) or payload.get("format") != "adajepa_mini.decoder":
+        raise CheckpointError(f"{path} is not an adajepa-mini decoder")
+    if payload["world_model"] != weights_fingerprint(model):
+        raise CheckpointError(f"decoder {path} was trained on a different world model checkpoint")
+    dec = Decoder(ModelConfig.from_dict(payload["model_config"]))
+    dec.load_state_dict(payload["state_dict"])
+    return dec.eval()

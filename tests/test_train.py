@@ -1,0 +1,110 @@
+"""Training: loss goes down without collapse, checkpoints round-trip, errors are clear, decoder beats the mean."""
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from adajepa_mini.checkpoint import CheckpointError, load_checkpoint, read_checkpoint, save_checkpoint
+from adajepa_mini.cli import main as cli_main
+from adajepa_mini.data import CollectConfig, WindowDataset, collect, load_dataset
+from adajepa_mini.model import WorldModel
+from adajepa_mini.train import MODEL_PRESETS, TrainConfig, load_decoder, train, train_decoder, validate
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("train")
+    collect(CollectConfig(out=str(root / "data"), shapes=("T",), trajectories=40, steps=40, seed=0,
+                          test_fraction=0.2), progress=False)
+    cfg = TrainConfig(data=str(root / "data"), out=str(root / "run"), epochs=8, preset="tiny", batch_size=32,
+                      val_windows=128, log_every=10)
+    metrics = train(cfg, progress=False)
+    return root, cfg, metrics
+
+
+def test_training_lowers_validation_loss_without_collapse(run):
+    root, cfg, metrics = run
+    ds = load_dataset(cfg.data)
+    torch.manual_seed(cfg.seed)
+    fresh = WorldModel(replace(MODEL_PRESETS["tiny"]))
+    s = ds.stats
+    fresh.set_normalization(s["proprio_mean"], s["proprio_std"], s["action_mean"], s["action_std"])
+    before = validate(fresh, WindowDataset(ds["test"]), WindowDataset(ds["test"], history=5), 128)
+    after = metrics["epochs"][-1]
+    assert metrics["steps"] >= 200
+    assert after["val_pred"] < 0.7 * before["val_pred"]
+    assert after["latent_std_mean"] > 0.3 and after["latent_std_min"] > 0.05   # no collapse
+    assert set(metrics["probe_r2"]["z"]) == {"block_x", "block_y", "block_cos", "block_sin", "agent_x", "agent_y"}
+    assert metrics["probe_r2"]["z"]["agent_x"] > 0.5       # proprio carries the agent position
+    saved = json.loads((root / "run" / "metrics.json").read_text())
+    assert saved["steps"] == metrics["steps"] and (root / "run" / "loss.png").stat().st_size > 5000
+
+
+def test_checkpoint_round_trip_is_exact(run, tmp_path):
+    root, cfg, _ = run
+    model, payload = load_checkpoint(root / "run" / "model.pt", expect=MODEL_PRESETS["tiny"])
+    assert payload["step"] >= 200 and payload["normalization"]["action_mean"]
+    save_checkpoint(tmp_path / "copy.pt", model, note="x")
+    again, p2 = load_checkpoint(tmp_path / "copy.pt")
+    for (k, a), (_, b) in zip(model.state_dict().items(), again.state_dict().items()):
+        assert torch.equal(a, b), k
+    assert p2["note"] == "x"
+    torch.testing.assert_close(model.action_std, torch.tensor(payload["normalization"]["action_std"]))
+
+
+def test_mismatched_or_corrupt_checkpoint_raises_clear_error(run, tmp_path):
+    root, cfg, _ = run
+    ckpt = root / "run" / "model.pt"
+    with pytest.raises(CheckpointError, match="another model config: .*depth"):
+        load_checkpoint(ckpt, expect=MODEL_PRESETS["default"])
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(ckpt.read_bytes()[:1000])
+    with pytest.raises(CheckpointError, match="corrupt"):
+        read_checkpoint(bad)
+    with pytest.raises(CheckpointError, match="does not exist"):
+        read_checkpoint(tmp_path / "missing.pt")
+    torch.save({"something": 1}, tmp_path / "foreign.pt")
+    with pytest.raises(CheckpointError, match="not an adajepa-mini checkpoint"):
+        read_checkpoint(tmp_path / "foreign.pt")
+    # resuming with another model preset is refused before any training
+    with pytest.raises(CheckpointError, match="cannot resume"):
+        train(replace(cfg, out=str(tmp_path / "r"), resume=str(ckpt), preset="default", epochs=1), progress=False)
+
+
+def test_resume_continues_from_the_checkpoint(run, tmp_path):
+    root, cfg, metrics = run
+    m2 = train(replace(cfg, out=str(tmp_path / "resumed"), resume=str(root / "run" / "model.pt"), epochs=1,
+                       probe=False), progress=False)
+    assert m2["steps"] > metrics["steps"] and len(m2["epochs"]) == len(metrics["epochs"]) + 1
+
+
+def test_bad_learning_rate_is_refused(run):
+    _, cfg, _ = run
+    for bad in (0.0, -1e-3, float("nan")):
+        with pytest.raises(ValueError, match="lr_encoder must be a finite number > 0"):
+            train(replace(cfg, lr_encoder=bad), progress=False)
+    with pytest.raises(ValueError, match="valid presets: default, tiny"):
+        train(replace(cfg, preset="huge"), progress=False)
+
+
+def test_decoder_beats_the_mean_image(run):
+    root, cfg, _ = run
+    out = train_decoder(str(root / "run" / "model.pt"), epochs=3, progress=False)
+    assert out["decoder_mse"] < 0.8 * out["mean_image_mse"]
+    model, _ = load_checkpoint(root / "run" / "model.pt")
+    dec = load_decoder(out["decoder"], model)
+    img = dec(torch.zeros(2, model.visual_dim))
+    assert img.shape == (2, 3, 64, 64)
+    other = WorldModel(MODEL_PRESETS["tiny"])
+    with pytest.raises(CheckpointError, match="different world model"):
+        load_decoder(out["decoder"], other)
+
+
+def test_cli_train_help_and_errors(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        cli_main(["train", "--help"])
+    assert e.value.code == 0 and "--minutes" in capsys.readouterr().out
+    assert cli_main(["train", "--data", str(tmp_path / "nope"), "--out", str(tmp_path / "r")]) == 2
+    assert "not a directory" in capsys.readouterr().err
