@@ -43,6 +43,17 @@ def cmd_train_decoder(args: argparse.Namespace) -> None:
                                    minutes=args.minutes, seed=args.seed, progress=not args.quiet), indent=2))
 
 
+def cmd_evaluate(args: argparse.Namespace) -> None:
+    from .evaluation import EvalConfig, evaluate
+
+    cfg = EvalConfig(checkpoint=args.checkpoint, data=args.data, env=args.env, shape=args.shape, shift=args.shift,
+                     shift_level=args.shift_level, planner=args.planner, episodes=args.episodes,
+                     seeds=tuple(int(s) for s in _csv(args.seeds)), max_steps=args.max_steps, batch=args.batch,
+                     cost_mode=args.cost_mode, alpha=args.alpha, out=args.out)
+    r = evaluate(cfg, progress=not args.quiet)
+    print(json.dumps({k: v for k, v in r.items() if k not in ("episodes", "config")}, indent=2))
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m adajepa_mini", description=__doc__)
     p.add_argument("--threads", type=int, default=None, help="torch threads (default $ADAJEPA_THREADS or 1)")
@@ -93,6 +104,25 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=0, help="seed")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=cmd_train_decoder)
+
+    v = sub.add_parser("evaluate", help="MPC evaluation on fixed start/goal pairs",
+                       description="Run MPC episodes (frozen world model, or the simulator oracle) and write JSON + PNG.")
+    v.add_argument("--checkpoint", default=None, help="world-model checkpoint (not needed with --planner oracle)")
+    v.add_argument("--data", default=None, help="dataset for the goals (default: the checkpoint's)")
+    v.add_argument("--env", default="pushobj", help="environment family (pushobj)")
+    v.add_argument("--shape", default="T", help="block shape")
+    v.add_argument("--shift", default=None, help="visual shift: blur, snp1, snp5, dark, red_block, red_anchor, red_agent")
+    v.add_argument("--shift-level", type=float, default=None, help="shift strength (default: the paper's)")
+    v.add_argument("--planner", default="cem", help="cem, gd or oracle")
+    v.add_argument("--episodes", type=int, default=50, help="episodes per seed")
+    v.add_argument("--seeds", default="0,1,2", help="comma-separated evaluation seeds")
+    v.add_argument("--max-steps", type=int, default=20, help="MPC iterations per episode")
+    v.add_argument("--batch", type=int, default=50, help="episodes planned together")
+    v.add_argument("--cost-mode", default="staged", help="last, all or staged")
+    v.add_argument("--alpha", type=float, default=1.0, help="proprio weight of the latent cost")
+    v.add_argument("--out", default=None, help="output JSON (PNG beside it)")
+    v.add_argument("--quiet", action="store_true", help="no progress bar")
+    v.set_defaults(func=cmd_evaluate)
     return p
 
 

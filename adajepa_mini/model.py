@@ -19,40 +19,25 @@ from torch import Tensor
 
 @dataclass
 class ModelConfig:
-    image_size: int = 64
-    """Input images are image_size x image_size RGB."""
-    channels: tuple[int, ...] = (32, 48, 48, 48, 48)
-    """Output channels of rb1..rb5 (rb1 is the 3 -> channels[0] input block)."""
-    strides: tuple[int, ...] = (4, 2, 1, 1, 1)
-    """Strides (1, 2 or 4) of rb1..rb5; product 8: a 64 px image becomes an 8x8 map before the head."""
-    pool: str = "none"
-    """Head input: "none" flattens the final map, "avg" averages it to one vector per image."""
-    norm: str = "batch"
-    """Encoder normalisation: "batch" (BatchNorm2d) or "group" (GroupNorm, 8 groups)."""
-    proj_hidden: int = 512
-    """Hidden width of the projection head Linear -> GELU -> Linear -> LayerNorm."""
-    visual_dim: int = 96
-    """D: size of the visual latent."""
-    proprio_dim_in: int = 4
-    """Raw proprio size (agent x, y, vx, vy)."""
-    proprio_emb: int = 16
-    """Proprio embedding size (part of the predicted observation)."""
-    action_dim_in: int = 10
-    """Raw action size per model step (5 env actions x 2, concatenated)."""
-    action_emb: int = 16
-    """Action embedding size (part of the token, never predicted)."""
-    history: int = 3
-    """Frames the predictor sees (its context length)."""
-    depth: int = 2
-    """Number of predictor transformer blocks."""
-    heads: int = 4
-    """Attention heads per block (token dim must be divisible by it)."""
-    mlp_ratio: float = 4.0
-    """Predictor MLP hidden width = mlp_ratio x token dim."""
-    dropout: float = 0.0
-    """Dropout in the predictor (attention weights and residual branches)."""
-    predict_delta: bool = False
-    """If True the head predicts z[t+1] - z[t] (added to the input latent) instead of z[t+1]."""
+    """Hyper-parameters of the world model (JSON round-trip with to_dict/from_dict)."""
+
+    image_size: int = 64  # input images are image_size x image_size RGB
+    channels: tuple[int, ...] = (32, 48, 48, 48, 48)  # output channels of rb1..rb5 (rb1: 3 -> 32)
+    strides: tuple[int, ...] = (4, 2, 1, 1, 1)  # rb1..rb5 strides (1/2/4); product 8 -> 8x8 map at 64 px
+    pool: str = "none"  # head input: "none" flattens the final map, "avg" global-averages it
+    norm: str = "batch"  # encoder norm: "batch" (BatchNorm2d) or "group" (GroupNorm, 8 groups)
+    proj_hidden: int = 512  # hidden width of the head Linear -> GELU -> Linear -> LayerNorm
+    visual_dim: int = 96  # D: size of the visual latent
+    proprio_dim_in: int = 4  # raw proprio size (agent x, y, vx, vy)
+    proprio_emb: int = 16  # proprio embedding size (part of the predicted observation)
+    action_dim_in: int = 10  # raw action size per model step (5 env actions x 2, concatenated)
+    action_emb: int = 16  # action embedding size (part of the token, never predicted)
+    history: int = 3  # frames the predictor sees (its context length)
+    depth: int = 2  # number of predictor transformer blocks
+    heads: int = 4  # attention heads per block (token dim must be divisible by it)
+    mlp_ratio: float = 4.0  # predictor MLP hidden width = mlp_ratio x token dim
+    dropout: float = 0.0  # dropout in the predictor (attention weights and residual branches)
+    predict_delta: bool = False  # head predicts z[t+1] - z[t] (added to the input) instead of z[t+1]
 
     @property
     def obs_dim(self) -> int:
@@ -238,7 +223,9 @@ class Predictor(nn.Module):
         dim = cfg.token_dim
         self.history = cfg.history
         self.pos_embed = nn.Parameter(torch.zeros(1, cfg.history, dim))
-        self.blocks = nn.ModuleList(Block(dim, cfg.heads, cfg.mlp_ratio, cfg.dropout) for _ in range(cfg.depth))
+        self.blocks = nn.ModuleList(
+            Block(dim, cfg.heads, cfg.mlp_ratio, cfg.dropout) for _ in range(cfg.depth)
+        )
         self.norm = nn.LayerNorm(dim)
         self.head = nn.Linear(dim, cfg.obs_dim)
         self.apply(self._init)
@@ -306,7 +293,7 @@ class WorldModel(nn.Module):
         if pixels.dtype == torch.uint8:
             lead = pixels.shape[:-3]
             x = pixels.to(dev).reshape(-1, *pixels.shape[-3:]).permute(0, 3, 1, 2)
-            return x.float().contiguous() / 127.5 - 1.0, lead
+            return x.float() / 127.5 - 1.0, lead  # channels_last, as the trunk wants
         lead = pixels.shape[:-3]
         return pixels.to(dev, torch.float32).reshape(-1, *pixels.shape[-3:]), lead
 
@@ -371,7 +358,7 @@ class WorldModel(nn.Module):
         """
         B, L, C = z.shape
         if L < 2 or actions.shape[:2] != (B, L - 1):
-            raise ValueError(f"need z (B, L>=2, C) and actions (B, L-1, A); got {tuple(z.shape)}, {tuple(actions.shape)}")
+            raise ValueError(f"need z (B, L>=2, C), actions (B, L-1, A); got {z.shape}, {actions.shape}")
         h = min(self.cfg.history, L - 1)
         n = L - h  # number of windows
         target = z.detach() if stop_grad else z
@@ -386,16 +373,15 @@ class WorldModel(nn.Module):
 
 
 def curvature(z_visual: Tensor, eps: float = 1e-6) -> Tensor:
-    """Mean of 1 - cos(z[t+1]-z[t], z[t+2]-z[t+1]) over (B, L, D) latents; steps with norm < eps masked."""
-    if z_visual.shape[1] < 3:
-        return z_visual.sum() * 0.0
+    """Temporal straightening: mean of 1 - cos(z[t+1]-z[t], z[t+2]-z[t+1]) over (B, L, D) latents.
+
+    Pairs with a step norm < eps are masked out; 0 when no pair is valid (or L < 3).
+    """
     v = z_visual[:, 1:] - z_visual[:, :-1]
     n = v.norm(dim=-1)
-    valid = (n[:, :-1] >= eps) & (n[:, 1:] >= eps)
-    if not valid.any():
-        return z_visual.sum() * 0.0
-    cos = (v[:, :-1] * v[:, 1:]).sum(-1) / (n[:, :-1] * n[:, 1:]).clamp_min(eps)
-    return (1.0 - cos)[valid].mean()
+    valid = ((n[:, :-1] >= eps) & (n[:, 1:] >= eps)).to(v.dtype)
+    cos = (v[:, :-1] * v[:, 1:]).sum(-1) / (n[:, :-1] * n[:, 1:]).clamp_min(eps * eps)
+    return ((1.0 - cos) * valid).sum() / valid.sum().clamp_min(1.0)
 
 
 def latent_std(z: Tensor) -> Tensor:

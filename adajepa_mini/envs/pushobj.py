@@ -224,7 +224,8 @@ class PushObjEnv(gym.Env):
         state = self.get_state()
         return self._obs(state), self._info(state, 0)
 
-    def step(self, action):
+    def simulate(self, action) -> int:
+        """Advance the physics by one env step (10 substeps) without rendering; returns contact substeps."""
         action = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1.0, 1.0)
         lo, hi = WALL_LO + AGENT_RADIUS, WALL_HI - AGENT_RADIUS
         px, py = self.agent.position
@@ -243,6 +244,10 @@ class PushObjEnv(gym.Env):
             space.step(dt)
             px, py = agent.position
             contacts += self._touching
+        return contacts
+
+    def step(self, action):
+        contacts = self.simulate(action)
         state = self.get_state()
         info = self._info(state, contacts)
         terminated = bool(info.get("is_success", False))

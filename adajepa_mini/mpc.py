@@ -1,0 +1,242 @@
+"""Receding-horizon MPC with a latent world model, batched over episodes.
+
+Each MPC step: encode the last <= 3 real frames and the goal, plan H model steps (CEM or GD) from a
+warm start, execute the first model step (5 env actions), check success on the true state, record the
+latent prediction error of the executed chunk, and (optionally) let an adapter update the model.
+``run_episodes`` is a generator that yields a :class:`StepEvent` after every MPC step, so notebooks
+and the viewer can watch episodes as they run; :func:`collect_records` just drains it.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any, Iterator, Protocol
+
+import numpy as np
+import torch
+
+from .data import Goal, proprio_from_states
+from .envs import PushObjEnv, success, wrap_angle
+from .planning import CEMConfig, GDConfig, LatentCost, PlanResult, make_planner, warm_start
+
+FRAMESKIP = 5
+
+
+@dataclass
+class MPCConfig:
+    """Receding-horizon control settings."""
+
+    planner: str = "cem"
+    """cem or gd"""
+    max_steps: int = 20
+    """MPC iterations per episode (each executes 5 env actions)"""
+    cost_mode: str = "staged"
+    """latent goal cost: last, all or staged"""
+    alpha: float = 1.0
+    """weight of the proprio part of the latent cost"""
+    cem: CEMConfig = field(default_factory=CEMConfig)
+    """CEM sizes (200 samples, top 30, 10 iterations, horizon 5)"""
+    gd: GDConfig = field(default_factory=GDConfig)
+    """gradient-descent planner (Adam lr 0.1, 100 steps, horizon 5)"""
+
+    def make_planner(self):
+        if self.planner == "cem":
+            return make_planner("cem", **asdict(self.cem))
+        if self.planner == "gd":
+            return make_planner("gd", **asdict(self.gd))
+        raise ValueError(f"unknown planner {self.planner!r}; valid planners: cem, gd")
+
+    @property
+    def horizon(self) -> int:
+        return self.cem.horizon if self.planner == "cem" else self.gd.horizon
+
+
+@dataclass
+class Problem:
+    """One episode to solve: which seed/index it belongs to, the goal and the env to run it in."""
+
+    seed: int
+    index: int
+    goal: Goal
+    env: PushObjEnv
+
+
+@dataclass
+class StepRecord:
+    """What happened in one MPC step of one episode."""
+
+    step: int
+    plan_ms: float
+    """planning wall time of the batch divided by the episodes in it"""
+    pred_error: float
+    """latent MSE between the predicted and the observed latent after the executed chunk"""
+    plan_cost: float
+    success: bool
+    state: list[float]
+    """true 7-D state after the chunk"""
+    adapt: dict[str, Any] | None = None
+    """adaptation record (loss before/after, ms, skipped) when an adapter runs"""
+
+
+@dataclass
+class EpisodeRecord:
+    """A finished (or running) episode."""
+
+    seed: int
+    index: int
+    shape: str
+    start_state: list[float]
+    goal_state: list[float]
+    success: bool = False
+    mpc_steps: int = 0
+    steps: list[StepRecord] = field(default_factory=list)
+
+    def distances(self) -> dict[str, float]:
+        """Final and minimum position error (agent+block, px) and final angle error (rad)."""
+        g = np.array(self.goal_state)
+        st = np.array([s.state for s in self.steps]) if self.steps else np.array([self.start_state])
+        pos = np.linalg.norm(st[:, :4] - g[:4], axis=1)
+        block = np.linalg.norm(st[:, 2:4] - g[2:4], axis=1)
+        ang = np.abs(wrap_angle(st[:, 4] - g[4]))
+        return {"final_pos_err": float(pos[-1]), "min_pos_err": float(pos.min()),
+                "final_block_err": float(block[-1]), "min_block_err": float(block.min()),
+                "final_angle_err": float(ang[-1])}
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d.update(self.distances())
+        return d
+
+
+@dataclass
+class StepEvent:
+    """Yielded after every MPC step of a batch: the live episodes and what the planner imagined."""
+
+    step: int
+    episodes: list[EpisodeRecord]
+    """records of the episodes planned in this step (same order as the rows below)"""
+    plan: PlanResult
+    imagined: torch.Tensor
+    """(E, H+1, obs_dim) predicted latents of the chosen plans"""
+    observations: list[dict[str, np.ndarray]]
+    """the observation each episode received after its chunk"""
+    goal_pixels: list[np.ndarray]
+
+
+class Adapter(Protocol):
+    """Test-time adaptation hook (see :mod:`adajepa_mini.adaptation`)."""
+
+    def model_for(self, episode_ids: list[int]) -> Any: ...
+    def observe(self, episode_ids: list[int], transitions: list[dict]) -> list[dict]: ...
+
+
+@dataclass
+class _Live:
+    problem: Problem
+    record: EpisodeRecord
+    pixels: list[np.ndarray]
+    proprio: list[np.ndarray]
+    actions: list[torch.Tensor]
+    goal_pixels: np.ndarray
+    goal_proprio: np.ndarray
+    generator: torch.Generator
+    warm: torch.Tensor | None = None
+    done: bool = False
+
+
+def episode_generator(seed: int, index: int) -> torch.Generator:
+    """The per-episode RNG of the planner (batched and one-by-one planning draw the same noise)."""
+    return torch.Generator().manual_seed(int(np.random.SeedSequence([seed, index, 17]).generate_state(1)[0]))
+
+
+def _start(p: Problem) -> _Live:
+    env_seed = int(np.random.SeedSequence([p.seed, p.index]).generate_state(1)[0])
+    obs, info = p.env.reset(seed=env_seed, options={"state": p.goal.start_state, "goal_state": p.goal.goal_state})
+    rec = EpisodeRecord(seed=p.seed, index=p.index, shape=p.goal.shape, start_state=p.goal.start_state.tolist(),
+                        goal_state=p.goal.goal_state.tolist())
+    goal = p.goal.goal_state
+    return _Live(problem=p, record=rec, pixels=[obs["pixels"]], proprio=[obs["proprio"]], actions=[],
+                 goal_pixels=p.env.render_state(goal), goal_proprio=proprio_from_states(goal),
+                 generator=episode_generator(p.seed, p.index))
+
+
+def _stack(model: Any, live: list[_Live], device: torch.device):
+    """Latent histories (E, h, D), executed actions (E, h-1, 10) and goal latents (E, D)."""
+    pix = torch.from_numpy(np.stack([np.stack(e.pixels) for e in live])).to(device)
+    prop = torch.from_numpy(np.stack([np.stack(e.proprio) for e in live])).to(device)
+    z_hist = model.encode(pix, prop)
+    a_hist = torch.stack([torch.stack(e.actions) if e.actions else torch.zeros(0, 10) for e in live]).to(device)
+    goal_pix = torch.from_numpy(np.stack([e.goal_pixels for e in live])).to(device)
+    goal_prop = torch.from_numpy(np.stack([e.goal_proprio for e in live])).to(device)
+    return z_hist, a_hist, model.encode(goal_pix, goal_prop)
+
+
+def run_episodes(model: Any, problems: list[Problem], cfg: MPCConfig, adapter: Adapter | None = None,
+                 stop: Any = None) -> Iterator[StepEvent]:
+    """Run the problems' episodes together (their plans are batched); yield after every MPC step.
+
+    ``model`` is the (frozen, eval-mode) world model; with an ``adapter``, planning uses
+    ``adapter.model_for(ids)`` and every executed transition is passed to ``adapter.observe``.
+    ``stop`` (optional, e.g. a ``threading.Event``) ends the episodes early when set.
+    """
+    planner = cfg.make_planner()
+    device = next(model.parameters()).device
+    history = model.cfg.history
+    live = [_start(p) for p in problems]
+    H = cfg.horizon
+    for t in range(cfg.max_steps):
+        active = [i for i, e in enumerate(live) if not e.done]
+        if not active or (stop is not None and stop.is_set()):
+            break
+        eps = [live[i] for i in active]
+        m = adapter.model_for(active) if adapter is not None else model
+        with torch.no_grad():
+            z_hist, a_hist, z_goal = _stack(m, eps, device)
+        init = torch.stack([e.warm if e.warm is not None else torch.zeros(H, 10) for e in eps]).to(device)
+        cost = LatentCost(model.visual_dim, mode=cfg.cost_mode, alpha=cfg.alpha).at_step(t)
+        t0 = time.perf_counter()
+        plan = planner.plan(m, z_hist, a_hist, z_goal, init, generators=[e.generator for e in eps], cost_fn=cost)
+        plan_ms = 1000 * (time.perf_counter() - t0) / len(eps)
+        with torch.no_grad():
+            imagined = m.rollout(z_hist, a_hist, plan.actions)
+            raw = model.denormalize_actions(plan.actions[:, 0]).reshape(len(eps), FRAMESKIP, 2).clamp(-1, 1)
+            executed = model.normalize_actions(raw.reshape(len(eps), -1))
+        observations, transitions = [], []
+        for k, e in enumerate(eps):
+            for a in raw[k].cpu().numpy():
+                obs, _, _, _, info = e.problem.env.step(a)
+            observations.append(obs)
+            transitions.append({"pixels": (e.pixels[-1], obs["pixels"]), "proprio": (e.proprio[-1], obs["proprio"]),
+                                "action": executed[k].cpu()})
+            e.pixels = (e.pixels + [obs["pixels"]])[-history:]
+            e.proprio = (e.proprio + [obs["proprio"]])[-history:]
+            e.actions = (e.actions + [executed[k].cpu()])[-(history - 1):] if history > 1 else []
+            e.warm = warm_start(plan.actions[k:k + 1])[0].cpu()
+            ok = bool(success(info["state"], e.problem.goal.goal_state))
+            e.record.steps.append(StepRecord(step=t, plan_ms=round(plan_ms, 3), pred_error=0.0,
+                                             plan_cost=float(plan.cost[k]), success=ok,
+                                             state=info["state"].tolist()))
+            e.record.mpc_steps = t + 1
+            e.record.success = ok
+            e.done = ok or t + 1 >= cfg.max_steps
+        with torch.no_grad():  # prediction error of the executed chunk (before any adaptation)
+            z_next = m.encode(torch.from_numpy(np.stack([o["pixels"] for o in observations])).to(device),
+                              torch.from_numpy(np.stack([o["proprio"] for o in observations])).to(device))
+            err = ((imagined[:, 1] - z_next) ** 2).mean(-1).cpu()
+        for k, e in enumerate(eps):
+            e.record.steps[-1].pred_error = float(err[k])
+        if adapter is not None:
+            for e, rec in zip(eps, adapter.observe(active, transitions)):
+                e.record.steps[-1].adapt = rec
+        yield StepEvent(step=t, episodes=[e.record for e in eps], plan=plan, imagined=imagined,
+                        observations=observations, goal_pixels=[e.goal_pixels for e in eps])
+
+
+def collect_records(model: Any, problems: list[Problem], cfg: MPCConfig, adapter: Adapter | None = None
+                    ) -> list[EpisodeRecord]:
+    """Run the episodes to the end and return their records (in the problems' order)."""
+    records = {}
+    for ev in run_episodes(model, problems, cfg, adapter):
+        for r in ev.episodes:
+            records[(r.seed, r.index)] = r
+    return [records[(p.seed, p.index)] for p in problems if (p.seed, p.index) in records]

@@ -1,0 +1,91 @@
+"""The task's ceiling: the same receding-horizon loop, planning with CEM on the TRUE simulator.
+
+It plans on the true state with a state-space cost (position error / 20 px + angle error / (pi/9),
+minimum over the chunk ends of the horizon), so it shows whether the goals can be reached within the
+MPC budget at all. (Restoring a pymunk state loses contact caches, so imagined and real rollouts
+still differ a little, as they would for any model.)
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .envs import PushObjEnv, success, wrap_angle
+from .mpc import FRAMESKIP, EpisodeRecord, Problem, StepRecord, _start
+
+
+@dataclass
+class OracleConfig:
+    """Simulator-CEM sizes (fewer samples than the latent planner: the simulator is exact)."""
+
+    samples: int = 48
+    """action sequences per iteration"""
+    topk: int = 6
+    """elites"""
+    iterations: int = 3
+    """CEM iterations"""
+    horizon: int = 5
+    """model steps (x 5 env steps)"""
+    init_std: float = 0.3
+    """initial std of the raw actions"""
+    max_steps: int = 20
+    """MPC iterations"""
+
+
+def state_cost(states: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """Success-shaped cost of (..., 7) states: pos error / 20 + angle error / (pi / 9)."""
+    pos = np.linalg.norm(states[..., :4] - goal[:4], axis=-1)
+    ang = np.abs(wrap_angle(states[..., 4] - goal[4]))
+    return pos / 20.0 + ang / (math.pi / 9)
+
+
+def plan_on_simulator(sim: PushObjEnv, state: np.ndarray, goal: np.ndarray, mean: np.ndarray,
+                      cfg: OracleConfig, rng: np.random.Generator) -> np.ndarray:
+    """CEM over raw action sequences (H*5, 2) simulated from ``state``; returns the new mean."""
+    std = np.full_like(mean, cfg.init_std)
+    for _ in range(cfg.iterations):
+        seqs = np.clip(mean + std * rng.standard_normal((cfg.samples,) + mean.shape), -1, 1)
+        seqs[0] = np.clip(mean, -1, 1)
+        costs = np.empty(cfg.samples)
+        for i, seq in enumerate(seqs):
+            sim.set_state(state)
+            ends = []
+            for j, a in enumerate(seq):
+                sim.simulate(a)
+                if (j + 1) % FRAMESKIP == 0:
+                    ends.append(sim.get_state())
+            costs[i] = state_cost(np.array(ends), goal).min()
+        elite = seqs[np.argsort(costs)[:cfg.topk]]
+        mean, std = elite.mean(0), elite.std(0) + 1e-3
+    return mean
+
+
+def run_oracle(problems: list[Problem], cfg: OracleConfig) -> list[EpisodeRecord]:
+    """Solve each problem with simulator-CEM MPC; success checked after every executed chunk."""
+    out = []
+    for p in problems:
+        live = _start(p)
+        sim = PushObjEnv(shape=p.goal.shape)
+        rng = np.random.default_rng([p.seed, p.index, 99])
+        mean = np.zeros((cfg.horizon * FRAMESKIP, 2))
+        for t in range(cfg.max_steps):
+            t0 = time.perf_counter()
+            state = p.env.get_state()
+            mean = plan_on_simulator(sim, state, p.goal.goal_state, mean, cfg, rng)
+            ms = 1000 * (time.perf_counter() - t0)
+            for a in mean[:FRAMESKIP]:
+                p.env.simulate(a)
+            st = p.env.get_state()
+            ok = bool(success(st, p.goal.goal_state))
+            live.record.steps.append(StepRecord(step=t, plan_ms=round(ms, 2), pred_error=0.0,
+                                                plan_cost=float(state_cost(st, p.goal.goal_state)),
+                                                success=ok, state=st.tolist()))
+            live.record.mpc_steps, live.record.success = t + 1, ok
+            mean = np.concatenate([mean[FRAMESKIP:], np.zeros((FRAMESKIP, 2))])
+            if ok:
+                break
+        out.append(live.record)
+    return out
