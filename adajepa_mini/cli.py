@@ -30,6 +30,7 @@ def cmd_train(args: argparse.Namespace) -> None:
     cfg = TrainConfig(data=args.data, out=args.out, minutes=args.minutes, epochs=args.epochs, preset=args.preset,
                       batch_size=args.batch_size, lr_encoder=args.lr_encoder, lr_predictor=args.lr_predictor,
                       lr_action_proprio=args.lr_action_proprio, seed=args.seed, device=args.device,
+                      covariance_weight=args.covariance_weight, variance_weight=args.variance_weight,
                       resume=args.resume, probe=not args.no_probe)
     m = train(cfg, progress=not args.quiet)
     last = m["epochs"][-1]
@@ -52,6 +53,13 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
                      cost_mode=args.cost_mode, alpha=args.alpha, out=args.out)
     r = evaluate(cfg, progress=not args.quiet)
     print(json.dumps({k: v for k, v in r.items() if k not in ("episodes", "config")}, indent=2))
+
+
+def cmd_recipe(args: argparse.Namespace) -> None:
+    from .recipes import run_recipe
+
+    print(json.dumps(run_recipe(args.name, root=args.root, seed=args.seed, ship=args.ship,
+                                progress=not args.quiet), indent=2))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -87,6 +95,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--lr-encoder", type=float, default=d.lr_encoder, help="encoder learning rate")
     t.add_argument("--lr-predictor", type=float, default=d.lr_predictor, help="predictor learning rate")
     t.add_argument("--lr-action-proprio", type=float, default=d.lr_action_proprio, help="action/proprio encoder lr")
+    t.add_argument("--variance-weight", type=float, default=d.variance_weight, help="variance hinge weight")
+    t.add_argument("--covariance-weight", type=float, default=d.covariance_weight, help="covariance penalty weight")
     t.add_argument("--seed", type=int, default=d.seed, help="seed")
     t.add_argument("--device", default="cpu", help="cpu or cuda")
     t.add_argument("--resume", default=None, help="checkpoint to continue from")
@@ -123,6 +133,15 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--out", default=None, help="output JSON (PNG beside it)")
     v.add_argument("--quiet", action="store_true", help="no progress bar")
     v.set_defaults(func=cmd_evaluate)
+
+    r = sub.add_parser("recipe", help="collect + train + decoder in one command",
+                       description="Run a named recipe: quick (<= 10 min PushT), pusht, pushobj (<= 90 min each).")
+    r.add_argument("name", help="quick, pusht or pushobj")
+    r.add_argument("--root", default=".", help="where data/<name> and runs/<name> go")
+    r.add_argument("--seed", type=int, default=0, help="seed")
+    r.add_argument("--ship", action="store_true", help="copy the result into adajepa_mini/checkpoints/")
+    r.add_argument("--quiet", action="store_true", help="no progress bars")
+    r.set_defaults(func=cmd_recipe)
     return p
 
 

@@ -35,7 +35,7 @@ class ModelConfig:
     history: int = 3  # frames the predictor sees (its context length)
     depth: int = 2  # number of predictor transformer blocks
     heads: int = 4  # attention heads per block (token dim must be divisible by it)
-    mlp_ratio: float = 4.0  # predictor MLP hidden width = mlp_ratio x token dim
+    mlp_ratio: float = 4.0  # predictor MLP width = mlp_ratio x token dim (2.0: CEM ~1.6x faster)
     dropout: float = 0.0  # dropout in the predictor (attention weights and residual branches)
     predict_delta: bool = False  # head predicts z[t+1] - z[t] (added to the input) instead of z[t+1]
 
@@ -54,22 +54,18 @@ class ModelConfig:
     @classmethod
     def from_dict(cls, d: dict) -> "ModelConfig":
         """Inverse of to_dict; missing keys take defaults, unknown keys raise."""
-        names = {f.name for f in fields(cls)}
-        unknown = set(d) - names
+        unknown = set(d) - {f.name for f in fields(cls)}
         if unknown:
             raise ValueError(f"unknown ModelConfig keys: {sorted(unknown)}")
         return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
 
-# ----------------------------------------------------------------------------- encoder
-
+# --- encoder
 
 def _norm2d(kind: str, c: int) -> nn.Module:
-    if kind == "batch":
-        return nn.BatchNorm2d(c)
-    if kind == "group":
-        return nn.GroupNorm(min(8, c), c)
-    raise ValueError(f"unknown norm {kind!r}: use 'batch' or 'group'")
+    if kind not in ("batch", "group"):
+        raise ValueError(f"unknown norm {kind!r}: use 'batch' or 'group'")
+    return nn.BatchNorm2d(c) if kind == "batch" else nn.GroupNorm(min(8, c), c)
 
 
 class ResBlock(nn.Module):
@@ -97,8 +93,7 @@ class ResBlock(nn.Module):
             self.shortcut = nn.Sequential(pool, nn.Conv2d(cin, cout, 1, bias=False), _norm2d(norm, cout))
 
     def forward(self, x: Tensor) -> Tensor:
-        y = F.relu(self.norm1(self.conv1(x)), inplace=True)
-        y = self.norm2(self.conv2(y))
+        y = self.norm2(self.conv2(F.relu(self.norm1(self.conv1(x)), inplace=True)))
         return F.relu(y + self.shortcut(x), inplace=True)
 
 
@@ -123,19 +118,12 @@ class Encoder(nn.Module):
         side = cfg.image_size // math.prod(cfg.strides)
         if side < 1 or side * math.prod(cfg.strides) != cfg.image_size:
             raise ValueError(f"image_size {cfg.image_size} is not divisible by total stride")
-        if cfg.pool == "none":
-            self.pool: nn.Module = nn.Identity()
-            feat = cfg.channels[-1] * side * side
-        elif cfg.pool == "avg":
-            self.pool = nn.AdaptiveAvgPool2d(1)
-            feat = cfg.channels[-1]
-        else:
+        if cfg.pool not in ("none", "avg"):
             raise ValueError(f"unknown pool {cfg.pool!r}: use 'none' or 'avg'")
-        self.feature_dim = feat
-        self.proj = nn.Sequential(
-            nn.Linear(feat, cfg.proj_hidden), nn.GELU(), nn.Linear(cfg.proj_hidden, cfg.visual_dim),
-            nn.LayerNorm(cfg.visual_dim),
-        )
+        self.pool = nn.Identity() if cfg.pool == "none" else nn.AdaptiveAvgPool2d(1)
+        self.feature_dim = feat = cfg.channels[-1] * (side * side if cfg.pool == "none" else 1)
+        self.proj = nn.Sequential(nn.Linear(feat, cfg.proj_hidden), nn.GELU(),
+                                  nn.Linear(cfg.proj_hidden, cfg.visual_dim), nn.LayerNorm(cfg.visual_dim))
 
     def trunk(self, x: Tensor) -> Tensor:
         """rb1..rb5 + pool, flattened: (N, 3, H, W) -> (N, feature_dim). Cacheable when only proj adapts."""
@@ -171,8 +159,7 @@ class ActionEncoder(nn.Module):
         return self.linear(a)
 
 
-# ----------------------------------------------------------------------------- predictor
-
+# --- predictor
 
 class CausalSelfAttention(nn.Module):
     """Multi-head self-attention over frames with a causal mask (one token per frame)."""
@@ -185,13 +172,15 @@ class CausalSelfAttention(nn.Module):
         self.qkv = nn.Linear(dim, 3 * dim)
         self.out = nn.Linear(dim, dim)
 
-    def forward(self, x: Tensor) -> Tensor:
+    def forward(self, x: Tensor, last_only: bool = False) -> Tensor:
+        """(B, T, C) -> (B, T, C), or (B, 1, C) for the last query only (which sees every key)."""
         B, T, C = x.shape
         q, k, v = self.qkv(x).view(B, T, 3, self.heads, C // self.heads).permute(2, 0, 3, 1, 4)
-        y = F.scaled_dot_product_attention(
-            q, k, v, is_causal=True, dropout_p=self.dropout if self.training else 0.0
-        )
-        return self.out(y.transpose(1, 2).reshape(B, T, C))
+        if last_only:
+            q = q[:, :, -1:]
+        y = F.scaled_dot_product_attention(q, k, v, is_causal=not last_only,
+                                           dropout_p=self.dropout * self.training)
+        return self.out(y.transpose(1, 2).reshape(B, q.shape[2], C))
 
 
 class Block(nn.Module):
@@ -206,8 +195,9 @@ class Block(nn.Module):
         self.mlp = nn.Sequential(nn.Linear(dim, hidden), nn.GELU(), nn.Linear(hidden, dim))
         self.drop = nn.Dropout(dropout)
 
-    def forward(self, x: Tensor) -> Tensor:
-        x = x + self.drop(self.attn(self.norm1(x)))
+    def forward(self, x: Tensor, last_only: bool = False) -> Tensor:
+        a = self.drop(self.attn(self.norm1(x), last_only))
+        x = (x[:, -1:] if last_only else x) + a
         return x + self.drop(self.mlp(self.norm2(x)))
 
 
@@ -215,7 +205,9 @@ class Predictor(nn.Module):
     """Tokens (B, T, token_dim), T <= history -> predicted next observation latents (B, T, obs_dim).
 
     ``head`` maps the token dim to the observation dim only (visual + proprio): action dims are
-    never predicted. Position t only attends to positions <= t (frame-causal).
+    never predicted. Position t only attends to positions <= t (frame-causal), and positions count
+    from the window start, so a window of h < history frames predicts exactly like the first h
+    positions of a full training window.
     """
 
     def __init__(self, cfg: ModelConfig):
@@ -223,9 +215,7 @@ class Predictor(nn.Module):
         dim = cfg.token_dim
         self.history = cfg.history
         self.pos_embed = nn.Parameter(torch.zeros(1, cfg.history, dim))
-        self.blocks = nn.ModuleList(
-            Block(dim, cfg.heads, cfg.mlp_ratio, cfg.dropout) for _ in range(cfg.depth)
-        )
+        self.blocks = nn.ModuleList(Block(dim, cfg.heads, cfg.mlp_ratio, cfg.dropout) for _ in range(cfg.depth))
         self.norm = nn.LayerNorm(dim)
         self.head = nn.Linear(dim, cfg.obs_dim)
         self.apply(self._init)
@@ -237,18 +227,18 @@ class Predictor(nn.Module):
             nn.init.trunc_normal_(m.weight, std=0.02)
             nn.init.zeros_(m.bias)
 
-    def forward(self, tokens: Tensor) -> Tensor:
+    def forward(self, tokens: Tensor, last_only: bool = False) -> Tensor:
+        """last_only: return only the last position (B, 1, obs_dim); its final block skips the rest."""
         T = tokens.shape[1]
         if T > self.history:
             raise ValueError(f"{T} frames given, predictor history is {self.history}")
         x = tokens + self.pos_embed[:, :T]
-        for block in self.blocks:
-            x = block(x)
+        for i, block in enumerate(self.blocks):
+            x = block(x, last_only and i == len(self.blocks) - 1)
         return self.head(self.norm(x))
 
 
-# ----------------------------------------------------------------------------- world model
-
+# --- world model
 
 class WorldModel(nn.Module):
     """Encoder + proprio/action encoders + predictor, with input normalisation buffers."""
@@ -275,9 +265,8 @@ class WorldModel(nn.Module):
 
     def set_normalization(self, proprio_mean, proprio_std, action_mean, action_std) -> None:
         """Copy data statistics (array-likes of size 4, 4, 10, 10) into the buffers."""
-        for name, v in zip(("proprio_mean", "proprio_std", "action_mean", "action_std"),
-                           (proprio_mean, proprio_std, action_mean, action_std)):
-            buf = getattr(self, name)
+        for buf, v in zip((self.proprio_mean, self.proprio_std, self.action_mean, self.action_std),
+                          (proprio_mean, proprio_std, action_mean, action_std)):
             buf.copy_(torch.as_tensor(v, dtype=buf.dtype).reshape(buf.shape))
 
     # -- inputs
@@ -287,24 +276,26 @@ class WorldModel(nn.Module):
     def denormalize_actions(self, a_norm: Tensor) -> Tensor:
         return a_norm * self.action_std + self.action_mean
 
-    def _pixels_to_float(self, pixels: Tensor) -> tuple[Tensor, torch.Size]:
-        """uint8 (..., H, W, 3) or float (..., 3, H, W) in [-1, 1] -> float (N, 3, H, W), leading shape."""
-        dev = self.proprio_mean.device
-        if pixels.dtype == torch.uint8:
-            lead = pixels.shape[:-3]
-            x = pixels.to(dev).reshape(-1, *pixels.shape[-3:]).permute(0, 3, 1, 2)
-            return x.float() / 127.5 - 1.0, lead  # channels_last, as the trunk wants
-        lead = pixels.shape[:-3]
-        return pixels.to(dev, torch.float32).reshape(-1, *pixels.shape[-3:]), lead
+    def trunk_features(self, pixels: Tensor) -> Tensor:
+        """Images -> encoder features before ``encoder.proj``, (..., feature_dim).
+
+        Images are uint8 (..., H, W, 3) as an env returns them, or float (..., 3, H, W) in [-1, 1]
+        (tensors or numpy arrays). Cache these when only the projection head adapts:
+        ``encoder.proj(features)`` is the visual latent.
+        """
+        pixels = torch.as_tensor(pixels, device=self.proprio_mean.device)
+        lead, x = pixels.shape[:-3], pixels.reshape(-1, *pixels.shape[-3:])
+        if x.dtype == torch.uint8:  # the permuted view is channels_last, as the trunk wants
+            x = x.permute(0, 3, 1, 2).float() / 127.5 - 1.0
+        return self.encoder.trunk(x.float()).reshape(*lead, -1)
 
     def encode_visual(self, pixels: Tensor) -> Tensor:
-        """Images (uint8 (..., H, W, 3) or float (..., 3, H, W)) -> visual latents (..., D)."""
-        x, lead = self._pixels_to_float(pixels)
-        return self.encoder(x).reshape(*lead, self.visual_dim)
+        """Images (see trunk_features) -> visual latents (..., D)."""
+        return self.encoder.proj(self.trunk_features(pixels))
 
     def encode_proprio(self, proprio: Tensor) -> Tensor:
         """Raw proprio (..., 4) -> embedding (..., proprio_emb), normalised with the buffers."""
-        p = proprio.to(self.proprio_mean.device, torch.float32)
+        p = torch.as_tensor(proprio, device=self.proprio_mean.device).float()
         return self.proprio_encoder((p - self.proprio_mean) / self.proprio_std)
 
     def encode(self, pixels: Tensor, proprio: Tensor) -> Tensor:
@@ -312,11 +303,15 @@ class WorldModel(nn.Module):
         return torch.cat([self.encode_visual(pixels), self.encode_proprio(proprio)], dim=-1)
 
     # -- dynamics
-    def predict(self, z: Tensor, actions: Tensor) -> Tensor:
-        """z (B, T, obs_dim), normalised actions (B, T, 10) -> predicted z[t+1] at every t (B, T, obs_dim)."""
-        tokens = torch.cat([z, self.action_encoder(actions)], dim=-1)
-        out = self.predictor(tokens)
-        return z + out if self.cfg.predict_delta else out
+    def predict(self, z: Tensor, actions: Tensor, last_only: bool = False) -> Tensor:
+        """z (B, T, obs_dim), normalised actions (B, T, 10) -> predicted z[t+1] at every t (B, T, obs_dim).
+
+        last_only: only the last position, (B, 1, obs_dim), ~25% cheaper (used by rollout).
+        """
+        out = self.predictor(torch.cat([z, self.action_encoder(actions)], dim=-1), last_only)
+        if self.cfg.predict_delta:
+            out = out + (z[:, -1:] if last_only else z)
+        return out
 
     def rollout(self, z_hist: Tensor, a_hist: Tensor | None, actions: Tensor) -> Tensor:
         """Autoregressive imagination: returns [current latent, z_1 .. z_H] as (B, H+1, obs_dim).
@@ -328,14 +323,11 @@ class WorldModel(nn.Module):
         """
         B, H, _ = actions.shape
         B0, h, _ = z_hist.shape
-        if not 1 <= h <= self.cfg.history:
-            raise ValueError(f"history length {h} not in 1..{self.cfg.history}")
         if a_hist is None:
             a_hist = actions.new_zeros(B0, 0, actions.shape[-1])
-        if a_hist.shape[:2] != (B0, h - 1):
-            raise ValueError(f"a_hist must be ({B0}, {h - 1}, 10), got {tuple(a_hist.shape)}")
-        if B % B0:
-            raise ValueError(f"history batch {B0} does not divide action batch {B}")
+        if not 1 <= h <= self.cfg.history or a_hist.shape[:2] != (B0, h - 1) or B % B0:
+            raise ValueError(f"bad rollout shapes: z_hist {tuple(z_hist.shape)} (h <= "
+                             f"{self.cfg.history}), a_hist {tuple(a_hist.shape)}, actions {tuple(actions.shape)}")
         if B0 == 1:
             z_hist, a_hist = z_hist.expand(B, -1, -1), a_hist.expand(B, -1, -1)
         elif B0 != B:
@@ -343,7 +335,7 @@ class WorldModel(nn.Module):
         zw, aw = z_hist, torch.cat([a_hist, actions[:, :1]], dim=1)
         out = [z_hist[:, -1]]
         for k in range(H):
-            nxt = self.predict(zw, aw)[:, -1]
+            nxt = self.predict(zw, aw, last_only=True)[:, -1]
             out.append(nxt)
             if k + 1 < H:
                 zw = torch.cat([zw, nxt[:, None]], dim=1)[:, -self.cfg.history:]
@@ -360,17 +352,14 @@ class WorldModel(nn.Module):
         if L < 2 or actions.shape[:2] != (B, L - 1):
             raise ValueError(f"need z (B, L>=2, C), actions (B, L-1, A); got {z.shape}, {actions.shape}")
         h = min(self.cfg.history, L - 1)
-        n = L - h  # number of windows
         target = z.detach() if stop_grad else z
-        zin = z[:, :L - 1].unfold(1, h, 1)  # (B, n, C, h)
-        ain = actions.unfold(1, h, 1)
-        tgt = target[:, 1:].unfold(1, h, 1)
-        zin, ain, tgt = (t.permute(0, 1, 3, 2).reshape(B * n, h, -1) for t in (zin, ain, tgt))
+        # (B, n, ., h) windows -> (B * n, h, .), n = L - h window starts
+        zin, ain, tgt = (t.unfold(1, h, 1).transpose(2, 3).reshape(B * (L - h), h, -1)
+                         for t in (z[:, :L - 1], actions, target[:, 1:]))
         return F.mse_loss(self.predict(zin, ain), tgt)
 
 
-# ----------------------------------------------------------------------------- losses / monitors
-
+# --- losses / monitors
 
 def curvature(z_visual: Tensor, eps: float = 1e-6) -> Tensor:
     """Temporal straightening: mean of 1 - cos(z[t+1]-z[t], z[t+2]-z[t+1]) over (B, L, D) latents.
@@ -395,15 +384,14 @@ def variance_hinge(z: Tensor, eps: float = 1e-4) -> Tensor:
     return F.relu(1.0 - torch.sqrt(zf.var(dim=0) + eps)).mean()
 
 
-# ----------------------------------------------------------------------------- decoder
-
+# --- decoder
 
 class Decoder(nn.Module):
     """Visual latent (..., D) -> image (..., 3, S, S) in [-1, 1]; trained on detached latents."""
 
     def __init__(self, cfg: ModelConfig, width: int = 128):
         super().__init__()
-        self.width, self.side = width, 4
+        self.width = width
         ups, c, side = [], width, 4
         while side < cfg.image_size:
             cn = max(c // 2, 16)
@@ -417,7 +405,7 @@ class Decoder(nn.Module):
 
     def forward(self, z: Tensor) -> Tensor:
         lead = z.shape[:-1]
-        x = F.gelu(self.fc(z.reshape(-1, z.shape[-1]))).view(-1, self.width, self.side, self.side)
+        x = F.gelu(self.fc(z.reshape(-1, z.shape[-1]))).view(-1, self.width, 4, 4)
         x = torch.tanh(self.out(self.up(x)))
         return x.reshape(*lead, *x.shape[1:])
 
@@ -428,8 +416,7 @@ def to_uint8_image(x: Tensor) -> Tensor:
     return x.movedim(-3, -1).cpu()
 
 
-# ----------------------------------------------------------------------------- helpers
-
+# --- helpers
 
 def parameter_groups(model: WorldModel) -> dict[str, list[nn.Parameter]]:
     """Parameters by optimiser group: "encoder", "predictor", "action_proprio"."""

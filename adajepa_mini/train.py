@@ -66,6 +66,8 @@ class TrainConfig:
     """weight of the temporal-straightening curvature term (paper: 0.1)"""
     variance_weight: float = 1.0
     """weight of the variance hinge that keeps latents from collapsing"""
+    covariance_weight: float = 0.0
+    """weight of a VICReg-style covariance penalty (decorrelates latent dims)"""
     seed: int = 0
     """seed for initialisation and batch order"""
     device: str = "cpu"
@@ -111,8 +113,18 @@ def jepa_loss(model: WorldModel, batch: dict[str, torch.Tensor], cfg: TrainConfi
     zv = z[..., :model.visual_dim]
     curv = curvature(zv)
     var = variance_hinge(zv)
-    loss = pred + cfg.curvature_weight * curv + cfg.variance_weight * var
-    return {"loss": loss, "pred": pred, "curvature": curv, "variance": var}
+    cov = covariance_penalty(zv) if cfg.covariance_weight > 0 else zv.new_zeros(())
+    loss = pred + cfg.curvature_weight * curv + cfg.variance_weight * var + cfg.covariance_weight * cov
+    return {"loss": loss, "pred": pred, "curvature": curv, "variance": var, "covariance": cov}
+
+
+def covariance_penalty(z: torch.Tensor) -> torch.Tensor:
+    """VICReg covariance term: squared off-diagonal covariances of (..., D) latents, divided by D."""
+    x = z.reshape(-1, z.shape[-1])
+    x = x - x.mean(0)
+    cov = (x.T @ x) / (len(x) - 1)
+    off = cov - torch.diag(torch.diag(cov))
+    return (off ** 2).sum() / z.shape[-1]
 
 
 @torch.no_grad()

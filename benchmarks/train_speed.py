@@ -28,13 +28,18 @@ from adajepa_mini.model import (  # noqa: E402
 )
 from adajepa_mini.settings import set_threads  # noqa: E402
 
-# Candidate encoder trunks for 64 px input (the default config is "s16_c128").
+# Candidate encoder trunks for 64 px input; the default ModelConfig is "s8_c48".
 CANDIDATES: dict[str, dict] = {
-    "s16_c128": dict(channels=(32, 32, 64, 128, 128), strides=(2, 2, 2, 2, 1)),   # 4x4x128 flatten
-    "s16_c256": dict(channels=(32, 32, 64, 128, 256), strides=(2, 2, 2, 2, 1)),   # 4x4x256 flatten
-    "s8_c64": dict(channels=(32, 32, 64, 64, 64), strides=(2, 2, 2, 1, 1)),       # 8x8x64 flatten
-    "s8_c32": dict(channels=(32, 32, 64, 64, 32), strides=(2, 2, 2, 1, 1)),       # 8x8x32 flatten
-    "s16_c128_group": dict(channels=(32, 32, 64, 128, 128), strides=(2, 2, 2, 2, 1), norm="group"),
+    # 8x8x48 before the head (3072 features), patchify rb1 (stride 4)
+    "s8_c48": dict(channels=(32, 48, 48, 48, 48), strides=(4, 2, 1, 1, 1)),
+    # 8x8x64 (4096 features)
+    "s8_c64": dict(channels=(32, 64, 64, 64, 64), strides=(4, 2, 1, 1, 1)),
+    # 4x4x128 (2048 features), patchify rb1
+    "s16_c128": dict(channels=(32, 64, 128, 128, 128), strides=(4, 2, 2, 1, 1)),
+    # the prototype's trunk: 3x3 stride-2 rb1 at 32x32, 4x4x128
+    "s16_c128_stride2_rb1": dict(channels=(32, 32, 64, 128, 128), strides=(2, 2, 2, 2, 1)),
+    # the default trunk with GroupNorm instead of BatchNorm
+    "s8_c48_groupnorm": dict(channels=(32, 48, 48, 48, 48), strides=(4, 2, 1, 1, 1), norm="group"),
 }
 
 
@@ -61,21 +66,24 @@ def measure(cfg: ModelConfig, batch: int, seconds: float, chunk_steps: int = 3, 
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-        return float(loss)
+        return float(loss.detach())
 
     for _ in range(warmup):
         step()
     rates: list[float] = []
+    cpu_rates: list[float] = []  # windows per process-CPU-second: less sensitive to other load
     t_end = time.perf_counter() + seconds
     while time.perf_counter() < t_end or len(rates) < 3:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(chunk_steps):
             step()
         rates.append(chunk_steps * batch / (time.perf_counter() - t0))
+        cpu_rates.append(chunk_steps * batch / (time.process_time() - c0))
     return {
         "windows_per_s": round(statistics.median(rates), 1),
         "windows_per_s_min": round(min(rates), 1),
         "windows_per_s_max": round(max(rates), 1),
+        "windows_per_cpu_s": round(statistics.median(cpu_rates), 1),
         "chunks": len(rates),
         "step_ms": round(1000 * batch / statistics.median(rates), 1),
         "params": {
@@ -107,12 +115,17 @@ def main() -> None:
         "batch": args.batch,
         "torch": torch.__version__,
         "machine": f"{platform.machine()} {os.cpu_count()} cpus",
+        "loadavg_1min_before": round(os.getloadavg()[0], 2),
         "default": measure(ModelConfig(), args.batch, args.seconds),
     }
     if args.candidates:
         result["candidates"] = {
             name: measure(ModelConfig(**kw), args.batch, args.seconds) for name, kw in CANDIDATES.items()
         }
+    # other processes on a 2-core machine can cut 2-thread throughput several-fold: check this
+    result["loadavg_1min_after"] = round(os.getloadavg()[0], 2)
+    result["target_windows_per_s"] = 200
+    result["meets_target"] = result["default"]["windows_per_s"] >= 200
     text = json.dumps(result, indent=2)
     print(text)
     out = Path(args.out)

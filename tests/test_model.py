@@ -67,6 +67,10 @@ def test_encode_uint8_hwc_equals_float_chw_and_leading_dims():
     # leading dims are just flattened: same as encoding the 6 frames as one batch
     torch.testing.assert_close(z_u8.reshape(6, -1), model.encode(pix.reshape(6, 64, 64, 3), prop.reshape(6, 4)))
     assert model.encode_visual(pix).shape == (2, 3, model.visual_dim)
+    torch.testing.assert_close(model.encode(pix.numpy(), prop.numpy()), z_u8)   # numpy, as envs return
+    feats = model.trunk_features(pix)                       # cacheable for head-only adaptation
+    assert feats.shape == (2, 3, model.encoder.feature_dim)
+    torch.testing.assert_close(model.encoder.proj(feats), z_u8[..., :model.visual_dim])
 
 
 def test_eval_mode_encoding_is_batch_independent():
@@ -111,6 +115,7 @@ def test_predict_shape_and_frame_causal_mask():
     a3[:, 1] += 1.0
     out3 = model.predict(z, a3)
     assert torch.equal(out[:, 0], out3[:, 0]) and not torch.allclose(out[:, 1], out3[:, 1])
+    torch.testing.assert_close(model.predict(z, a, last_only=True), out[:, -1:], rtol=1e-5, atol=1e-6)
     # positions count from the window start: a short window predicts like the prefix of a full one,
     # so the rollout's h < history windows see what training's 3-frame windows taught
     for t in (1, 2):
@@ -287,6 +292,7 @@ def test_config_variants(kw):
     z = model.encode(torch.randint(0, 256, (2, 2, 64, 64, 3), dtype=torch.uint8), torch.randn(2, 2, 4))
     assert z.shape == (2, 2, cfg.obs_dim)
     out = model.predict(z, rand_a(2, 2))
+    torch.testing.assert_close(model.predict(z, rand_a(2, 2), last_only=True), out[:, -1:])
     if cfg.predict_delta:
         tokens = torch.cat([z, model.action_encoder(rand_a(2, 2))], -1)
         torch.testing.assert_close(out, z + model.predictor(tokens))
