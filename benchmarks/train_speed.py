@@ -71,7 +71,7 @@ def measure(cfg: ModelConfig, batch: int, seconds: float, chunk_steps: int = 3, 
     for _ in range(warmup):
         step()
     rates: list[float] = []
-    cpu_rates: list[float] = []  # windows per process-CPU-second: less sensitive to other load
+    cpu_rates: list[float] = []  # windows per process-CPU-second (about wall rate / threads when idle)
     t_end = time.perf_counter() + seconds
     while time.perf_counter() < t_end or len(rates) < 3:
         t0, c0 = time.perf_counter(), time.process_time()
@@ -101,8 +101,8 @@ def measure(cfg: ModelConfig, batch: int, seconds: float, chunk_steps: int = 3, 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--threads", type=int, default=2, help="torch threads (2 collapses if the machine is busy)")
+    ap.add_argument("--batch", type=int, default=64, help="windows per training step")
     ap.add_argument("--seconds", type=float, default=20.0, help="timed seconds per config (after warm-up)")
     ap.add_argument("--candidates", action="store_true", help="also measure the candidate trunks")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "train_speed.json"))
