@@ -225,11 +225,11 @@ def summarise(runs, touched, split_idx, seconds: float) -> dict:
 # ----------------------------------------------------------------------------------- loading
 @dataclass
 class Split:
-    """One split of a dataset (arrays indexed by trajectory)."""
+    """One split of a dataset (arrays indexed by trajectory; ``frames`` is None for a states-only split)."""
 
     states: np.ndarray
     actions: np.ndarray
-    frames: np.ndarray
+    frames: np.ndarray | None
     contacts: np.ndarray
     shapes: list[str]
 
@@ -348,6 +348,34 @@ class WindowDataset(torch.utils.data.Dataset):
             yield self.batch(order[i:i + batch_size])
 
 
+def save_states_split(split: Split, path: str | Path, meta: dict | None = None) -> None:
+    """Save a split without its frames (states, actions, contacts, shapes) as a small ``.npz``, atomically.
+
+    Frames are clean renders of the states, so goals can be drawn from this file alone (the shipped
+    checkpoints carry their test split this way).
+    """
+    import io
+
+    from .storage import atomic_write_bytes
+    buf = io.BytesIO()
+    np.savez_compressed(buf, states=split.states, actions=split.actions, contacts=split.contacts,
+                        shapes=np.array(split.shapes), meta=np.array(json.dumps(meta or {})))
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_goal_split(source: str | Path, split: str = "test") -> Split:
+    """The split to draw goals from: a dataset directory, or a states-only ``.npz`` from save_states_split."""
+    source = Path(source)
+    if source.suffix == ".npz":
+        try:
+            with np.load(source, allow_pickle=False) as z:
+                return Split(states=z["states"], actions=z["actions"], frames=None, contacts=z["contacts"],
+                             shapes=[str(s) for s in z["shapes"]])
+        except (OSError, ValueError, KeyError, EOFError) as e:
+            raise DatasetError(f"{source} is missing or not a states split: {e}") from e
+    return load_dataset(source, mmap=True)[split]
+
+
 # ------------------------------------------------------------------------------------- goals
 @dataclass
 class Goal:
@@ -360,6 +388,12 @@ class Goal:
     goal_state: np.ndarray
     goal_pixels: np.ndarray
     """the recorded clean goal frame (an evaluation env re-renders it with its own shift)"""
+
+
+def _frame(split: Split, i: int, t: int) -> np.ndarray:
+    if split.frames is not None:
+        return np.array(split.frames[i, t])
+    return PushObjEnv(shape=split.shapes[i]).render_state(split.states[i, t], clean=True)
 
 
 def sample_goals(split: Split, n: int, seed: int, offset: int = 25, shape: str | None = None,
@@ -393,5 +427,5 @@ def sample_goals(split: Split, n: int, seed: int, offset: int = 25, shape: str |
         goals.append(Goal(traj=i, t=int(t), shape=split.shapes[i],
                           start_state=np.array(split.states[i, t]),
                           goal_state=np.array(split.states[i, t + offset]),
-                          goal_pixels=np.array(split.frames[i, t + offset])))
+                          goal_pixels=_frame(split, i, t + offset)))
     return goals

@@ -18,7 +18,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .checkpoint import load_checkpoint
-from .data import load_dataset, sample_goals
+from .data import load_goal_split, sample_goals
 from .envs import PushObjEnv, get_shape, success
 from .envs.shifts import check_shift
 from .mpc import EpisodeRecord, MPCConfig, Problem, StepEvent, run_episodes
@@ -88,9 +88,23 @@ def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return (max(0.0, c - h), min(1.0, c + h))
 
 
+def default_goal_source(checkpoint: str | None, payload: dict | None) -> str | None:
+    """The checkpoint's training dataset if present, else the states-only test split shipped beside it."""
+    if payload is None:
+        return None
+    path = Path(payload.get("dataset", {}).get("path", ""))
+    if path.is_dir():
+        return str(path)
+    shipped = Path(checkpoint).with_name(Path(checkpoint).stem + "_test.npz")
+    if shipped.exists():
+        return str(shipped)
+    raise ValueError(f"the checkpoint's dataset {path} is not here and no {shipped.name} ships beside it; "
+                     "pass --data")
+
+
 def make_problems(cfg: EvalConfig, data: str) -> list[Problem]:
     """The evaluation episodes for every seed (start/goal pairs fixed by the seed)."""
-    test = load_dataset(data, mmap=True)["test"]
+    test = load_goal_split(data)
     problems = []
     for seed in cfg.seeds:
         for i, g in enumerate(sample_goals(test, cfg.episodes, seed=seed, offset=cfg.goal_offset, shape=cfg.shape)):
@@ -113,10 +127,13 @@ def summarise(records: list[EpisodeRecord], seeds: tuple[int, ...]) -> dict[str,
     per_seed = {str(s): float(np.mean([r.success for r in records if r.seed == s])) for s in seeds}
     k, n = sum(r.success for r in records), len(records)
     plan_ms = [st.plan_ms for r in records for st in r.steps]
+    adapt_ms = [st.adapt["adapt_ms"] for r in records for st in r.steps if st.adapt]
     out = {"success_rate": float(np.mean(list(per_seed.values()))),
            "success_std": float(np.std(list(per_seed.values()))), "per_seed": per_seed,
            "success_ci95": list(wilson_interval(k, n)), "successes": int(k), "n_episodes": n,
-           "plan_ms_median": float(statistics.median(plan_ms)) if plan_ms else 0.0}
+           "plan_ms_median": float(statistics.median(plan_ms)) if plan_ms else 0.0,
+           "adapt_ms_median": float(statistics.median(adapt_ms)) if adapt_ms else 0.0,
+           "adapt_skips": int(sum(st.adapt.get("skipped", False) for r in records for st in r.steps if st.adapt))}
     dists = [r.distances() for r in records]
     for key in ("final_pos_err", "min_pos_err", "final_block_err", "final_angle_err"):
         out[f"{key}_median"] = float(np.median([d[key] for d in dists]))
@@ -158,7 +175,7 @@ def evaluate(cfg: EvalConfig, model: Any = None, adapter_factory: Any = None, la
     payload = None
     if cfg.planner != "oracle" and model is None:
         model, payload = load_checkpoint(cfg.checkpoint)
-    data = cfg.data or (payload["dataset"]["path"] if payload else None)
+    data = cfg.data or default_goal_source(cfg.checkpoint, payload)
     if data is None:
         raise ValueError("--data is needed to draw goals (no checkpoint to take it from)")
     problems = make_problems(cfg, data)

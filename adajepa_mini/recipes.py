@@ -12,7 +12,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .data import CollectConfig, collect, load_dataset
+from .checkpoint import load_checkpoint, save_checkpoint
+from .data import CollectConfig, collect, load_dataset, save_states_split
 from .train import TrainConfig, train, train_decoder
 
 SHIPPED = Path(__file__).resolve().parent / "checkpoints"
@@ -36,7 +37,7 @@ class Recipe:
 
 RECIPES: dict[str, Recipe] = {
     "quick": Recipe(shapes=("T",), trajectories=1000, train_minutes=8.0, decoder_minutes=1.0),
-    "pusht": Recipe(shapes=("T",), trajectories=2000, train_minutes=80.0, decoder_minutes=5.0, ship_as="pusht"),
+    "pusht": Recipe(shapes=("T",), trajectories=1000, train_minutes=80.0, decoder_minutes=5.0, ship_as="pusht"),
     "pushobj": Recipe(shapes=("T", "L", "Z", "+"), trajectories=2000, train_minutes=80.0, decoder_minutes=5.0,
                       ship_as="pushobj"),
 }
@@ -53,11 +54,16 @@ def run_recipe(name: str, root: str = ".", seed: int = 0, ship: bool = False, pr
     r = get_recipe(name)
     t0 = time.perf_counter()
     data, run = Path(root) / "data" / name, Path(root) / "runs" / name
-    try:
-        load_dataset(data, mmap=True)
+    want = CollectConfig(out=str(data), shapes=r.shapes, trajectories=r.trajectories, steps=100, seed=seed,
+                         overwrite=True)
+    try:  # reuse data/<name> only if it is exactly what this recipe collects
+        have = load_dataset(data, mmap=True).meta["config"]
+        reuse = all(have[k] == v for k, v in (("shapes", list(r.shapes)), ("trajectories", r.trajectories),
+                                               ("steps", 100), ("seed", seed)))
     except ValueError:
-        collect(CollectConfig(out=str(data), shapes=r.shapes, trajectories=r.trajectories, steps=100, seed=seed,
-                              overwrite=data.exists()), progress=progress)
+        reuse = False
+    if not reuse:
+        collect(want, progress=progress)
     metrics = train(TrainConfig(data=str(data), out=str(run), minutes=r.train_minutes, seed=seed), progress=progress)
     dec = train_decoder(str(run / "model.pt"), data=str(data), epochs=100, minutes=r.decoder_minutes, seed=seed,
                         progress=progress)
@@ -65,9 +71,26 @@ def run_recipe(name: str, root: str = ".", seed: int = 0, ship: bool = False, pr
                "minutes_total": round((time.perf_counter() - t0) / 60, 2), "steps": metrics["steps"],
                "final": metrics["epochs"][-1], "probe_r2": metrics.get("probe_r2"), "decoder": dec}
     (run / "recipe.json").write_text(json.dumps(summary, indent=2))
-    if ship and r.ship_as:
-        SHIPPED.mkdir(exist_ok=True)
-        shutil.copyfile(run / "model.pt", SHIPPED / f"{r.ship_as}.pt")
-        shutil.copyfile(run / "decoder.pt", SHIPPED / f"{r.ship_as}_decoder.pt")
-        (SHIPPED / f"{r.ship_as}.json").write_text(json.dumps(summary, indent=2))
+    if ship:
+        ship_run(name, root)
     return summary
+
+
+def ship_run(name: str, root: str = ".") -> Path:
+    """Copy a finished recipe run into adajepa_mini/checkpoints/: weights without optimizer state,
+    the decoder, the states-only test split (for goals) and the recipe summary."""
+    r = get_recipe(name)
+    if r.ship_as is None:
+        raise ValueError(f"recipe {name!r} is not shipped; shipped recipes: "
+                         + ", ".join(k for k, v in RECIPES.items() if v.ship_as))
+    data, run = Path(root) / "data" / name, Path(root) / "runs" / name
+    SHIPPED.mkdir(exist_ok=True)
+    model, payload = load_checkpoint(run / "model.pt")
+    keep = {k: v for k, v in payload.items() if k not in ("format", "version", "model_config", "state_dict", "optimizer")}
+    target = SHIPPED / f"{r.ship_as}.pt"
+    save_checkpoint(target, model, **keep)
+    shutil.copyfile(run / "decoder.pt", SHIPPED / f"{r.ship_as}_decoder.pt")
+    ds = load_dataset(data, mmap=True)
+    save_states_split(ds["test"], SHIPPED / f"{r.ship_as}_test.npz", meta=ds.meta["config"])
+    shutil.copyfile(run / "recipe.json", SHIPPED / f"{r.ship_as}.json")
+    return target

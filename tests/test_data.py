@@ -146,3 +146,15 @@ def test_cli_rejects_unknown_env_and_shape(tmp_path, capsys):
     assert "valid envs: pushobj" in capsys.readouterr().err
     assert cli_main(["collect", "--shapes", "T,Q", "--out", str(tmp_path / "x")]) == 2
     assert "valid shapes" in capsys.readouterr().err
+
+
+def test_states_only_split_gives_the_same_goals(dataset, tmp_path):
+    D.save_states_split(dataset["test"], tmp_path / "test.npz")
+    light = D.load_goal_split(tmp_path / "test.npz")
+    assert light.frames is None
+    for a, b in zip(D.sample_goals(light, 4, seed=2), D.sample_goals(dataset["test"], 4, seed=2)):
+        assert (a.traj, a.t) == (b.traj, b.t)
+        np.testing.assert_array_equal(a.goal_pixels, b.goal_pixels)   # re-rendered == recorded frame
+    (tmp_path / "bad.npz").write_bytes(b"nope")
+    with pytest.raises(D.DatasetError, match="not a states split"):
+        D.load_goal_split(tmp_path / "bad.npz")
