@@ -45,13 +45,20 @@ def cmd_train_decoder(args: argparse.Namespace) -> None:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> None:
+    from .adaptation import AdaptConfig, make_adapter_factory
     from .evaluation import EvalConfig, evaluate
 
+    lrs = {k: v for k, v in (("pred_lr", args.pred_lr), ("enc_lr", args.enc_lr)) if v is not None}
+    adapt = AdaptConfig(preset=args.adapt, steps=args.adapt_steps, lr_scale=args.lr_scale, buffer=args.buffer,
+                        every=args.adapt_every, stop_grad=not args.no_stop_grad, **lrs)
+    factory = make_adapter_factory(adapt)  # validates the knobs before anything runs
     cfg = EvalConfig(checkpoint=args.checkpoint, data=args.data, env=args.env, shape=args.shape, shift=args.shift,
                      shift_level=args.shift_level, planner=args.planner, episodes=args.episodes,
                      seeds=tuple(int(s) for s in _csv(args.seeds)), max_steps=args.max_steps, batch=args.batch,
                      cost_mode=args.cost_mode, alpha=args.alpha, out=args.out)
-    r = evaluate(cfg, progress=not args.quiet)
+    label = None if args.adapt == "frozen" or args.planner == "oracle" else args.adapt
+    r = evaluate(cfg, adapter_factory=factory, label=label, progress=not args.quiet,
+                 extra_config={"adapt": adapt.to_dict()})
     print(json.dumps({k: v for k, v in r.items() if k not in ("episodes", "config")}, indent=2))
 
 
@@ -116,7 +123,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=cmd_train_decoder)
 
     v = sub.add_parser("evaluate", help="MPC evaluation on fixed start/goal pairs",
-                       description="Run MPC episodes (frozen world model, or the simulator oracle) and write JSON + PNG.")
+                       description="Run MPC episodes (frozen or test-time adapted world model, or the simulator oracle) "
+                       "and write JSON + PNG.")
     v.add_argument("--checkpoint", default=None, help="world-model checkpoint (not needed with --planner oracle)")
     v.add_argument("--data", default=None, help="dataset for the goals (default: the checkpoint's)")
     v.add_argument("--env", default="pushobj", help="environment family (pushobj)")
@@ -130,6 +138,15 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--batch", type=int, default=50, help="episodes planned together")
     v.add_argument("--cost-mode", default="staged", help="last, all or staged")
     v.add_argument("--alpha", type=float, default=1.0, help="proprio weight of the latent cost")
+    v.add_argument("--adapt", default="frozen", help="test-time adaptation preset: frozen, predlast+enclast, "
+                   "predfirst+enclast, predfirstlast+enclast, predlast+encfirst, predlast+encfrozen, lora")
+    v.add_argument("--adapt-steps", type=int, default=1, help="U: gradient steps per MPC step")
+    v.add_argument("--lr-scale", type=float, default=1.0, help="multiplier on both adaptation learning rates")
+    v.add_argument("--pred-lr", type=float, default=None, help="adaptation lr outside the image encoder")
+    v.add_argument("--enc-lr", type=float, default=None, help="adaptation lr of the image encoder")
+    v.add_argument("--buffer", default="recent5", help="adaptation buffer: recentN, hardN or none")
+    v.add_argument("--adapt-every", type=int, default=1, help="adapt after every k-th MPC step")
+    v.add_argument("--no-stop-grad", action="store_true", help="let gradients flow through the loss targets")
     v.add_argument("--out", default=None, help="output JSON (PNG beside it)")
     v.add_argument("--quiet", action="store_true", help="no progress bar")
     v.set_defaults(func=cmd_evaluate)

@@ -140,6 +140,20 @@ def summarise(records: list[EpisodeRecord], seeds: tuple[int, ...]) -> dict[str,
     return out
 
 
+def goal_statistics(problems: list[Problem]) -> dict[str, float]:
+    """How far the goals are: block displacement (px), block turn (rad) and agent displacement (px)."""
+    st = np.array([p.goal.start_state for p in problems])
+    gl = np.array([p.goal.goal_state for p in problems])
+    block = np.linalg.norm(gl[:, 2:4] - st[:, 2:4], axis=1)
+    turn = np.abs((gl[:, 4] - st[:, 4] + np.pi) % (2 * np.pi) - np.pi)
+    agent = np.linalg.norm(gl[:, :2] - st[:, :2], axis=1)
+    q = lambda x, p: round(float(np.percentile(x, p)), 3)  # noqa: E731
+    return {"block_move_px_median": q(block, 50), "block_move_px_p90": q(block, 90),
+            "block_turn_rad_median": q(turn, 50), "block_turn_rad_p90": q(turn, 90),
+            "agent_move_px_median": q(agent, 50), "agent_move_px_p90": q(agent, 90),
+            "start_pos_err_median": q(np.linalg.norm(gl[:, :4] - st[:, :4], axis=1), 50)}
+
+
 def cumulative_success(records: list[EpisodeRecord], max_steps: int) -> np.ndarray:
     """Fraction of episodes solved by MPC step 1..max_steps."""
     first = np.array([r.mpc_steps if r.success else max_steps + 1 for r in records])
@@ -199,6 +213,7 @@ def evaluate(cfg: EvalConfig, model: Any = None, adapter_factory: Any = None, la
     bar.close()
     noop = float(np.mean([bool(success(p.goal.start_state, p.goal.goal_state)) for p in problems]))
     result = {"label": label, **summarise(records, cfg.seeds), "noop_success_rate": noop,
+              "goal_stats": goal_statistics(problems),
               "wall_s": round(time.perf_counter() - t0, 1),
               "cumulative_success": cumulative_success(records, cfg.max_steps).tolist(),
               "config": {**asdict(cfg), **(extra_config or {})},

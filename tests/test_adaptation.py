@@ -1,0 +1,314 @@
+"""Test-time adaptation: trainable sets, base weights untouched, stop-gradient, buffers, LoRA, batching, knobs."""
+import copy
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from adajepa_mini.adaptation import PRESETS, AdaptConfig, Adapter, make_adapter_factory
+from adajepa_mini.data import CollectConfig, collect, load_dataset, sample_goals
+from adajepa_mini.envs import PushObjEnv
+from adajepa_mini.evaluation import iterate_evaluation
+from adajepa_mini.model import WorldModel
+from adajepa_mini.mpc import MPCConfig, Problem, collect_records
+from adajepa_mini.planning import CEMConfig, GDConfig
+from adajepa_mini.train import MODEL_PRESETS
+
+SMALL = MPCConfig(planner="cem", max_steps=3, cem=CEMConfig(samples=16, topk=4, iterations=2), gd=GDConfig(steps=3))
+FAST = dict(pred_lr=1e-3, enc_lr=1e-3)  # large enough that every selected tensor visibly moves
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    root = tmp_path_factory.mktemp("adapt")
+    collect(CollectConfig(out=str(root / "data"), trajectories=20, steps=30, seed=1, test_fraction=0.3), progress=False)
+    ds = load_dataset(root / "data")
+    torch.manual_seed(0)
+    model = WorldModel(MODEL_PRESETS["tiny"]).eval()
+    s = ds.stats
+    model.set_normalization(s["proprio_mean"], s["proprio_std"], s["action_mean"], s["action_std"])
+    return root, ds, model
+
+
+def problems(ds, n=3, seed=0):
+    return [Problem(seed, i, g, PushObjEnv(g.shape)) for i, g in enumerate(sample_goals(ds["test"], n, seed=seed))]
+
+
+def transitions(n, shift=None, seed=0):
+    """n consecutive executed chunks (5 env steps each) of a random agent, as run_episodes passes them."""
+    env, rng = PushObjEnv("T", shift=shift), np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    out = []
+    for _ in range(n):
+        acts = rng.uniform(-1, 1, (5, 2)).astype(np.float32)
+        for a in acts:
+            nxt, *_ = env.step(a)
+        out.append({"pixels": (obs["pixels"], nxt["pixels"]), "proprio": (obs["proprio"], nxt["proprio"]),
+                    "action": torch.from_numpy(acts.reshape(-1))})
+        obs = nxt
+    return out
+
+
+def state(model):
+    return {k: v.clone() for k, v in model.state_dict().items()}
+
+
+def same_state(model, ref):
+    return all(torch.equal(v, ref[k]) for k, v in model.state_dict().items())
+
+
+def changed(adapter, model, e=0):
+    base = dict(model.named_parameters())
+    return {k for k, v in adapter.episode_parameters(e).items() if not torch.equal(v, base[k])}
+
+
+# tiny model: one predictor block, so "first" and "last" are both blocks.0
+EXPECTED = {
+    "predlast+enclast": ("predictor.blocks.0.", "predictor.norm.", "encoder.proj."),
+    "predfirst+enclast": ("predictor.blocks.0.", "encoder.proj."),
+    "predfirstlast+enclast": ("predictor.blocks.0.", "predictor.norm.", "encoder.proj."),
+    "predlast+encfirst": ("predictor.blocks.0.", "predictor.norm.", "encoder.rb1."),
+    "predlast+encfrozen": ("predictor.blocks.0.", "predictor.norm."),
+}
+
+
+@pytest.mark.parametrize("preset", sorted(EXPECTED) + ["lora", "custom"])
+def test_only_selected_parameters_change(setup, preset):
+    _, _, model = setup
+    cfg = AdaptConfig(preset=preset, custom=("predictor.head.*", "action_encoder.*"), **FAST)
+    ad = Adapter(model, 2, cfg)
+    ad.observe([0, 1], transitions(1) * 2)
+    diff = changed(ad, model)
+    assert diff, "an update must change something"
+    if preset == "lora":
+        assert all(k.endswith((".lora_A", ".lora_B")) for k in ad.params)
+        linears = {f"{n}.weight" for n, m in model.named_modules() if isinstance(m, torch.nn.Linear)
+                   and n.startswith(("encoder.", "predictor."))}
+        assert diff <= linears and any(k.startswith("encoder.") for k in diff) and any(
+            k.startswith("predictor.") for k in diff)
+        return
+    prefixes = ("predictor.head.", "action_encoder.") if preset == "custom" else EXPECTED[preset]
+    assert all(k.startswith(prefixes) for k in diff), sorted(diff)
+    for p in prefixes:  # every part of the preset moved
+        assert any(k.startswith(p) for k in diff), p
+    assert changed(ad, model, 1) == diff  # the second episode adapted on the same data alike
+
+
+def test_frozen_preset_has_no_adapter_and_adapts_nothing(setup):
+    _, _, model = setup
+    assert make_adapter_factory(AdaptConfig(preset="frozen")) is None
+    ad = Adapter(model, 1, AdaptConfig(preset="frozen"))
+    rec = ad.observe([0], transitions(1))[0]
+    assert not ad.params and not rec["updated"] and rec["loss_after"] == rec["loss_before"] and not changed(ad, model)
+
+
+@pytest.mark.parametrize("preset", ["predlast+enclast", "lora", "predlast+encfirst"])
+def test_pretrained_weights_bit_identical_after_adapted_episodes(setup, preset):
+    _, ds, model = setup
+    ref = state(model)
+    factory = make_adapter_factory(AdaptConfig(preset=preset, **FAST))
+    events = list(iterate_evaluation(model, problems(ds, 4), SMALL, batch=2, adapter_factory=factory))
+    recs = [r.steps[-1].adapt for ev in events for r in ev.episodes]
+    assert recs and all(r["param_change"] > 0 for r in recs)  # the episodes really adapted
+    assert same_state(model, ref) and not model.training
+
+
+def test_stop_gradient(setup):
+    _, _, model = setup
+    tr = transitions(1)
+    proj = [n for n, _ in model.named_parameters() if n.startswith("encoder.proj.")]
+
+    def update(stop_grad):  # SGD at lr 1: the weight change is minus the gradient
+        ad = Adapter(model, 1, AdaptConfig(preset="predlast+enclast", optimizer="sgd", pred_lr=1.0, enc_lr=1.0,
+                                           buffer="none", stop_grad=stop_grad))
+        ad.observe([0], tr)
+        base = dict(model.named_parameters())
+        return {n: base[n].detach() - ad.episode_parameters(0)[n] for n in proj}
+
+    def manual(detach):
+        m = copy.deepcopy(model)
+        pix = torch.from_numpy(np.stack(tr[0]["pixels"]))[None]
+        z = m.encode(pix, torch.from_numpy(np.stack(tr[0]["proprio"]))[None])
+        target = z[:, 1:].detach() if detach else z[:, 1:]
+        loss = F.mse_loss(m.predict(z[:, :1], tr[0]["action"][None, None]), target)
+        return dict(zip(proj, torch.autograd.grad(loss, [dict(m.named_parameters())[n] for n in proj])))
+
+    sg, no_sg = update(True), update(False)
+    g_sg, g_full = manual(True), manual(False)
+    for n in proj:
+        torch.testing.assert_close(sg[n], g_sg[n], rtol=1e-4, atol=1e-7)
+        torch.testing.assert_close(no_sg[n], g_full[n], rtol=1e-4, atol=1e-7)
+    assert any((sg[n] - no_sg[n]).abs().max() > 1e-6 for n in proj)
+
+
+def test_one_step_lowers_the_loss_on_a_shifted_transition(setup):
+    _, _, model = setup
+    for buffer in ("none", "recent5"):
+        ad = Adapter(model, 1, AdaptConfig(buffer=buffer, pred_lr=1e-4, enc_lr=1e-4))
+        recs = [ad.observe([0], [t])[0] for t in transitions(3, shift="dark")]
+        for r in recs:
+            assert r["updated"] and r["loss_after"] < r["loss_before"]
+
+
+def test_recent_and_none_buffers_keep_their_segments(setup):
+    _, _, model = setup
+    trs = transitions(6)
+    feats = lambda ad, ts: ad.features(np.stack([ts[0]["pixels"][0]] + [t["pixels"][1] for t in ts]))  # noqa: E731
+    ad = Adapter(model, 1, AdaptConfig(buffer="recent3", steps=0))
+    for k, t in enumerate(trs):
+        ad.observe([0], [t])
+        x, p, a = ad._data(0)
+        kept = trs[max(0, k - 2): k + 1]  # the last 3 transitions, merged into one 4-frame sequence
+        assert x.shape[:2] == (1, len(kept) + 1) and torch.equal(x[0], feats(ad, kept))
+        assert torch.equal(a[0], torch.stack([t["action"] for t in kept]))
+        assert np.allclose(p[0, -1].numpy(), kept[-1]["proprio"][1])
+    ad = Adapter(model, 1, AdaptConfig(buffer="none"))
+    for t in trs[:3]:
+        rec = ad.observe([0], [t])[0]
+        x, _, a = ad._data(0)
+        assert rec["buffer"] == 1 and x.shape[:2] == (1, 2) and torch.equal(a[0, 0], t["action"])
+        assert rec["new_loss_before"] == pytest.approx(rec["loss_before"])
+
+
+def test_hard_buffer_keeps_the_highest_loss_segments_and_the_newest(setup):
+    _, _, model = setup
+    ad = Adapter(model, 1, AdaptConfig(buffer="hard3", **FAST))
+    for k, t in enumerate(transitions(7)):
+        before = [(s["a"], s["score"]) for s in ad.buffers[0]]
+        ad.observe([0], [t])
+        kept = [s["a"] for s in ad.buffers[0]]
+        assert len(kept) == min(k + 1, 3) and torch.equal(kept[-1], t["action"])  # the newest is always kept
+        top = sorted(before, key=lambda b: -b[1])[:2] if len(before) >= 3 else before
+        assert sorted(map(id, kept[:-1])) == sorted(id(a) for a, _ in top)
+    # scores are the segment losses after the update (re-scored with the adapted weights)
+    m = copy.deepcopy(model)
+    m.load_state_dict(ad.episode_parameters(0), strict=False)
+    x, p, a = ad._data(0)
+    for i, s in enumerate(ad.buffers[0]):
+        z = torch.cat([m.encoder.proj(x[i]), m.encode_proprio(p[i])], -1)
+        assert s["score"] == pytest.approx(m.sequence_loss(z[None], a[i][None]).item(), rel=1e-4)
+
+
+def test_fresh_lora_reproduces_the_base_model(setup):
+    _, _, model = setup
+    ad = Adapter(model, 2, AdaptConfig(preset="lora"))
+    base = dict(model.named_parameters())
+    assert all(torch.equal(v, base[k]) for k, v in ad.episode_parameters(1).items())
+    trs = transitions(3)
+    pix = torch.from_numpy(np.stack([np.stack([t["pixels"][0] for t in trs])] * 2))
+    prop = torch.from_numpy(np.stack([np.stack([t["proprio"][0] for t in trs])] * 2))
+    view = ad.model_for([0, 1])
+    with torch.no_grad():
+        z = view.encode(pix, prop)
+        torch.testing.assert_close(z, model.encode(pix, prop), rtol=1e-5, atol=1e-6)
+        a_hist, acts = torch.randn(2, 2, 10), torch.randn(2 * 4, 5, 10)
+        torch.testing.assert_close(view.rollout(z, a_hist, acts), model.rollout(z, a_hist, acts), rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("planner,preset", [("cem", "predlast+enclast"), ("gd", "predlast+enclast"), ("cem", "lora")])
+def test_batched_adaptation_matches_one_by_one(setup, planner, preset):
+    _, ds, model = setup
+    cfg = replace(SMALL, planner=planner)
+    acfg = AdaptConfig(preset=preset, **FAST)
+    ad = Adapter(model, 3, acfg)
+    batched = collect_records(model, problems(ds), cfg, ad)
+    assert ad.fallback is None  # the vmapped path ran
+    single = [collect_records(model, [p], cfg, Adapter(model, 1, acfg))[0] for p in problems(ds)]
+    looped = collect_records(model, problems(ds), cfg, Adapter(model, 3, replace(acfg, batched=False)))
+    for rb, rs, rl in zip(batched, single, looped):
+        for other in (rs, rl):
+            assert rb.mpc_steps == other.mpc_steps
+            np.testing.assert_allclose([s.state for s in rb.steps], [s.state for s in other.steps], atol=1e-3)
+            for key in ("loss_before", "loss_after", "new_loss_before", "param_change"):
+                np.testing.assert_allclose([s.adapt[key] for s in rb.steps], [s.adapt[key] for s in other.steps],
+                                           rtol=1e-3, atol=1e-6)
+
+
+def test_invalid_knobs_raise_clear_errors(setup):
+    _, _, model = setup
+    with pytest.raises(ValueError, match="valid presets: frozen, predlast\\+enclast"):
+        make_adapter_factory(AdaptConfig(preset="predall"))
+    for bad in (dict(pred_lr=0.0), dict(enc_lr=-1e-5), dict(pred_lr=math.nan), dict(lr_scale=math.inf)):
+        with pytest.raises(ValueError, match="finite number > 0"):
+            AdaptConfig(**bad).validate()
+    for bad, what in ((dict(buffer="recent0"), "buffer_size"), (dict(buffer_size=0), "buffer_size"),
+                      (dict(steps=-1), "steps"), (dict(every=0), "every")):
+        with pytest.raises(ValueError, match=what):
+            AdaptConfig(**bad).validate()
+    with pytest.raises(ValueError, match="valid buffers"):
+        AdaptConfig(buffer="fifo").validate()
+    with pytest.raises(ValueError, match="valid optimizers"):
+        AdaptConfig(optimizer="lbfgs").validate()
+    with pytest.raises(ValueError, match="needs parameter-name patterns"):
+        AdaptConfig(preset="custom").validate()
+    with pytest.raises(ValueError, match="matches no parameter"):
+        Adapter(model, 1, AdaptConfig(preset="custom", custom=("decoder.*",)))
+    c = AdaptConfig(buffer="hard3")
+    assert (c.buffer, c.buffer_size, c.to_dict()["buffer"]) == ("hard", 3, "hard3")
+    assert set(PRESETS) >= {"frozen", "predlast+enclast", "predfirst+enclast", "predfirstlast+enclast",
+                            "predlast+encfirst", "predlast+encfrozen", "lora"}
+
+
+def test_non_finite_loss_skips_the_update_without_touching_weights(setup):
+    _, _, model = setup
+    good, bad = transitions(1)[0], dict(transitions(1)[0])
+    bad["proprio"] = (bad["proprio"][0], np.full(4, np.nan, np.float32))
+    ad = Adapter(model, 2, AdaptConfig(buffer="none", **FAST))
+    r_bad, r_good = ad.observe([0, 1], [bad, good])
+    assert r_bad["skipped"] and r_bad["skips"] == 1 and not r_bad["updated"] and r_bad["param_change"] == 0
+    assert not changed(ad, model, 0) and all(torch.isfinite(v).all() for v in ad.params.values())
+    assert not r_good["skipped"] and r_good["updated"] and changed(ad, model, 1)  # the other episode adapted
+    r_bad2 = ad.observe([0, 1], [good, good])[0]  # "none" buffer: the bad segment is gone, adaptation resumes
+    assert r_bad2["updated"] and r_bad2["skips"] == 1
+
+
+def test_batchnorm_running_stats_unchanged_and_eval_mode_used(setup):
+    _, _, model = setup
+    ref = state(model)
+    model.train()  # even a model left in train mode is adapted in eval mode (flags restored afterwards)
+    try:
+        ad = Adapter(model, 1, AdaptConfig(preset="predlast+encfirst", **FAST))
+        trs = transitions(4)
+        for t in trs:
+            rec = ad.observe([0], [t])[0]
+        assert rec["param_change"] > 0 and model.training
+        assert any(k.startswith("encoder.rb1.norm") for k in changed(ad, model))  # BN affine params adapt ...
+    finally:
+        model.eval()
+    assert same_state(model, ref)  # ... but running mean/var (and all base weights) are untouched
+    m = copy.deepcopy(model)
+    m.load_state_dict(ad.episode_parameters(0), strict=False)
+    pix = torch.from_numpy(np.stack([t["pixels"][1] for t in trs]))[None]
+    prop = torch.from_numpy(np.stack([t["proprio"][1] for t in trs]))[None]
+    with torch.no_grad():  # planning encode = the eval-mode model with this episode's weights
+        torch.testing.assert_close(ad.model_for([0]).encode(pix, prop), m.encode(pix, prop), rtol=1e-5, atol=1e-5)
+
+
+def test_adapt_every_k_and_zero_steps(setup):
+    _, _, model = setup
+    ad = Adapter(model, 1, AdaptConfig(every=2, **FAST))
+    assert [ad.observe([0], [t])[0]["updated"] for t in transitions(4)] == [False, True, False, True]
+    ad = Adapter(model, 1, AdaptConfig(steps=0))
+    assert not any(ad.observe([0], [t])[0]["updated"] for t in transitions(2)) and not changed(ad, model)
+
+
+def test_cli_evaluate_with_adaptation(setup, tmp_path, capsys):
+    root, _, model = setup
+    from adajepa_mini.checkpoint import save_checkpoint
+    from adajepa_mini.cli import main
+    ckpt = tmp_path / "m.pt"
+    save_checkpoint(ckpt, model, dataset={"path": str(root / "data")})
+    assert main(["evaluate", "--checkpoint", str(ckpt), "--adapt", "everything", "--quiet"]) == 2
+    assert "valid presets" in capsys.readouterr().err
+    out = tmp_path / "ev.json"
+    assert main(["evaluate", "--checkpoint", str(ckpt), "--episodes", "2", "--seeds", "0", "--max-steps", "2",
+                 "--adapt", "predlast+enclast", "--buffer", "hard3", "--adapt-steps", "2", "--lr-scale", "2",
+                 "--out", str(out), "--quiet"]) == 0
+    r = json.loads(out.read_text())
+    assert r["label"] == "predlast+enclast" and r["adapt_ms_median"] > 0
+    assert r["config"]["adapt"] == {**r["config"]["adapt"], "buffer": "hard3", "steps": 2, "lr_scale": 2.0}
+    assert all(s["adapt"]["loss_before"] > 0 for ep in r["episodes"] for s in ep["steps"])
