@@ -48,18 +48,39 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     from .adaptation import AdaptConfig, make_adapter_factory
     from .evaluation import EvalConfig, evaluate
 
-    lrs = {k: v for k, v in (("pred_lr", args.pred_lr), ("enc_lr", args.enc_lr)) if v is not None}
-    adapt = AdaptConfig(preset=args.adapt, steps=args.adapt_steps, lr_scale=args.lr_scale, buffer=args.buffer,
-                        every=args.adapt_every, stop_grad=not args.no_stop_grad, **lrs)
+    adapt = AdaptConfig(preset=args.adapt, **_adapt_overrides(args))
     factory = make_adapter_factory(adapt)  # validates the knobs before anything runs
-    cfg = EvalConfig(checkpoint=args.checkpoint, data=args.data, env=args.env, shape=args.shape, shift=args.shift,
-                     shift_level=args.shift_level, planner=args.planner, episodes=args.episodes,
-                     seeds=tuple(int(s) for s in _csv(args.seeds)), max_steps=args.max_steps, batch=args.batch,
-                     cost_mode=args.cost_mode, alpha=args.alpha, out=args.out)
+    cfg = _eval_config(args)
     label = None if args.adapt == "frozen" or args.planner == "oracle" else args.adapt
     r = evaluate(cfg, adapter_factory=factory, label=label, progress=not args.quiet,
                  extra_config={"adapt": adapt.to_dict()})
     print(json.dumps({k: v for k, v in r.items() if k not in ("episodes", "config")}, indent=2))
+
+
+def _adapt_overrides(args: argparse.Namespace) -> dict:
+    lrs = {k: v for k, v in (("pred_lr", args.pred_lr), ("enc_lr", args.enc_lr)) if v is not None}
+    return dict(steps=args.adapt_steps, lr_scale=args.lr_scale, buffer=args.buffer, every=args.adapt_every,
+                stop_grad=not args.no_stop_grad, **lrs)
+
+
+def _eval_config(args: argparse.Namespace):
+    from .evaluation import EvalConfig
+
+    return EvalConfig(checkpoint=args.checkpoint, data=args.data, env=args.env, shape=args.shape, shift=args.shift,
+                     shift_level=args.shift_level, planner=args.planner, episodes=args.episodes,
+                     seeds=tuple(int(s) for s in _csv(args.seeds)), max_steps=args.max_steps, batch=args.batch,
+                     cost_mode=args.cost_mode, alpha=args.alpha, out=args.out)
+
+
+def cmd_compare(args: argparse.Namespace) -> None:
+    from .compare import compare
+
+    presets = list(_csv(args.presets))
+    cfg = _eval_config(args)
+    out = compare(cfg, presets, adapt_overrides=_adapt_overrides(args), out=args.out, progress=not args.quiet,
+                  command="python -m adajepa_mini " + " ".join(sys.argv[1:]))
+    print(json.dumps({"methods": {k: {kk: v[kk] for kk in ("success_rate", "success_ci95", "per_seed")}
+                                  for k, v in out["methods"].items()}, "paired": out["paired"]}, indent=2))
 
 
 def cmd_recipe(args: argparse.Namespace) -> None:
@@ -67,6 +88,32 @@ def cmd_recipe(args: argparse.Namespace) -> None:
 
     print(json.dumps(run_recipe(args.name, root=args.root, seed=args.seed, ship=args.ship,
                                 progress=not args.quiet), indent=2))
+
+
+def _add_eval_args(v: argparse.ArgumentParser) -> None:
+    """Arguments shared by evaluate and compare."""
+    v.add_argument("--checkpoint", default=None, help="world-model checkpoint (not needed with --planner oracle)")
+    v.add_argument("--data", default=None, help="dataset for the goals (default: the checkpoint's)")
+    v.add_argument("--env", default="pushobj", help="environment family (pushobj)")
+    v.add_argument("--shape", default="T", help="block shape")
+    v.add_argument("--shift", default=None, help="visual shift: blur, snp1, snp5, dark, red_block, red_anchor, red_agent")
+    v.add_argument("--shift-level", type=float, default=None, help="shift strength (default: the paper's)")
+    v.add_argument("--planner", default="cem", help="cem, gd or oracle")
+    v.add_argument("--episodes", type=int, default=50, help="episodes per seed")
+    v.add_argument("--seeds", default="0,1,2", help="comma-separated evaluation seeds")
+    v.add_argument("--max-steps", type=int, default=20, help="MPC iterations per episode")
+    v.add_argument("--batch", type=int, default=50, help="episodes planned together")
+    v.add_argument("--cost-mode", default="staged", help="last, all or staged")
+    v.add_argument("--alpha", type=float, default=1.0, help="proprio weight of the latent cost")
+    v.add_argument("--adapt", default="frozen", help="test-time adaptation preset: frozen, predlast+enclast, "
+                   "predfirst+enclast, predfirstlast+enclast, predlast+encfirst, predlast+encfrozen, lora")
+    v.add_argument("--adapt-steps", type=int, default=1, help="U: gradient steps per MPC step")
+    v.add_argument("--lr-scale", type=float, default=1.0, help="multiplier on both adaptation learning rates")
+    v.add_argument("--pred-lr", type=float, default=None, help="adaptation lr outside the image encoder")
+    v.add_argument("--enc-lr", type=float, default=None, help="adaptation lr of the image encoder")
+    v.add_argument("--buffer", default="recent5", help="adaptation buffer: recentN, hardN or none")
+    v.add_argument("--adapt-every", type=int, default=1, help="adapt after every k-th MPC step")
+    v.add_argument("--no-stop-grad", action="store_true", help="let gradients flow through the loss targets")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -125,31 +172,18 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("evaluate", help="MPC evaluation on fixed start/goal pairs",
                        description="Run MPC episodes (frozen or test-time adapted world model, or the simulator oracle) "
                        "and write JSON + PNG.")
-    v.add_argument("--checkpoint", default=None, help="world-model checkpoint (not needed with --planner oracle)")
-    v.add_argument("--data", default=None, help="dataset for the goals (default: the checkpoint's)")
-    v.add_argument("--env", default="pushobj", help="environment family (pushobj)")
-    v.add_argument("--shape", default="T", help="block shape")
-    v.add_argument("--shift", default=None, help="visual shift: blur, snp1, snp5, dark, red_block, red_anchor, red_agent")
-    v.add_argument("--shift-level", type=float, default=None, help="shift strength (default: the paper's)")
-    v.add_argument("--planner", default="cem", help="cem, gd or oracle")
-    v.add_argument("--episodes", type=int, default=50, help="episodes per seed")
-    v.add_argument("--seeds", default="0,1,2", help="comma-separated evaluation seeds")
-    v.add_argument("--max-steps", type=int, default=20, help="MPC iterations per episode")
-    v.add_argument("--batch", type=int, default=50, help="episodes planned together")
-    v.add_argument("--cost-mode", default="staged", help="last, all or staged")
-    v.add_argument("--alpha", type=float, default=1.0, help="proprio weight of the latent cost")
-    v.add_argument("--adapt", default="frozen", help="test-time adaptation preset: frozen, predlast+enclast, "
-                   "predfirst+enclast, predfirstlast+enclast, predlast+encfirst, predlast+encfrozen, lora")
-    v.add_argument("--adapt-steps", type=int, default=1, help="U: gradient steps per MPC step")
-    v.add_argument("--lr-scale", type=float, default=1.0, help="multiplier on both adaptation learning rates")
-    v.add_argument("--pred-lr", type=float, default=None, help="adaptation lr outside the image encoder")
-    v.add_argument("--enc-lr", type=float, default=None, help="adaptation lr of the image encoder")
-    v.add_argument("--buffer", default="recent5", help="adaptation buffer: recentN, hardN or none")
-    v.add_argument("--adapt-every", type=int, default=1, help="adapt after every k-th MPC step")
-    v.add_argument("--no-stop-grad", action="store_true", help="let gradients flow through the loss targets")
+    _add_eval_args(v)
     v.add_argument("--out", default=None, help="output JSON (PNG beside it)")
     v.add_argument("--quiet", action="store_true", help="no progress bar")
     v.set_defaults(func=cmd_evaluate)
+
+    c2 = sub.add_parser("compare", help="frozen vs adaptation presets on the same start/goal pairs",
+                        description="Evaluate frozen and each preset on identical episodes; write JSON, markdown, PNG.")
+    _add_eval_args(c2)
+    c2.add_argument("--presets", default="predlast+enclast", help="comma-separated adaptation presets")
+    c2.add_argument("--out", default=None, help="output JSON (.md and .png beside it)")
+    c2.add_argument("--quiet", action="store_true", help="no progress bar")
+    c2.set_defaults(func=cmd_compare)
 
     r = sub.add_parser("recipe", help="collect + train + decoder in one command",
                        description="Run a named recipe: quick (<= 10 min PushT), pusht, pushobj (<= 90 min each).")

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from .checkpoint import load_checkpoint
-from .evaluation import ADAPTED_COLOUR, FROZEN_COLOUR, EvalConfig, evaluate
+from .evaluation import ADAPTED_COLOUR, FROZEN_COLOUR, EvalConfig, default_goal_source, evaluate
 from .storage import atomic_write_bytes, atomic_write_json
 
 
@@ -97,8 +97,8 @@ def compare(cfg: EvalConfig, presets: list[str], adapt_overrides: dict | None = 
     adapt_cfgs = {p: AdaptConfig(preset=p, **(adapt_overrides or {})) for p in presets}
     for c in adapt_cfgs.values():
         c.validate()  # bad knobs fail before any episode runs
-    model, _ = load_checkpoint(cfg.checkpoint)
-    base = replace(cfg, out=None)
+    model, payload = load_checkpoint(cfg.checkpoint)
+    base = replace(cfg, out=None, data=cfg.data or default_goal_source(cfg.checkpoint, payload))
     results = {"frozen": evaluate(base, model=model, label="frozen", progress=progress)}
     for p, ac in adapt_cfgs.items():
         results[p] = evaluate(base, model=model, adapter_factory=make_adapter_factory(ac), label=p,

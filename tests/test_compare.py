@@ -1,0 +1,48 @@
+"""compare: frozen vs presets on identical problems, paired statistics, outputs."""
+import json
+
+import pytest
+import torch
+
+from adajepa_mini.checkpoint import save_checkpoint
+from adajepa_mini.compare import compare, mcnemar_p, paired
+from adajepa_mini.data import CollectConfig, collect, load_dataset
+from adajepa_mini.evaluation import EvalConfig
+from adajepa_mini.model import WorldModel
+from adajepa_mini.train import MODEL_PRESETS
+
+
+def test_mcnemar_and_paired_counts():
+    assert mcnemar_p(0, 0) == 1.0
+    assert mcnemar_p(0, 10) == pytest.approx(2 / 1024)
+    f = {"episodes": [{"seed": 0, "index": i, "success": s} for i, s in enumerate([1, 1, 0, 0])]}
+    a = {"episodes": [{"seed": 0, "index": i, "success": s} for i, s in enumerate([1, 0, 1, 1])]}
+    p = paired(f, a)
+    assert (p["both"], p["only_frozen"], p["only_adapted"], p["neither"]) == (1, 1, 2, 0)
+
+
+def test_compare_runs_frozen_and_presets_on_the_same_episodes(tmp_path):
+    collect(CollectConfig(out=str(tmp_path / "data"), trajectories=20, steps=40, seed=3, test_fraction=0.3),
+            progress=False)
+    ds = load_dataset(tmp_path / "data")
+    torch.manual_seed(0)
+    model = WorldModel(MODEL_PRESETS["tiny"]).eval()
+    s = ds.stats
+    model.set_normalization(s["proprio_mean"], s["proprio_std"], s["action_mean"], s["action_std"])
+    save_checkpoint(tmp_path / "m.pt", model, dataset={"path": str(tmp_path / "data")})
+    cfg = EvalConfig(checkpoint=str(tmp_path / "m.pt"), episodes=2, seeds=(0,), max_steps=2)
+    out = compare(cfg, ["predlast+enclast"], out=str(tmp_path / "cmp.json"), progress=False, command="test")
+    res = out["results"]
+    starts = lambda r: [(e["seed"], e["index"], tuple(e["start_state"])) for e in r["episodes"]]  # noqa: E731
+    assert starts(res["frozen"]) == starts(res["predlast+enclast"])
+    adapted_steps = [st for e in res["predlast+enclast"]["episodes"] for st in e["steps"]]
+    assert all(st["adapt"] is not None and "loss_before" in st["adapt"] for st in adapted_steps)
+    assert all(st["adapt"] is None for e in res["frozen"]["episodes"] for st in e["steps"])
+    assert out["paired"]["predlast+enclast"]["pairs"] == 2
+    saved = json.loads((tmp_path / "cmp.json").read_text())
+    assert set(saved["methods"]) == {"frozen", "predlast+enclast"}
+    md = (tmp_path / "cmp.md").read_text()
+    assert "| frozen |" in md and "Command: `test`" in md
+    assert (tmp_path / "cmp.png").stat().st_size > 5000
+    with pytest.raises(ValueError, match="valid"):
+        compare(cfg, ["predeverything"], progress=False)
