@@ -49,11 +49,10 @@ def loss_curve(result: dict, max_steps: int) -> list[float | None]:
 
 
 def plot_comparison(results: dict[str, dict], max_steps: int, path: Path, title: str) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: never changes a notebook's backend
 
-    fig, ax = plt.subplots(1, 2, figsize=(11, 3.8))
+    fig = Figure(figsize=(11, 3.8))
+    ax = fig.subplots(1, 2)
     steps = np.arange(1, max_steps + 1)
     palette = iter(["tab:red", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan"])
     for name, r in results.items():
@@ -69,7 +68,6 @@ def plot_comparison(results: dict[str, dict], max_steps: int, path: Path, title:
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
     atomic_write_bytes(path, buf.getvalue())
 
 

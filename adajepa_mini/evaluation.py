@@ -162,11 +162,10 @@ def cumulative_success(records: list[EpisodeRecord], max_steps: int) -> np.ndarr
 
 def plot_cumulative(curves: dict[str, np.ndarray], path: Path, title: str) -> None:
     """Cumulative success vs MPC step, one line per method (frozen blue, adapted red)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: never changes a notebook's backend
 
-    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    fig = Figure(figsize=(5.5, 3.8))
+    ax = fig.subplots()
     for name, c in curves.items():
         colour = FROZEN_COLOUR if "frozen" in name else ORACLE_COLOUR if "oracle" in name else ADAPTED_COLOUR
         ax.plot(np.arange(1, len(c) + 1), 100 * c, marker=".", label=name, color=colour)
@@ -176,7 +175,6 @@ def plot_cumulative(curves: dict[str, np.ndarray], path: Path, title: str) -> No
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
     atomic_write_bytes(path, buf.getvalue())
 
 

@@ -164,11 +164,10 @@ def validate(model: WorldModel, windows: WindowDataset, rollouts: WindowDataset,
 
 def plot_losses(metrics: dict, path: Path) -> None:
     """Training loss (per log interval) and validation losses per epoch."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: never changes a notebook's backend
 
-    fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
+    fig = Figure(figsize=(10, 3.6))
+    ax = fig.subplots(1, 2)
     tr = metrics["train_log"]
     if tr:
         ax[0].plot([r["step"] for r in tr], [r["pred"] for r in tr], label="prediction MSE")
@@ -186,7 +185,6 @@ def plot_losses(metrics: dict, path: Path) -> None:
     import io
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
     atomic_write_bytes(path, buf.getvalue())
 
 

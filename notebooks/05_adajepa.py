@@ -1,0 +1,112 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 5. AdaJEPA: plan, execute, adapt, replan
+#
+# **Time on a 2-core CPU:** full mode about 10-15 minutes with the shipped checkpoint (one adapted episode
+# step by step, then 10 problems frozen and adapted with CEM, up to 20 MPC steps); add about 10 minutes the
+# first time if the checkpoint is missing (the `quick` recipe is trained). Quick mode (`ADAJEPA_QUICK=1`):
+# about 20 seconds (tiny model, tiny CEM; the numbers mean nothing).
+#
+# After every executed chunk the new real transition joins a small buffer (the last 5 chunks by default),
+# and a few selected weights take one gradient step on the *training* loss (stop-gradient latent
+# prediction) on that buffer. No reward, no goal: the model just corrects its own prediction errors in
+# the conditions it meets. Each episode gets its own copy of the adapted weights; the base model is
+# never written.
+
+# %%
+import os
+
+QUICK = os.environ.get("ADAJEPA_QUICK") == "1"
+EPISODES = 2 if QUICK else 10
+MAX_STEPS = 3 if QUICK else 20
+
+import ipywidgets as widgets
+import matplotlib.pyplot as plt
+from IPython.display import Markdown, display
+
+from adajepa_mini import plots
+from adajepa_mini.adaptation import AdaptConfig, make_adapter_factory, select_parameters
+from adajepa_mini.checkpoint import load_checkpoint
+from adajepa_mini.evaluation import EvalConfig, make_problems
+from adajepa_mini.mpc import MPCConfig, collect_records
+from adajepa_mini.planning import CEMConfig
+
+CEM = CEMConfig(samples=16, topk=4, iterations=2) if QUICK else CEMConfig()
+mpc = MPCConfig(planner="cem", max_steps=MAX_STEPS, cem=CEM)
+nm = plots.notebook_model(QUICK)
+model, _ = load_checkpoint(nm.checkpoint)
+problems = make_problems(EvalConfig(checkpoint=nm.checkpoint, data=nm.data, episodes=EPISODES, seeds=(0,)), nm.data)
+print("model:", nm.source)
+
+# %% [markdown]
+# ## Which weights adapt
+# The default preset `predlast+enclast`: the last predictor block, the predictor's final norm and the
+# encoder's projection head. Learning rates: 5e-5 (predictor), 1e-5 (encoder), a fresh Adam every step.
+
+# %%
+adapt_cfg = AdaptConfig(preset="predlast+enclast")
+print("\n".join(select_parameters(model, adapt_cfg)))
+
+# %% [markdown]
+# ## One episode, step by step
+# `loss before` / `loss after`: the prediction loss on the buffer before and after that MPC step's
+# update; `pred error`: how well the model (before the update) predicted the chunk it just executed.
+
+# %%
+adapter = make_adapter_factory(adapt_cfg)(model, 1)
+trace = plots.trace_episode(model, problems[:1], mpc, adapter)
+record = trace["records"][0]
+display(Markdown(plots.markdown_table(plots.adapt_rows(record))))
+
+# %%
+plots.plot_adapt_steps(record);
+
+# %%
+changes = plots.weight_changes(adapter, episode=0)
+plots.plot_weight_changes(changes, "Which weights moved in this episode (L2 change from frozen)");
+
+# %% [markdown]
+# ## Frozen vs adaptive on the same goals
+# Same problems, same planner noise (one RNG per episode); the only difference is the adapter.
+
+# %%
+results = {"frozen": collect_records(model, problems, mpc),
+           "adapted": collect_records(model, problems, mpc, make_adapter_factory(adapt_cfg)(model, len(problems)))}
+display(Markdown(plots.markdown_table(plots.summary_rows(results, MAX_STEPS))))
+plots.plot_cumulative(results, MAX_STEPS, "Frozen vs adapted (predlast+enclast), CEM");
+
+# %% [markdown]
+# Toggle between the two runs to see each one's executed paths on the first problem.
+
+# %%
+view = {}
+out = widgets.Output()
+
+def show_method(name):
+    view.update(method=name, rows=plots.summary_rows({name: results[name]}, MAX_STEPS))
+    with out:
+        out.clear_output(wait=True)
+        plots.plot_paths({name: results[name][0]})
+        plt.show()
+    return view["rows"]
+
+toggle = widgets.ToggleButtons(options=list(results), description="run")
+toggle.observe(lambda ch: show_method(ch["new"]), names="value")
+display(widgets.VBox([toggle, out]))
+
+# %%
+rows = show_method("adapted")
+assert view["method"] == "adapted" and rows[0]["episodes"] == EPISODES
+assert all(s.adapt is not None for s in record.steps) and max(c["change"] for c in changes.values()) > 0

@@ -1,0 +1,103 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 6. Distribution shifts: visual corruptions and unseen shapes
+#
+# **Time on a 2-core CPU:** full mode about 20-30 minutes with the shipped PushT checkpoint (4 visual
+# shifts x frozen/adapted x 10 problems of up to 20 CEM MPC steps, plus a small unseen-shape run); add
+# about 10 minutes the first time if no checkpoint is shipped (the `quick` recipe is trained). Quick mode
+# (`ADAJEPA_QUICK=1`): about 30 seconds (one shift, 2 problems, tiny CEM; the numbers mean nothing).
+#
+# The world model was trained on clean frames. At test time the camera changes (blur, noise, darkness,
+# colours) while the physics stays the same, so the frozen model's latents drift. AdaJEPA adapts on the
+# prediction loss of what it actually observes.
+
+# %%
+import os
+
+QUICK = os.environ.get("ADAJEPA_QUICK") == "1"
+EPISODES = 2 if QUICK else 10
+MAX_STEPS = 3 if QUICK else 20
+SHIFT_LIST = ["blur"] if QUICK else ["blur", "snp5", "dark", "red_block"]
+UNSEEN_TRAJECTORIES = 4 if QUICK else 20
+
+import matplotlib.pyplot as plt
+from IPython.display import Markdown, display
+
+from adajepa_mini import plots
+from adajepa_mini.adaptation import AdaptConfig, make_adapter_factory
+from adajepa_mini.checkpoint import load_checkpoint
+from adajepa_mini.data import CollectConfig, collect
+from adajepa_mini.envs import UNSEEN_SHAPES
+from adajepa_mini.evaluation import EvalConfig, make_problems
+from adajepa_mini.mpc import MPCConfig, collect_records
+from adajepa_mini.planning import CEMConfig
+from adajepa_mini.recipes import SHIPPED
+
+CEM = CEMConfig(samples=16, topk=4, iterations=2) if QUICK else CEMConfig()
+mpc = MPCConfig(planner="cem", max_steps=MAX_STEPS, cem=CEM)
+adapt_cfg = AdaptConfig(preset="predlast+enclast")
+nm = plots.notebook_model(QUICK)
+model, _ = load_checkpoint(nm.checkpoint)
+print("model:", nm.source)
+
+# %%
+plots.shift_gallery("T", [None, *SHIFT_LIST]);
+
+# %% [markdown]
+# ## Frozen vs adaptive under each visual shift (PushT model)
+# Every shift uses the same start/goal pairs (seed 0); the env renders the goal image with the shift too.
+
+# %%
+runs = {}
+for shift in SHIFT_LIST:
+    problems = make_problems(EvalConfig(checkpoint=nm.checkpoint, data=nm.data, episodes=EPISODES, seeds=(0,),
+                                        shift=shift), nm.data)
+    runs[shift] = {"frozen": collect_records(model, problems, mpc),
+                   "adapted": collect_records(model, problems, mpc, make_adapter_factory(adapt_cfg)(model, len(problems)))}
+
+# %%
+rows = [{"shift": s, **r} for s, res in runs.items() for r in plots.summary_rows(res, MAX_STEPS)]
+display(Markdown(plots.markdown_table(rows)))
+
+# %%
+for shift, res in runs.items():
+    plots.plot_cumulative(res, MAX_STEPS, f"PushT under {shift}: success vs MPC step")
+    plt.show()
+
+# %% [markdown]
+# ## Unseen shapes
+# The shape shift needs a model trained on several shapes (the PushObj recipe: T, L, Z, + ; `python -m
+# adajepa_mini recipe pushobj --ship`). Until `adajepa_mini/checkpoints/pushobj.pt` ships, this section
+# shows the *setup* with the PushT model on the unseen shape `I`: goals come from a few freshly collected
+# `I` trajectories. Full results come with the PushObj checkpoint.
+
+# %%
+plots.shape_gallery(UNSEEN_SHAPES);
+
+# %%
+obj = plots.notebook_model(QUICK, "pushobj") if not QUICK and (SHIPPED / "pushobj.pt").exists() else nm
+obj_model, _ = load_checkpoint(obj.checkpoint)
+unseen = collect(CollectConfig(out=str(plots.notebook_root() / "data" / "nb06-I"), shapes=("I",),
+                               trajectories=UNSEEN_TRAJECTORIES, test_fraction=0.5, overwrite=True), progress=False)
+problems = make_problems(EvalConfig(checkpoint=obj.checkpoint, data=str(unseen), shape="I", episodes=EPISODES,
+                                    seeds=(0,)), str(unseen))
+shape_runs = {"frozen": collect_records(obj_model, problems, mpc),
+              "adapted": collect_records(obj_model, problems, mpc, make_adapter_factory(adapt_cfg)(obj_model, len(problems)))}
+print("model:", obj.source)
+display(Markdown(plots.markdown_table(plots.summary_rows(shape_runs, MAX_STEPS))))
+plots.plot_cumulative(shape_runs, MAX_STEPS, "Unseen shape I: success vs MPC step");
+
+# %%
+assert set(runs) == set(SHIFT_LIST) and all(len(r["adapted"]) == EPISODES for r in runs.values())

@@ -1,0 +1,103 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 8. Ablations, interactively
+#
+# **Time on a 2-core CPU:** full mode about 2-4 minutes per setting you run (10 problems, up to 20 CEM
+# MPC steps, shipped PushT checkpoint; the cells below run the frozen baseline and 2 settings, about
+# 10 minutes); add about 10 minutes the first time if no checkpoint is shipped. Quick mode
+# (`ADAJEPA_QUICK=1`): about 20 seconds.
+#
+# Pick which layers adapt (every preset, LoRA included), scale the learning rates, set the number of
+# gradient steps per MPC step and the buffer, press **Run**: the setting is evaluated on the same problems
+# as the frozen baseline and added to the plot.
+
+# %%
+import os
+from pathlib import Path
+
+QUICK = os.environ.get("ADAJEPA_QUICK") == "1"
+EPISODES = 2 if QUICK else 10
+MAX_STEPS = 3 if QUICK else 20
+
+import ipywidgets as widgets
+import matplotlib.pyplot as plt
+from IPython.display import Markdown, display
+
+import adajepa_mini
+from adajepa_mini import plots
+from adajepa_mini.adaptation import PRESETS, AdaptConfig, make_adapter_factory
+from adajepa_mini.checkpoint import load_checkpoint
+from adajepa_mini.evaluation import EvalConfig, make_problems
+from adajepa_mini.mpc import MPCConfig, collect_records
+from adajepa_mini.planning import CEMConfig
+
+CEM = CEMConfig(samples=16, topk=4, iterations=2) if QUICK else CEMConfig()
+mpc = MPCConfig(planner="cem", max_steps=MAX_STEPS, cem=CEM)
+nm = plots.notebook_model(QUICK)
+model, _ = load_checkpoint(nm.checkpoint)
+problems = make_problems(EvalConfig(checkpoint=nm.checkpoint, data=nm.data, episodes=EPISODES, seeds=(0,)), nm.data)
+results = {"frozen": collect_records(model, problems, mpc)}
+print("model:", nm.source)
+
+# %%
+out = widgets.Output()
+
+def run_setting(preset="predlast+enclast", lr_scale=1.0, steps=1, buffer="recent5"):
+    """Evaluate one adaptation setting on the shared problems; store and return its summary row."""
+    cfg = AdaptConfig(preset=preset, lr_scale=lr_scale, steps=steps, buffer=buffer)
+    name = f"{preset} lr x{lr_scale:g} U={steps} {buffer}"
+    results[name] = collect_records(model, problems, mpc, make_adapter_factory(cfg)(model, len(problems)))
+    rows = plots.summary_rows(results, MAX_STEPS)
+    with out:
+        out.clear_output(wait=True)
+        display(Markdown(plots.markdown_table(rows)))
+        plots.plot_ablation({r["method"]: r for r in rows})
+        plt.show()
+    return rows[-1]
+
+preset_w = widgets.Dropdown(options=[p for p in PRESETS if p not in ("frozen", "custom")], value="predlast+enclast",
+                            description="adapt")
+lr_w = widgets.FloatLogSlider(value=1.0, base=10, min=-1, max=1, step=0.25, description="lr scale")
+steps_w = widgets.IntSlider(value=1, min=1, max=5, description="grad steps")
+buffer_w = widgets.Dropdown(options=["recent5", "recent1", "recent10", "hard3", "none"], value="recent5",
+                            description="buffer")
+button = widgets.Button(description="Run", button_style="primary")
+button.on_click(lambda _: run_setting(preset_w.value, lr_w.value, steps_w.value, buffer_w.value))
+display(widgets.VBox([widgets.HBox([preset_w, lr_w]), widgets.HBox([steps_w, buffer_w, button]), out]))
+
+# %% [markdown]
+# Headless (and as a starting point): two settings run by calling the callback directly.
+
+# %%
+row_default = run_setting("predlast+enclast", 1.0, 1, "recent5")
+row_lora = run_setting("lora", 1.0 if QUICK else 3.0, 2 if QUICK else 1, "recent5")
+assert len(results) == 3 and row_lora["method"].startswith("lora") and row_lora["episodes"] == EPISODES
+
+# %%
+summary = {r["method"]: r for r in plots.summary_rows(results, MAX_STEPS)}
+plots.plot_ablation(summary);
+
+# %%
+plots.plot_cumulative(results, MAX_STEPS, "Ablation settings: success vs MPC step");
+
+# %% [markdown]
+# ## The precomputed full grid
+# The experiments command will write the full ablation grid (every preset x lr scale x gradient steps x
+# buffer, 3 seeds x 50 problems) to `results/`; when a file `results/ablations*.json` is there it is
+# listed here for comparison.
+
+# %%
+grid = sorted((Path(adajepa_mini.__file__).parents[1] / "results").glob("ablations*.json"))
+print("\n".join(map(str, grid)) or "no precomputed ablation grid yet (coming with the experiments command)")
