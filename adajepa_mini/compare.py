@@ -14,7 +14,7 @@ import numpy as np
 
 from .checkpoint import load_checkpoint
 from .evaluation import ADAPTED_COLOUR, FROZEN_COLOUR, EvalConfig, default_goal_source, evaluate
-from .storage import atomic_write_bytes, atomic_write_json
+from .storage import atomic_write_bytes, atomic_write_figure, atomic_write_json
 
 
 def mcnemar_p(only_a: int, only_b: int) -> float:
@@ -65,10 +65,7 @@ def plot_comparison(results: dict[str, dict], max_steps: int, path: Path, title:
     for a in ax:
         a.grid(alpha=0.3)
         a.legend()
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_write_figure(fig, path)
 
 
 def markdown_table(results: dict[str, dict], pairs: dict[str, dict], command: str) -> str:

@@ -23,7 +23,7 @@ from .envs import PushObjEnv, get_shape, success
 from .envs.shifts import check_shift
 from .mpc import EpisodeRecord, MPCConfig, Problem, StepEvent, run_episodes
 from .oracle import OracleConfig, run_oracle
-from .storage import atomic_write_bytes, atomic_write_json
+from .storage import atomic_write_bytes, atomic_write_figure, atomic_write_json
 
 PLANNERS = ("cem", "gd", "oracle")
 FROZEN_COLOUR, ADAPTED_COLOUR, ORACLE_COLOUR = "tab:blue", "tab:red", "tab:gray"
@@ -172,10 +172,7 @@ def plot_cumulative(curves: dict[str, np.ndarray], path: Path, title: str) -> No
     ax.set(xlabel="MPC step (5 env steps each)", ylabel="cumulative success (%)", title=title, ylim=(0, 100))
     ax.grid(alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_write_figure(fig, path)
 
 
 def evaluate(cfg: EvalConfig, model: Any = None, adapter_factory: Any = None, label: str | None = None,

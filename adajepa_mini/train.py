@@ -22,7 +22,7 @@ from .data import OfflineDataset, WindowDataset, load_dataset
 from .model import Decoder, ModelConfig, WorldModel, curvature, latent_std, parameter_groups, variance_hinge
 from .probe import linear_probe
 from .settings import resolve_device
-from .storage import atomic_write_bytes, atomic_write_json
+from .storage import atomic_write_bytes, atomic_write_figure, atomic_write_json
 
 MODEL_PRESETS: dict[str, ModelConfig] = {
     "default": ModelConfig(),
@@ -181,11 +181,7 @@ def plot_losses(metrics: dict, path: Path) -> None:
         ax[1].plot(steps, [r[key] for r in ep], marker="o", label=label)
     ax[1].set(title="Validation (held-out trajectories)", xlabel="step", ylabel="latent MSE", yscale="log")
     ax[1].legend()
-    fig.tight_layout()
-    import io
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_write_figure(fig, path)
 
 
 def train(cfg: TrainConfig, progress: bool = True) -> dict:

@@ -17,6 +17,7 @@ from adajepa_mini.model import WorldModel
 from adajepa_mini.mpc import MPCConfig, Problem, collect_records
 from adajepa_mini.planning import CEMConfig, GDConfig
 from adajepa_mini.train import MODEL_PRESETS
+from helpers import tiny_world
 
 SMALL = MPCConfig(planner="cem", max_steps=3, cem=CEMConfig(samples=16, topk=4, iterations=2), gd=GDConfig(steps=3))
 FAST = dict(pred_lr=1e-3, enc_lr=1e-3)  # large enough that every selected tensor visibly moves
@@ -25,12 +26,7 @@ FAST = dict(pred_lr=1e-3, enc_lr=1e-3)  # large enough that every selected tenso
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
     root = tmp_path_factory.mktemp("adapt")
-    collect(CollectConfig(out=str(root / "data"), trajectories=20, steps=30, seed=1, test_fraction=0.3), progress=False)
-    ds = load_dataset(root / "data")
-    torch.manual_seed(0)
-    model = WorldModel(MODEL_PRESETS["tiny"]).eval()
-    s = ds.stats
-    model.set_normalization(s["proprio_mean"], s["proprio_std"], s["action_mean"], s["action_std"])
+    ds, model = tiny_world(root, trajectories=20, steps=30)
     return root, ds, model
 
 

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import torch
 
+
 from adajepa_mini.data import CollectConfig, collect, load_dataset, sample_goals
 from adajepa_mini.envs import PushObjEnv
 from adajepa_mini.evaluation import EvalConfig, cumulative_success, evaluate, wilson_interval
@@ -13,6 +14,7 @@ from adajepa_mini.mpc import MPCConfig, Problem, collect_records, run_episodes
 from adajepa_mini.oracle import OracleConfig, run_oracle
 from adajepa_mini.planning import CEMConfig, GDConfig
 from adajepa_mini.train import MODEL_PRESETS
+from helpers import tiny_world
 
 SMALL = MPCConfig(planner="cem", max_steps=3, cem=CEMConfig(samples=16, topk=4, iterations=2),
                   gd=GDConfig(steps=3))
@@ -21,12 +23,7 @@ SMALL = MPCConfig(planner="cem", max_steps=3, cem=CEMConfig(samples=16, topk=4, 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
     root = tmp_path_factory.mktemp("mpc")
-    collect(CollectConfig(out=str(root / "data"), trajectories=30, steps=40, seed=1, test_fraction=0.3), progress=False)
-    ds = load_dataset(root / "data")
-    torch.manual_seed(0)
-    model = WorldModel(MODEL_PRESETS["tiny"]).eval()
-    s = ds.stats
-    model.set_normalization(s["proprio_mean"], s["proprio_std"], s["action_mean"], s["action_std"])
+    ds, model = tiny_world(root, trajectories=30, steps=40)
     return root, ds, model
 
 
