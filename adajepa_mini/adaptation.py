@@ -429,7 +429,8 @@ class Adapter:
             for u in range(cfg.steps):
                 grads, out = self._map(grad_and_value(terms, has_aux=True), params, x, p, a,
                                        rows=rows, batched=cached)
-                before = out if u == 0 else before
+                if u == 0:
+                    before = out  # the loss before any step
                 ok = torch.isfinite(out[0]).cpu()
                 for g in grads.values():
                     ok &= torch.isfinite(g.flatten(1).sum(1)).cpu()

@@ -46,7 +46,7 @@ def cmd_train_decoder(args: argparse.Namespace) -> None:
 
 def cmd_evaluate(args: argparse.Namespace) -> None:
     from .adaptation import AdaptConfig, make_adapter_factory
-    from .evaluation import EvalConfig, evaluate
+    from .evaluation import evaluate
 
     adapt = AdaptConfig(preset=args.adapt, **_adapt_overrides(args))
     factory = make_adapter_factory(adapt)  # validates the knobs before anything runs

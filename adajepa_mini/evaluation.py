@@ -6,11 +6,10 @@ frozen and adaptive runs (and the simulator oracle) face identical problems.
 """
 from __future__ import annotations
 
-import io
 import math
 import statistics
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -23,7 +22,7 @@ from .envs import PushObjEnv, get_shape, success
 from .envs.shifts import check_shift
 from .mpc import EpisodeRecord, MPCConfig, Problem, StepEvent, run_episodes
 from .oracle import OracleConfig, run_oracle
-from .storage import atomic_write_bytes, atomic_write_figure, atomic_write_json
+from .storage import atomic_write_figure, atomic_write_json
 
 PLANNERS = ("cem", "gd", "oracle")
 FROZEN_COLOUR, ADAPTED_COLOUR, ORACLE_COLOUR = "tab:blue", "tab:red", "tab:gray"

@@ -10,13 +10,11 @@ import torch
 import torch.nn.functional as F
 
 from adajepa_mini.adaptation import PRESETS, AdaptConfig, Adapter, make_adapter_factory
-from adajepa_mini.data import CollectConfig, collect, load_dataset, sample_goals
+from adajepa_mini.data import sample_goals
 from adajepa_mini.envs import PushObjEnv
 from adajepa_mini.evaluation import iterate_evaluation
-from adajepa_mini.model import WorldModel
 from adajepa_mini.mpc import MPCConfig, Problem, collect_records
 from adajepa_mini.planning import CEMConfig, GDConfig
-from adajepa_mini.train import MODEL_PRESETS
 from helpers import tiny_world
 
 SMALL = MPCConfig(planner="cem", max_steps=3, cem=CEMConfig(samples=16, topk=4, iterations=2), gd=GDConfig(steps=3))

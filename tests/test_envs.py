@@ -114,7 +114,7 @@ def test_same_seed_same_trajectory():
             obs, *_ = env.step(rng.uniform(-1, 1, 2))
             out.append(obs["pixels"])
         return np.stack(out), env.get_state()
-    (p1, s1), (p2, s2), (p3, s3) = run(3), run(3), run(4)
+    (p1, s1), (p2, s2), (_, s3) = run(3), run(3), run(4)
     assert np.array_equal(p1, p2) and np.array_equal(s1, s2)
     assert not np.array_equal(s1, s3)
 

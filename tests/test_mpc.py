@@ -3,17 +3,14 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-import torch
 
 
-from adajepa_mini.data import CollectConfig, collect, load_dataset, sample_goals
+from adajepa_mini.data import sample_goals
 from adajepa_mini.envs import PushObjEnv
 from adajepa_mini.evaluation import EvalConfig, cumulative_success, evaluate, wilson_interval
-from adajepa_mini.model import WorldModel
 from adajepa_mini.mpc import MPCConfig, Problem, collect_records, run_episodes
 from adajepa_mini.oracle import OracleConfig, run_oracle
 from adajepa_mini.planning import CEMConfig, GDConfig
-from adajepa_mini.train import MODEL_PRESETS
 from helpers import tiny_world
 
 SMALL = MPCConfig(planner="cem", max_steps=3, cem=CEMConfig(samples=16, topk=4, iterations=2),
@@ -58,9 +55,10 @@ def test_same_seed_same_episode_records(setup):
     _, ds, model = setup
     a = collect_records(model, problems(ds), SMALL)
     b = collect_records(model, problems(ds), SMALL)
-    assert [r.to_dict() for r in a] == [
-        {**r.to_dict(), "steps": [{**s, "plan_ms": s2["plan_ms"]} for s, s2 in zip(r.to_dict()["steps"], r1.to_dict()["steps"])]}
-        for r, r1 in zip(b, a)]
+    def without_timing(records):  # plan_ms is wall-clock time; everything else must match exactly
+        return [{**r.to_dict(), "steps": [{k: v for k, v in st.items() if k != "plan_ms"} for st in r.to_dict()["steps"]]}
+                for r in records]
+    assert without_timing(a) == without_timing(b)
 
 
 @pytest.mark.parametrize("planner", ["cem", "gd"])
