@@ -27,7 +27,8 @@ def cmd_collect(args: argparse.Namespace) -> None:
 def cmd_train(args: argparse.Namespace) -> None:
     from .train import TrainConfig, train
 
-    cfg = TrainConfig(data=args.data, out=args.out, minutes=args.minutes, epochs=args.epochs, preset=args.preset,
+    cfg = TrainConfig(data=args.data, out=args.out, minutes=args.minutes, epochs=args.epochs, steps=args.steps,
+                      lr_schedule=args.lr_schedule, preset=args.preset,
                       batch_size=args.batch_size, lr_encoder=args.lr_encoder, lr_predictor=args.lr_predictor,
                       lr_action_proprio=args.lr_action_proprio, seed=args.seed, device=args.device,
                       covariance_weight=args.covariance_weight, variance_weight=args.variance_weight,
@@ -73,12 +74,13 @@ def _eval_config(args: argparse.Namespace):
 
 
 def cmd_compare(args: argparse.Namespace) -> None:
-    from .compare import compare
+    from .compare import compare, parse_grid
 
     presets = list(_csv(args.presets))
     cfg = _eval_config(args)
+    grid = parse_grid(args.grid or [])
     out = compare(cfg, presets, adapt_overrides=_adapt_overrides(args), out=args.out, progress=not args.quiet,
-                  command="python -m adajepa_mini " + " ".join(sys.argv[1:]))
+                  command="python -m adajepa_mini " + " ".join(sys.argv[1:]), grid=grid)
     print(json.dumps({"methods": {k: {kk: v[kk] for kk in ("success_rate", "success_ci95", "per_seed")}
                                   for k, v in out["methods"].items()}, "paired": out["paired"]}, indent=2))
 
@@ -139,11 +141,14 @@ def build_parser() -> argparse.ArgumentParser:
     from .train import TrainConfig
     d = TrainConfig(data="", out="")
     t = sub.add_parser("train", help="train a JEPA world model",
-                       description="Train the world model; writes model.pt, metrics.json and loss.png to --out.")
+                       description="Train the world model; writes model.pt (best validation epoch), last.pt "
+                                   "(for --resume), metrics.json and loss.png to --out.")
     t.add_argument("--data", required=True, help="dataset directory")
     t.add_argument("--out", required=True, help="run directory")
     t.add_argument("--minutes", type=float, default=None, help="wall-clock budget for training steps")
     t.add_argument("--epochs", type=int, default=None, help="passes over the data (default 1 without --minutes)")
+    t.add_argument("--steps", type=int, default=None, help="total optimisation steps (deterministic length)")
+    t.add_argument("--lr-schedule", default=d.lr_schedule, help="cosine (warmup + decay) or constant")
     t.add_argument("--preset", default=d.preset, help="model size: default, tiny")
     t.add_argument("--batch-size", type=int, default=d.batch_size, help="windows per step")
     t.add_argument("--lr-encoder", type=float, default=d.lr_encoder, help="encoder learning rate")
@@ -153,7 +158,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--covariance-weight", type=float, default=d.covariance_weight, help="covariance penalty weight")
     t.add_argument("--seed", type=int, default=d.seed, help="seed")
     t.add_argument("--device", default="cpu", help="cpu or cuda")
-    t.add_argument("--resume", default=None, help="checkpoint to continue from")
+    t.add_argument("--resume", default=None, help="checkpoint to continue from (RUN/last.pt)")
     t.add_argument("--no-probe", action="store_true", help="skip the linear probes")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=cmd_train)
@@ -181,6 +186,9 @@ def build_parser() -> argparse.ArgumentParser:
                         description="Evaluate frozen and each preset on identical episodes; write JSON, markdown, PNG.")
     _add_eval_args(c2)
     c2.add_argument("--presets", default="predlast+enclast", help="comma-separated adaptation presets")
+    c2.add_argument("--grid", action="append", metavar="KEY=V1,V2",
+                    help="sweep an adaptation knob for every preset (repeatable): lr_scale, pred_lr, enc_lr, "
+                         "steps, optimizer, buffer, every, stop_grad; e.g. --grid lr_scale=0.3,1,3")
     c2.add_argument("--out", default=None, help="output JSON (.md and .png beside it)")
     c2.add_argument("--quiet", action="store_true", help="no progress bar")
     c2.set_defaults(func=cmd_compare)

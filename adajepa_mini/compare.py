@@ -4,8 +4,9 @@
 """
 from __future__ import annotations
 
+import itertools
 import math
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -53,7 +54,8 @@ def plot_comparison(results: dict[str, dict], max_steps: int, path: Path, title:
     fig = Figure(figsize=(11, 3.8))
     ax = fig.subplots(1, 2)
     steps = np.arange(1, max_steps + 1)
-    palette = iter(["tab:red", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan"])
+    palette = itertools.cycle(["tab:red", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive",
+                               "tab:cyan", "tab:green", "tab:gray"])
     for name, r in results.items():
         colour = FROZEN_COLOUR if name == "frozen" else (ADAPTED_COLOUR if len(results) == 2 else next(palette))
         ax[0].plot(steps, 100 * np.array(r["cumulative_success"]), marker=".", color=colour, label=name)
@@ -83,21 +85,57 @@ def markdown_table(results: dict[str, dict], pairs: dict[str, dict], command: st
     return "\n".join(lines) + f"\n\nCommand: `{command}`\n"
 
 
-def compare(cfg: EvalConfig, presets: list[str], adapt_overrides: dict | None = None, out: str | None = None,
-            progress: bool = True, command: str = "") -> dict[str, Any]:
-    """Evaluate frozen and each adaptation preset on the same problems; write JSON, markdown and PNG."""
-    from .adaptation import AdaptConfig, make_adapter_factory
+GRID_KEYS = ("lr_scale", "pred_lr", "enc_lr", "steps", "optimizer", "buffer", "every", "stop_grad")
 
-    adapt_cfgs = {p: AdaptConfig(preset=p, **(adapt_overrides or {})) for p in presets}
-    for c in adapt_cfgs.values():
-        c.validate()  # bad knobs fail before any episode runs
+
+def parse_grid(items: list[str]) -> dict[str, list]:
+    """``["lr_scale=0.3,1,3", "buffer=recent5,none"]`` -> {"lr_scale": [0.3, 1.0, 3.0], ...}, typed like AdaptConfig."""
+    from .adaptation import AdaptConfig
+
+    types = {f.name: type(getattr(AdaptConfig(), f.name)) for f in fields(AdaptConfig)}
+    grid: dict[str, list] = {}
+    for item in items:
+        key, _, values = item.partition("=")
+        key = key.strip().replace("-", "_")
+        if key not in GRID_KEYS or not values:
+            raise ValueError(f"bad grid entry {item!r}: use KEY=v1,v2 with KEY one of {', '.join(GRID_KEYS)}")
+        cast = (lambda v: v.lower() in ("1", "true", "yes")) if types[key] is bool else types[key]
+        try:
+            grid[key] = [cast(v.strip()) for v in values.split(",") if v.strip()]
+        except ValueError as e:
+            raise ValueError(f"bad grid values in {item!r}: {e}") from e
+    return grid
+
+
+def variants(presets: list[str], adapt_overrides: dict | None = None, grid: dict[str, list] | None = None) -> dict:
+    """Named AdaptConfigs: every preset x every combination of the grid values (validated)."""
+    from .adaptation import AdaptConfig
+
+    grid = grid or {}
+    out = {}
+    for p in presets:
+        for combo in itertools.product(*grid.values()):
+            kw = dict(zip(grid, combo))
+            name = " ".join([p] + [f"{k}={v}" for k, v in kw.items()])
+            out[name] = AdaptConfig(preset=p, **{**(adapt_overrides or {}), **kw}).validate()
+    if "frozen" in out:
+        raise ValueError("frozen always runs first; list only adaptation presets")
+    return out
+
+
+def compare(cfg: EvalConfig, presets: list[str], adapt_overrides: dict | None = None, out: str | None = None,
+            progress: bool = True, command: str = "", grid: dict[str, list] | None = None) -> dict[str, Any]:
+    """Evaluate frozen and each adaptation preset (x grid) on the same problems; write JSON, markdown and PNG."""
+    from .adaptation import make_adapter_factory
+
+    adapt_cfgs = variants(presets, adapt_overrides, grid)  # bad knobs fail before any episode runs
     model, payload = load_checkpoint(cfg.checkpoint)
     base = replace(cfg, out=None, data=cfg.data or default_goal_source(cfg.checkpoint, payload))
     results = {"frozen": evaluate(base, model=model, label="frozen", progress=progress)}
-    for p, ac in adapt_cfgs.items():
-        results[p] = evaluate(base, model=model, adapter_factory=make_adapter_factory(ac), label=p,
-                              progress=progress, extra_config={"adapt": ac.to_dict()})
-    pairs = {p: paired(results["frozen"], results[p]) for p in presets}
+    for name, ac in adapt_cfgs.items():
+        results[name] = evaluate(base, model=model, adapter_factory=make_adapter_factory(ac), label=name,
+                                 progress=progress, extra_config={"adapt": ac.to_dict()})
+    pairs = {name: paired(results["frozen"], results[name]) for name in adapt_cfgs}
     summary = {"config": results["frozen"]["config"], "command": command, "paired": pairs,
                "methods": {k: {kk: vv for kk, vv in r.items() if kk != "episodes"} for k, r in results.items()},
                "pred_error_curves": {k: loss_curve(r, cfg.max_steps) for k, r in results.items()},

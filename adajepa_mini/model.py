@@ -35,7 +35,7 @@ class ModelConfig:
     history: int = 3  # frames the predictor sees (its context length)
     depth: int = 2  # number of predictor transformer blocks
     heads: int = 4  # attention heads per block (token dim must be divisible by it)
-    mlp_ratio: float = 4.0  # predictor MLP width = mlp_ratio x token dim (2.0: CEM ~1.6x faster)
+    mlp_ratio: float = 2.0  # predictor MLP width = mlp_ratio x token dim (4.0 made CEM ~1.6x slower)
     dropout: float = 0.0  # dropout in the predictor (attention weights and residual branches)
     predict_delta: bool = False  # head predicts z[t+1] - z[t] (added to the input) instead of z[t+1]
 

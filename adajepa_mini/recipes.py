@@ -27,19 +27,24 @@ class Recipe:
     """block shapes of the training data"""
     trajectories: int
     """trajectories to collect (100 steps each)"""
+    train_steps: int
+    """world-model optimisation steps (batch 64; fixes the run, so the same seed gives the same model)"""
     train_minutes: float
-    """wall-clock budget of world-model training"""
+    """wall-clock cap on training (reached only on a machine slower than the recipe assumes)"""
     decoder_minutes: float
     """wall-clock budget of decoder training"""
+    covariance_weight: float = 0.0
+    """weight of the covariance penalty (see TrainConfig)"""
     ship_as: str | None = None
     """file stem under adajepa_mini/checkpoints/ when the result is shipped"""
 
 
 RECIPES: dict[str, Recipe] = {
-    "quick": Recipe(shapes=("T",), trajectories=1000, train_minutes=8.0, decoder_minutes=1.0),
-    "pusht": Recipe(shapes=("T",), trajectories=1000, train_minutes=80.0, decoder_minutes=5.0, ship_as="pusht"),
-    "pushobj": Recipe(shapes=("T", "L", "Z", "+"), trajectories=2000, train_minutes=80.0, decoder_minutes=5.0,
-                      ship_as="pushobj"),
+    "quick": Recipe(shapes=("T",), trajectories=1000, train_steps=2200, train_minutes=8.0, decoder_minutes=1.0),
+    "pusht": Recipe(shapes=("T",), trajectories=1000, train_steps=9000, train_minutes=85.0, decoder_minutes=5.0,
+                    ship_as="pusht"),
+    "pushobj": Recipe(shapes=("T", "L", "Z", "+"), trajectories=2000, train_steps=9000, train_minutes=85.0,
+                      decoder_minutes=5.0, ship_as="pushobj"),
 }
 
 
@@ -64,11 +69,14 @@ def run_recipe(name: str, root: str = ".", seed: int = 0, ship: bool = False, pr
         reuse = False
     if not reuse:
         collect(want, progress=progress)
-    metrics = train(TrainConfig(data=str(data), out=str(run), minutes=r.train_minutes, seed=seed), progress=progress)
+    metrics = train(TrainConfig(data=str(data), out=str(run), steps=r.train_steps, minutes=r.train_minutes, seed=seed,
+                                covariance_weight=r.covariance_weight), progress=progress)
     dec = train_decoder(str(run / "model.pt"), data=str(data), epochs=100, minutes=r.decoder_minutes, seed=seed,
                         progress=progress)
     summary = {"recipe": name, "command": f"python -m adajepa_mini recipe {name}" + (" --ship" if ship else ""),
                "minutes_total": round((time.perf_counter() - t0) / 60, 2), "steps": metrics["steps"],
+               "stopped_by": metrics["stopped_by"], "best_step": metrics["best_step"],
+               "best": next(r for r in metrics["epochs"] if r["step"] == metrics["best_step"]),
                "final": metrics["epochs"][-1], "probe_r2": metrics.get("probe_r2"), "decoder": dec}
     (run / "recipe.json").write_text(json.dumps(summary, indent=2))
     if ship:

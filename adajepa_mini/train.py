@@ -49,7 +49,9 @@ class TrainConfig:
     minutes: float | None = None
     """wall-clock budget for the optimisation steps (None: use ``epochs``)"""
     epochs: int | None = None
-    """number of passes over the training windows (None with minutes None: 1)"""
+    """passes over the training windows, counting the whole run (None with minutes and steps None: 1)"""
+    steps: int | None = None
+    """optimisation steps of the whole run (deterministic length; ``minutes`` then only caps the wall time)"""
     preset: str = "default"
     """model size (see MODEL_PRESETS)"""
     batch_size: int = 64
@@ -60,6 +62,12 @@ class TrainConfig:
     """AdamW lr of the predictor (paper: 5e-4)"""
     lr_action_proprio: float = 1e-3
     """AdamW lr of the action and proprio encoders (paper: 5e-4)"""
+    lr_schedule: str = "cosine"
+    """``cosine`` (linear warmup, cosine decay to min_lr_ratio) or ``constant``"""
+    warmup_steps: int = 200
+    """linear warmup steps of the cosine schedule"""
+    min_lr_ratio: float = 0.05
+    """final lr as a fraction of the base lr (cosine)"""
     weight_decay: float = 1e-4
     """AdamW weight decay (predictor, action/proprio encoders)"""
     curvature_weight: float = 0.1
@@ -89,10 +97,32 @@ class TrainConfig:
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
         if self.minutes is not None and self.minutes <= 0:
             raise ValueError(f"minutes must be > 0, got {self.minutes}")
+        if self.steps is not None and self.steps < 1:
+            raise ValueError(f"steps must be >= 1, got {self.steps}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"unknown lr_schedule {self.lr_schedule!r}; valid: {', '.join(LR_SCHEDULES)}")
         if self.epochs is not None and self.epochs < 1:
             raise ValueError(f"epochs must be >= 1, got {self.epochs}")
         if self.batch_size < 2:
             raise ValueError("batch_size must be >= 2 (the variance hinge needs a batch)")
+
+
+LR_SCHEDULES = ("cosine", "constant")
+
+
+def lr_factor(cfg: TrainConfig, step: int, progress: float) -> float:
+    """Multiplier of every base lr at ``step``; ``progress`` in [0, 1] is the fraction of the run done."""
+    if cfg.lr_schedule == "constant":
+        return 1.0
+    warm = min(1.0, (step + 1) / max(1, cfg.warmup_steps))
+    cos = 0.5 * (1 + math.cos(math.pi * min(1.0, max(0.0, progress))))
+    return warm * (cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * cos)
+
+
+def selection_score(record: dict) -> float:
+    """Which epoch's weights to keep: 5-step open-loop error relative to copying the first latent
+    (scale-free, so epochs with different latent scales compare fairly; lower is better)."""
+    return record["val_rollout5"] / max(record["val_rollout5_copy"], 1e-12)
 
 
 def make_optimizer(model: WorldModel, cfg: TrainConfig) -> torch.optim.Optimizer:
@@ -196,27 +226,57 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
     s = ds.stats
     model.set_normalization(s["proprio_mean"], s["proprio_std"], s["action_mean"], s["action_std"])
     opt = make_optimizer(model, cfg)
+    for g in opt.param_groups:
+        g["base_lr"] = g["lr"]
     step, epoch, metrics = 0, 0, {"epochs": [], "train_log": []}
+    best = math.inf
     if cfg.resume:
         payload = read_checkpoint(cfg.resume)
         diff = config_mismatch(payload["model_config"], mcfg)
         if diff:
             raise CheckpointError(f"cannot resume from {cfg.resume}: another model config ({'; '.join(diff)})")
+        if payload.get("optimizer") is None:
+            raise CheckpointError(f"cannot resume from {cfg.resume}: it holds no optimizer state (a shipped "
+                                  "checkpoint); resume from RUN/last.pt")
         model.load_state_dict(payload["state_dict"])
         opt.load_state_dict(payload["optimizer"])
         step, epoch, metrics = payload["step"], payload["epoch"], payload["metrics"]
+        if (out / "model.pt").is_file():  # resuming in place: beat the best epoch so far to replace it
+            best = min((selection_score(r) for r in metrics["epochs"]), default=math.inf)
     train_w = WindowDataset(ds["train"])
     val_w, roll_w = WindowDataset(ds["test"]), WindowDataset(ds["test"], history=5)
-    epochs = cfg.epochs if cfg.epochs is not None else (10**9 if cfg.minutes else 1)
-    deadline = time.perf_counter() + 60 * cfg.minutes if cfg.minutes else math.inf
     steps_per_epoch = math.ceil(len(train_w) / cfg.batch_size)
-    model.train()
+    if cfg.steps is not None:
+        total_steps = cfg.steps
+    elif cfg.epochs is not None or not cfg.minutes:
+        total_steps = (cfg.epochs or 1) * steps_per_epoch
+    else:
+        total_steps = None  # time-limited: the schedule follows the wall clock
+    budget_s = 60 * cfg.minutes if cfg.minutes else math.inf
+    if total_steps is not None and step >= total_steps:
+        raise ValueError(f"the resumed run is already at step {step} >= the {total_steps} steps asked for; "
+                         "steps and epochs count the whole run, resumed part included")
     t_start, windows_seen, log = time.perf_counter(), 0, []
-    bar = tqdm(total=None if cfg.minutes else epochs * steps_per_epoch, desc="train", unit="step",
+    extra = {"train_config": asdict(cfg), "dataset": {"path": str(cfg.data), **ds.meta["env_config"]},
+             "normalization": s}
+
+    def progress_done() -> float:
+        if total_steps is not None:
+            return step / total_steps
+        return (time.perf_counter() - t_start) / budget_s
+
+    def finished() -> bool:
+        return (total_steps is not None and step >= total_steps) or time.perf_counter() - t_start > budget_s
+
+    model.train()
+    bar = tqdm(total=total_steps, initial=step if total_steps else 0, desc="train", unit="step",
                disable=not progress)
-    for _ in range(epochs):
+    while not finished():
         rng = np.random.default_rng([cfg.seed, epoch])
         for batch in train_w.batches(cfg.batch_size, rng):
+            factor = lr_factor(cfg, step, progress_done())
+            for g in opt.param_groups:
+                g["lr"] = g["base_lr"] * factor
             batch = {k: v.to(device) for k, v in batch.items()}
             losses = jepa_loss(model, batch, cfg)
             opt.zero_grad(set_to_none=True)
@@ -226,34 +286,41 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
             windows_seen += len(batch["pixels"])
             log.append({k: float(v.detach()) for k, v in losses.items()})
             if step % cfg.log_every == 0:
-                metrics["train_log"].append({"step": step, **{k: float(np.mean([r[k] for r in log])) for k in log[0]}})
+                metrics["train_log"].append({"step": step, "lr_factor": round(factor, 5),
+                                             **{k: float(np.mean([r[k] for r in log])) for k in log[0]}})
                 log = []
-            rate = windows_seen / (time.perf_counter() - t_start)
             bar.update(1)
             bar.set_postfix(loss=f"{losses['loss'].item():.4f}", pred=f"{losses['pred'].item():.4f}",
-                            win_s=f"{rate:.0f}")
-            if time.perf_counter() > deadline:
+                            win_s=f"{windows_seen / (time.perf_counter() - t_start):.0f}")
+            if finished():
                 break
         epoch += 1
         record = {"epoch": epoch, "step": step, "elapsed_s": round(time.perf_counter() - t_start, 1),
                   "windows_per_s": round(windows_seen / (time.perf_counter() - t_start), 1),
                   **validate(model, val_w, roll_w, cfg.val_windows)}
+        record["score"] = round(selection_score(record), 5)
         metrics["epochs"].append(record)
+        improved = record["score"] < best
         bar.write(f"epoch {epoch}: val_pred {record['val_pred']:.4f} (copy-last {record['val_copy_last']:.4f}), "
-                  f"rollout5 {record['val_rollout5']:.4f}, latent std {record['latent_std_mean']:.3f}")
-        save_checkpoint(out / "model.pt", model, optimizer=opt.state_dict(), step=step, epoch=epoch,
-                        metrics=metrics, train_config=asdict(cfg), dataset={"path": str(cfg.data), **ds.meta["env_config"]},
-                        normalization=s)
-        if time.perf_counter() > deadline:
-            break
+                  f"rollout5 {record['val_rollout5']:.4f} (x{record['score']:.3f} of copy), "
+                  f"latent std {record['latent_std_mean']:.3f}" + ("  [best]" if improved else ""))
+        save_checkpoint(out / "last.pt", model, optimizer=opt.state_dict(), step=step, epoch=epoch,
+                        metrics=metrics, **extra)
+        if improved:
+            best = record["score"]
+            metrics["best_epoch"] = epoch
+            save_checkpoint(out / "model.pt", model, optimizer=None, step=step, epoch=epoch, metrics=metrics,
+                            **extra)
     bar.close()
+    model, payload = load_checkpoint(out / "model.pt")  # the best epoch's weights
     if cfg.probe:
         metrics["probe_r2"] = linear_probe(model.eval(), ds["train"], ds["test"])
     metrics.update({"train_config": asdict(cfg), "model_config": mcfg.to_dict(), "steps": step,
+                    "stopped_by": "steps" if total_steps is not None and step >= total_steps else "minutes",
+                    "best_epoch": metrics.get("best_epoch", epoch), "best_step": payload["step"],
                     "dataset": ds.meta["summary"]})
-    save_checkpoint(out / "model.pt", model, optimizer=opt.state_dict(), step=step, epoch=epoch, metrics=metrics,
-                    train_config=asdict(cfg), dataset={"path": str(cfg.data), **ds.meta["env_config"]},
-                    normalization=s)
+    save_checkpoint(out / "model.pt", model, optimizer=None, step=payload["step"], epoch=payload["epoch"],
+                    metrics=metrics, **extra)
     atomic_write_json(out / "metrics.json", metrics)
     plot_losses(metrics, out / "loss.png")
     return metrics

@@ -46,3 +46,20 @@ def test_compare_runs_frozen_and_presets_on_the_same_episodes(tmp_path):
     assert (tmp_path / "cmp.png").stat().st_size > 5000
     with pytest.raises(ValueError, match="valid"):
         compare(cfg, ["predeverything"], progress=False)
+
+
+def test_grid_expands_every_preset_and_types_the_values():
+    from adajepa_mini.compare import parse_grid, variants
+
+    grid = parse_grid(["lr_scale=0.3,3", "optimizer=adam,sgd", "stop_grad=false"])
+    assert grid == {"lr_scale": [0.3, 3.0], "optimizer": ["adam", "sgd"], "stop_grad": [False]}
+    v = variants(["predlast+enclast", "lora"], {"steps": 2}, grid)
+    assert len(v) == 8
+    c = v["lora lr_scale=3.0 optimizer=sgd stop_grad=False"]
+    assert (c.preset, c.lr_scale, c.optimizer, c.stop_grad, c.steps) == ("lora", 3.0, "sgd", False, 2)
+    with pytest.raises(ValueError, match="KEY one of lr_scale"):
+        parse_grid(["lora_rank=4"])
+    with pytest.raises(ValueError, match="bad grid values"):
+        parse_grid(["steps=one"])
+    with pytest.raises(ValueError, match="lr_scale must be a finite number > 0"):
+        variants(["predlast+enclast"], None, parse_grid(["lr_scale=1,-1"]))

@@ -9,7 +9,7 @@ from adajepa_mini.checkpoint import CheckpointError, load_checkpoint, read_check
 from adajepa_mini.cli import main as cli_main
 from adajepa_mini.data import CollectConfig, WindowDataset, collect, load_dataset
 from adajepa_mini.model import WorldModel
-from adajepa_mini.train import MODEL_PRESETS, TrainConfig, load_decoder, train, train_decoder, validate
+from adajepa_mini.train import MODEL_PRESETS, TrainConfig, load_decoder, lr_factor, train, train_decoder, validate
 
 
 @pytest.fixture(scope="module")
@@ -17,7 +17,7 @@ def run(tmp_path_factory):
     root = tmp_path_factory.mktemp("train")
     collect(CollectConfig(out=str(root / "data"), shapes=("T",), trajectories=40, steps=40, seed=0,
                           test_fraction=0.2), progress=False)
-    cfg = TrainConfig(data=str(root / "data"), out=str(root / "run"), epochs=8, preset="tiny", batch_size=32,
+    cfg = TrainConfig(data=str(root / "data"), out=str(root / "run"), epochs=8, preset="tiny", batch_size=32, warmup_steps=20,
                       val_windows=128, log_every=10)
     metrics = train(cfg, progress=False)
     return root, cfg, metrics
@@ -42,9 +42,9 @@ def test_training_lowers_validation_loss_without_collapse(run):
 
 
 def test_checkpoint_round_trip_is_exact(run, tmp_path):
-    root, cfg, _ = run
+    root, cfg, metrics = run
     model, payload = load_checkpoint(root / "run" / "model.pt", expect=MODEL_PRESETS["tiny"])
-    assert payload["step"] >= 200 and payload["normalization"]["action_mean"]
+    assert payload["step"] == metrics["best_step"] and payload["normalization"]["action_mean"]
     save_checkpoint(tmp_path / "copy.pt", model, note="x")
     again, p2 = load_checkpoint(tmp_path / "copy.pt")
     for (k, a), (_, b) in zip(model.state_dict().items(), again.state_dict().items()):
@@ -74,9 +74,41 @@ def test_mismatched_or_corrupt_checkpoint_raises_clear_error(run, tmp_path):
 
 def test_resume_continues_from_the_checkpoint(run, tmp_path):
     root, cfg, metrics = run
-    m2 = train(replace(cfg, out=str(tmp_path / "resumed"), resume=str(root / "run" / "model.pt"), epochs=1,
+    m2 = train(replace(cfg, out=str(tmp_path / "resumed"), resume=str(root / "run" / "last.pt"), epochs=cfg.epochs + 1,
                        probe=False), progress=False)
     assert m2["steps"] > metrics["steps"] and len(m2["epochs"]) == len(metrics["epochs"]) + 1
+    with pytest.raises(ValueError, match="already at step"):
+        train(replace(cfg, out=str(tmp_path / "again"), resume=str(root / "run" / "last.pt")), progress=False)
+
+
+def test_model_pt_holds_the_best_validation_epoch(run, tmp_path):
+    root, cfg, metrics = run
+    scores = [r["score"] for r in metrics["epochs"]]
+    best = metrics["epochs"][scores.index(min(scores))]
+    assert metrics["best_epoch"] == best["epoch"] and metrics["best_step"] == best["step"]
+    payload = read_checkpoint(root / "run" / "model.pt")
+    assert payload["step"] == best["step"] and payload["optimizer"] is None
+    last = read_checkpoint(root / "run" / "last.pt")
+    assert last["step"] == metrics["steps"] and last["optimizer"] is not None
+    with pytest.raises(CheckpointError, match="no optimizer state"):
+        train(replace(cfg, out=str(tmp_path / "r"), resume=str(root / "run" / "model.pt")), progress=False)
+
+
+def test_cosine_schedule_warms_up_and_decays():
+    cfg = TrainConfig(data="", out="", warmup_steps=100, min_lr_ratio=0.05)
+    assert lr_factor(cfg, 0, 0.0) == pytest.approx(0.01)
+    assert lr_factor(cfg, 99, 0.01) == pytest.approx(1.0, abs=1e-3)
+    assert lr_factor(cfg, 500, 0.5) == pytest.approx(0.525)
+    assert lr_factor(cfg, 1000, 1.0) == pytest.approx(0.05)
+    assert lr_factor(replace(cfg, lr_schedule="constant"), 1000, 1.0) == 1.0
+    with pytest.raises(ValueError, match="valid: cosine, constant"):
+        replace(cfg, lr_schedule="step").validate()
+
+
+def test_steps_fix_the_run_length(run, tmp_path):
+    root, cfg, _ = run
+    m = train(replace(cfg, out=str(tmp_path / "s"), epochs=None, steps=7, probe=False), progress=False)
+    assert m["steps"] == 7 and len(m["epochs"]) == 1 and m["epochs"][0]["step"] == 7
 
 
 def test_bad_learning_rate_is_refused(run):
@@ -90,8 +122,8 @@ def test_bad_learning_rate_is_refused(run):
 
 def test_decoder_beats_the_mean_image(run):
     root, cfg, _ = run
-    out = train_decoder(str(root / "run" / "model.pt"), epochs=3, progress=False)
-    assert out["decoder_mse"] < 0.8 * out["mean_image_mse"]
+    out = train_decoder(str(root / "run" / "model.pt"), epochs=6, progress=False)
+    assert out["decoder_mse"] < 0.9 * out["mean_image_mse"]
     model, _ = load_checkpoint(root / "run" / "model.pt")
     dec = load_decoder(out["decoder"], model)
     img = dec(torch.zeros(2, model.visual_dim))

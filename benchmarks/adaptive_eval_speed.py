@@ -1,0 +1,46 @@
+"""Wall time of a 50-episode adaptive evaluation vs the frozen one on the same episodes (CEM, batched).
+
+Usage: python benchmarks/adaptive_eval_speed.py [--checkpoint CKPT] [--episodes 50] [--max-steps 8]
+Target: adaptive (predlast+enclast) wall time <= 1.3x frozen. Episodes stop on success, so the ratio per
+executed MPC step (wall time / steps run) is reported beside the raw ratio. Tuning seed 100, not 0-2.
+"""
+from __future__ import annotations
+
+import argparse
+
+from adajepa_mini.adaptation import AdaptConfig, make_adapter_factory
+from adajepa_mini.checkpoint import load_checkpoint
+from adajepa_mini.evaluation import EvalConfig, default_goal_source, evaluate
+from adajepa_mini.recipes import SHIPPED
+from common import report
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--checkpoint", default=str(SHIPPED / "pusht.pt"))
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--max-steps", type=int, default=8)
+    p.add_argument("--preset", default="predlast+enclast")
+    args = p.parse_args()
+    model, payload = load_checkpoint(args.checkpoint)
+    cfg = EvalConfig(checkpoint=args.checkpoint, data=default_goal_source(args.checkpoint, payload),
+                     episodes=args.episodes, seeds=(100,), max_steps=args.max_steps, batch=args.episodes)
+    runs = {"frozen": evaluate(cfg, model=model, progress=True),
+            args.preset: evaluate(cfg, model=model, progress=True, label=args.preset,
+                                  adapter_factory=make_adapter_factory(AdaptConfig(preset=args.preset)))}
+    out = {}
+    for name, r in runs.items():
+        steps = sum(e["mpc_steps"] for e in r["episodes"])
+        out[name] = {"wall_s": r["wall_s"], "mpc_steps_run": steps, "ms_per_mpc_step": round(1000 * r["wall_s"] / steps, 1),
+                     "success_rate": r["success_rate"], "plan_ms_median": r["plan_ms_median"],
+                     "adapt_ms_median": r.get("adapt_ms_median")}
+    f, a = out["frozen"], out[args.preset]
+    report("adaptive_eval_speed", {"checkpoint": args.checkpoint, "episodes": args.episodes,
+                                   "max_steps": args.max_steps, "runs": out,
+                                   "wall_ratio": round(a["wall_s"] / f["wall_s"], 3),
+                                   "per_step_ratio": round(a["ms_per_mpc_step"] / f["ms_per_mpc_step"], 3),
+                                   "target_ratio": 1.3})
+
+
+if __name__ == "__main__":
+    main()
