@@ -110,11 +110,12 @@ class TrainConfig:
 LR_SCHEDULES = ("cosine", "constant")
 
 
-def lr_factor(cfg: TrainConfig, step: int, progress: float) -> float:
-    """Multiplier of every base lr at ``step``; ``progress`` in [0, 1] is the fraction of the run done."""
+def lr_factor(cfg: TrainConfig, step: int, progress: float, warmup: int | None = None) -> float:
+    """Multiplier of every base lr at ``step``; ``progress`` in [0, 1] is the fraction of the run done;
+    ``warmup`` overrides ``cfg.warmup_steps`` (short runs warm up for a tenth of their steps)."""
     if cfg.lr_schedule == "constant":
         return 1.0
-    warm = min(1.0, (step + 1) / max(1, cfg.warmup_steps))
+    warm = min(1.0, (step + 1) / max(1, cfg.warmup_steps if warmup is None else warmup))
     cos = 0.5 * (1 + math.cos(math.pi * min(1.0, max(0.0, progress))))
     return warm * (cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * cos)
 
@@ -253,6 +254,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
     else:
         total_steps = None  # time-limited: the schedule follows the wall clock
     budget_s = 60 * cfg.minutes if cfg.minutes else math.inf
+    warmup = cfg.warmup_steps if total_steps is None else min(cfg.warmup_steps, total_steps // 10)
     if total_steps is not None and step >= total_steps:
         raise ValueError(f"the resumed run is already at step {step} >= the {total_steps} steps asked for; "
                          "steps and epochs count the whole run, resumed part included")
@@ -274,7 +276,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
     while not finished():
         rng = np.random.default_rng([cfg.seed, epoch])
         for batch in train_w.batches(cfg.batch_size, rng):
-            factor = lr_factor(cfg, step, progress_done())
+            factor = lr_factor(cfg, step, progress_done(), warmup)
             for g in opt.param_groups:
                 g["lr"] = g["base_lr"] * factor
             batch = {k: v.to(device) for k, v in batch.items()}

@@ -1,5 +1,6 @@
 """Training: loss goes down without collapse, checkpoints round-trip, errors are clear, decoder beats the mean."""
 import json
+import math
 from dataclasses import replace
 
 import pytest
@@ -17,7 +18,7 @@ def run(tmp_path_factory):
     root = tmp_path_factory.mktemp("train")
     collect(CollectConfig(out=str(root / "data"), shapes=("T",), trajectories=40, steps=40, seed=0,
                           test_fraction=0.2), progress=False)
-    cfg = TrainConfig(data=str(root / "data"), out=str(root / "run"), epochs=8, preset="tiny", batch_size=32, warmup_steps=20,
+    cfg = TrainConfig(data=str(root / "data"), out=str(root / "run"), epochs=8, preset="tiny", batch_size=32,
                       val_windows=128, log_every=10)
     metrics = train(cfg, progress=False)
     return root, cfg, metrics
@@ -101,6 +102,7 @@ def test_cosine_schedule_warms_up_and_decays():
     assert lr_factor(cfg, 500, 0.5) == pytest.approx(0.525)
     assert lr_factor(cfg, 1000, 1.0) == pytest.approx(0.05)
     assert lr_factor(replace(cfg, lr_schedule="constant"), 1000, 1.0) == 1.0
+    assert lr_factor(cfg, 9, 0.1, warmup=10) == pytest.approx(0.05 + 0.95 * 0.5 * (1 + math.cos(0.1 * math.pi)))
     with pytest.raises(ValueError, match="valid: cosine, constant"):
         replace(cfg, lr_schedule="step").validate()
 
