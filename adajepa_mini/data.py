@@ -363,6 +363,16 @@ def save_states_split(split: Split, path: str | Path, meta: dict | None = None) 
     atomic_write_bytes(path, buf.getvalue())
 
 
+def concat_splits(splits: list[Split]) -> Split:
+    """One states-only split holding the trajectories of several (equal-length) splits, in order."""
+    if len({sp.states.shape[1:] for sp in splits}) != 1:
+        raise ValueError("splits to concatenate must have trajectories of equal length")
+    return Split(states=np.concatenate([np.asarray(sp.states) for sp in splits]),
+                 actions=np.concatenate([np.asarray(sp.actions) for sp in splits]), frames=None,
+                 contacts=np.concatenate([np.asarray(sp.contacts) for sp in splits]),
+                 shapes=[s for sp in splits for s in sp.shapes])
+
+
 def load_goal_split(source: str | Path, split: str = "test") -> Split:
     """The split to draw goals from: a dataset directory, or a states-only ``.npz`` from save_states_split."""
     source = Path(source)

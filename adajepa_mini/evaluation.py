@@ -88,15 +88,16 @@ def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
 
 
 def default_goal_source(checkpoint: str | None, payload: dict | None) -> str | None:
-    """The checkpoint's training dataset if present, else the states-only test split shipped beside it."""
+    """The states-only test split shipped beside the checkpoint (``<stem>_test.npz``; for PushObj it also
+    holds goals of the unseen shapes) if there is one, else the checkpoint's training dataset."""
     if payload is None:
         return None
     path = Path(payload.get("dataset", {}).get("path", ""))
-    if path.is_dir():
-        return str(path)
     shipped = Path(checkpoint).with_name(Path(checkpoint).stem + "_test.npz")
     if shipped.exists():
         return str(shipped)
+    if path.is_dir():
+        return str(path)
     raise ValueError(f"the checkpoint's dataset {path} is not here and no {shipped.name} ships beside it; "
                      "pass --data")
 

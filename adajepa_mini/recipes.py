@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .checkpoint import load_checkpoint, save_checkpoint
-from .data import CollectConfig, collect, load_dataset, save_states_split
+from .data import CollectConfig, collect, concat_splits, load_dataset, save_states_split
 from .train import TrainConfig, train, train_decoder
 
 SHIPPED = Path(__file__).resolve().parent / "checkpoints"
@@ -33,6 +33,10 @@ class Recipe:
     """wall-clock cap on training (reached only on a machine slower than the recipe assumes)"""
     decoder_minutes: float
     """wall-clock budget of decoder training"""
+    unseen_shapes: tuple[str, ...] = ()
+    """shapes never trained on whose held-out goals ship beside the checkpoint (shape-shift evaluation)"""
+    unseen_trajectories: int = 60
+    """trajectories collected per unseen shape (half held out as goals, like a test split)"""
     covariance_weight: float = 0.0
     """weight of the covariance penalty (see TrainConfig)"""
     ship_as: str | None = None
@@ -44,7 +48,7 @@ RECIPES: dict[str, Recipe] = {
     "pusht": Recipe(shapes=("T",), trajectories=1000, train_steps=9000, train_minutes=85.0, decoder_minutes=5.0,
                     ship_as="pusht"),
     "pushobj": Recipe(shapes=("T", "L", "Z", "+"), trajectories=2000, train_steps=9000, train_minutes=85.0,
-                      decoder_minutes=5.0, ship_as="pushobj"),
+                      decoder_minutes=5.0, ship_as="pushobj", unseen_shapes=("I", "smallT", "square")),
 }
 
 
@@ -69,6 +73,8 @@ def run_recipe(name: str, root: str = ".", seed: int = 0, ship: bool = False, pr
         reuse = False
     if not reuse:
         collect(want, progress=progress)
+    if r.unseen_shapes:
+        collect_unseen(name, root, seed, progress)
     metrics = train(TrainConfig(data=str(data), out=str(run), steps=r.train_steps, minutes=r.train_minutes, seed=seed,
                                 covariance_weight=r.covariance_weight), progress=progress)
     dec = train_decoder(str(run / "model.pt"), data=str(data), epochs=100, minutes=r.decoder_minutes, seed=seed,
@@ -82,6 +88,14 @@ def run_recipe(name: str, root: str = ".", seed: int = 0, ship: bool = False, pr
     if ship:
         ship_run(name, root)
     return summary
+
+
+def collect_unseen(name: str, root: str = ".", seed: int = 0, progress: bool = True) -> Path:
+    """Goal trajectories of the recipe's unseen shapes under ``data/<name>_unseen`` (another seed)."""
+    r = get_recipe(name)
+    return collect(CollectConfig(out=str(Path(root) / "data" / f"{name}_unseen"), shapes=r.unseen_shapes,
+                                 trajectories=r.unseen_trajectories * len(r.unseen_shapes), steps=100,
+                                 seed=seed + 1, test_fraction=0.5, overwrite=True), progress=progress)
 
 
 def ship_run(name: str, root: str = ".") -> Path:
@@ -99,6 +113,10 @@ def ship_run(name: str, root: str = ".") -> Path:
     save_checkpoint(target, model, **keep)
     shutil.copyfile(run / "decoder.pt", SHIPPED / f"{r.ship_as}_decoder.pt")
     ds = load_dataset(data, mmap=True)
-    save_states_split(ds["test"], SHIPPED / f"{r.ship_as}_test.npz", meta=ds.meta["config"])
+    test, meta = ds["test"], {**ds.meta["config"]}
+    if r.unseen_shapes:  # goals of the shapes never trained on, for the shape-shift evaluation
+        unseen = load_dataset(Path(root) / "data" / f"{name}_unseen", mmap=True)
+        test, meta["unseen"] = concat_splits([test, unseen["test"]]), unseen.meta["config"]
+    save_states_split(test, SHIPPED / f"{r.ship_as}_test.npz", meta=meta)
     shutil.copyfile(run / "recipe.json", SHIPPED / f"{r.ship_as}.json")
     return target

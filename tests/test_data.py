@@ -158,3 +158,19 @@ def test_states_only_split_gives_the_same_goals(dataset, tmp_path):
     (tmp_path / "bad.npz").write_bytes(b"nope")
     with pytest.raises(D.DatasetError, match="not a states split"):
         D.load_goal_split(tmp_path / "bad.npz")
+
+
+def test_concatenated_splits_serve_goals_of_every_shape(dataset, tmp_path):
+    other = D.collect(D.CollectConfig(out=str(tmp_path / "unseen"), shapes=("I",), trajectories=4, steps=40, seed=8,
+                                      test_fraction=0.5), progress=False)
+    unseen = D.load_dataset(other)["test"]
+    both = D.concat_splits([dataset["test"], unseen])
+    assert both.shapes == dataset["test"].shapes + unseen.shapes and both.frames is None
+    np.testing.assert_array_equal(both.states[len(dataset["test"]):], unseen.states)
+    D.save_states_split(both, tmp_path / "both.npz")
+    light = D.load_goal_split(tmp_path / "both.npz")
+    assert {g.shape for g in D.sample_goals(light, 3, seed=0, shape="I")} == {"I"}
+    assert {g.shape for g in D.sample_goals(light, 3, seed=0, shape="L")} == {"L"}
+    with pytest.raises(ValueError, match="equal length"):
+        D.concat_splits([dataset["test"], D.Split(states=np.zeros((1, 5, 7)), actions=np.zeros((1, 4, 2)),
+                                                  frames=None, contacts=np.zeros((1, 4)), shapes=["T"])])
