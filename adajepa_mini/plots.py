@@ -54,6 +54,11 @@ class NotebookModel:
     """how it was obtained: shipped, recipe quick (trained or reused), or quick-mode tiny"""
 
 
+def result_tables(pattern: str) -> list[Path]:
+    """Markdown tables under the repository's ``results/`` matching ``pattern`` (sorted; [] if none)."""
+    return sorted((Path(__file__).resolve().parents[1] / "results").glob(pattern))
+
+
 def notebook_model(quick: bool, name: str = "pusht", progress: bool = True) -> NotebookModel:
     """The model a notebook uses (reused when already there).
 

@@ -78,26 +78,41 @@ for shift, res in runs.items():
 
 # %% [markdown]
 # ## Unseen shapes
-# The shape shift needs a model trained on several shapes (the PushObj recipe: T, L, Z, + ; `python -m
-# adajepa_mini recipe pushobj --ship`). Until `adajepa_mini/checkpoints/pushobj.pt` ships, this section
-# shows the *setup* with the PushT model on the unseen shape `I`: goals come from a few freshly collected
-# `I` trajectories. Full results come with the PushObj checkpoint.
+# The shape shift needs a model trained on several shapes: the shipped PushObj checkpoint (`python -m
+# adajepa_mini recipe pushobj --ship`) was trained on T, L, Z and +; its goal file also holds held-out
+# trajectories of the unseen shapes I, smallT and square. Here: frozen vs adaptive on the unseen `I`.
+# (Without the PushObj checkpoint, e.g. in quick mode, the PushT model runs on freshly collected `I`
+# trajectories: the setup only.)
 
 # %%
 plots.shape_gallery(UNSEEN_SHAPES);
 
 # %%
-obj = plots.notebook_model(QUICK, "pushobj") if not QUICK and (SHIPPED / "pushobj.pt").exists() else nm
+if not QUICK and (SHIPPED / "pushobj.pt").exists():
+    obj = plots.notebook_model(QUICK, "pushobj")
+    goals = obj.data
+else:
+    obj = nm
+    goals = str(collect(CollectConfig(out=str(plots.notebook_root() / "data" / "nb06-I"), shapes=("I",),
+                                      trajectories=UNSEEN_TRAJECTORIES, test_fraction=0.5, overwrite=True),
+                        progress=False))
 obj_model, _ = load_checkpoint(obj.checkpoint)
-unseen = collect(CollectConfig(out=str(plots.notebook_root() / "data" / "nb06-I"), shapes=("I",),
-                               trajectories=UNSEEN_TRAJECTORIES, test_fraction=0.5, overwrite=True), progress=False)
-problems = make_problems(EvalConfig(checkpoint=obj.checkpoint, data=str(unseen), shape="I", episodes=EPISODES,
-                                    seeds=(0,)), str(unseen))
+problems = make_problems(EvalConfig(checkpoint=obj.checkpoint, data=goals, shape="I", episodes=EPISODES,
+                                    seeds=(0,)), goals)
 shape_runs = {"frozen": collect_records(obj_model, problems, mpc),
               "adapted": collect_records(obj_model, problems, mpc, make_adapter_factory(adapt_cfg)(obj_model, len(problems)))}
 print("model:", obj.source)
 display(Markdown(plots.markdown_table(plots.summary_rows(shape_runs, MAX_STEPS))))
 plots.plot_cumulative(shape_runs, MAX_STEPS, "Unseen shape I: success vs MPC step");
+
+# %% [markdown]
+# ## The full tables (3 seeds x 50 episodes)
+# Produced by the commands recorded in each file (`python -m adajepa_mini compare ...`); listed here when
+# they are in `results/`.
+
+# %%
+for md in plots.result_tables("shift_*.md") + plots.result_tables("shape_*.md"):
+    display(Markdown(f"**{md.stem}**\n\n" + md.read_text()))
 
 # %%
 assert set(runs) == set(SHIFT_LIST) and all(len(r["adapted"]) == EPISODES for r in runs.values())

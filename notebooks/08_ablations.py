@@ -25,7 +25,6 @@
 
 # %%
 import os
-from pathlib import Path
 
 QUICK = os.environ.get("ADAJEPA_QUICK") == "1"
 EPISODES = 2 if QUICK else 10
@@ -35,7 +34,6 @@ import ipywidgets as widgets
 import matplotlib.pyplot as plt
 from IPython.display import Markdown, display
 
-import adajepa_mini
 from adajepa_mini import plots
 from adajepa_mini.adaptation import PRESETS, AdaptConfig, make_adapter_factory
 from adajepa_mini.checkpoint import load_checkpoint
@@ -93,11 +91,11 @@ plots.plot_ablation(summary);
 plots.plot_cumulative(results, MAX_STEPS, "Ablation settings: success vs MPC step");
 
 # %% [markdown]
-# ## The precomputed full grid
-# The experiments command will write the full ablation grid (every preset x lr scale x gradient steps x
-# buffer, 3 seeds x 50 problems) to `results/`; when a file `results/ablations*.json` is there it is
-# listed here for comparison.
+# ## The precomputed grid
+# `python -m adajepa_mini compare ... --presets ... --grid lr_scale=...` evaluates every preset x knob
+# value on the same problems; its markdown tables (with the exact command) and plots are in `results/`.
 
 # %%
-grid = sorted((Path(adajepa_mini.__file__).parents[1] / "results").glob("ablations*.json"))
-print("\n".join(map(str, grid)) or "no precomputed ablation grid yet (coming with the experiments command)")
+for md in plots.result_tables("ablation*.md"):
+    display(Markdown(f"**{md.stem}**\n\n" + md.read_text()))
+print(len(plots.result_tables("ablation*.md")), "precomputed ablation tables")
