@@ -31,6 +31,32 @@ def ridge_r2(x_train: np.ndarray, y_train: np.ndarray, x_test: np.ndarray, y_tes
     return 1.0 - resid / total
 
 
+def mlp_r2(x_train: np.ndarray, y_train: np.ndarray, x_test: np.ndarray, y_test: np.ndarray,
+           hidden: int = 256, steps: int = 1500, seed: int = 0) -> np.ndarray:
+    """R^2 per target of a small MLP probe (one hidden layer, Adam, full batch): is the information there
+    at all, even where a linear read-out misses it?"""
+    g = torch.Generator().manual_seed(seed)
+    mu, sd = x_train.mean(0), x_train.std(0) + 1e-6
+    ym, ys = y_train.mean(0), y_train.std(0) + 1e-6
+    xa, xb = (torch.tensor((x - mu) / sd, dtype=torch.float32) for x in (x_train, x_test))
+    ya = torch.tensor((y_train - ym) / ys, dtype=torch.float32)
+    w1 = (torch.randn(xa.shape[1], hidden, generator=g) / xa.shape[1] ** 0.5).requires_grad_()
+    b1 = torch.zeros(hidden, requires_grad=True)
+    w2 = (torch.randn(hidden, ya.shape[1], generator=g) / hidden ** 0.5).requires_grad_()
+    b2 = torch.zeros(ya.shape[1], requires_grad=True)
+    opt = torch.optim.Adam([w1, b1, w2, b2], lr=3e-3, weight_decay=1e-4)
+    f = lambda x: torch.nn.functional.gelu(x @ w1 + b1) @ w2 + b2  # noqa: E731
+    for _ in range(steps):
+        opt.zero_grad()
+        loss = ((f(xa) - ya) ** 2).mean()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        pred = f(xb).numpy() * ys + ym
+    resid = ((pred - y_test) ** 2).sum(0)
+    return 1.0 - resid / (((y_test - y_test.mean(0)) ** 2).sum(0) + 1e-12)
+
+
 @torch.no_grad()
 def encode_frames(model: WorldModel, split: Split, n: int, rng: np.random.Generator,
                   batch: int = 256) -> tuple[np.ndarray, np.ndarray]:
@@ -47,8 +73,9 @@ def encode_frames(model: WorldModel, split: Split, n: int, rng: np.random.Genera
 
 
 def linear_probe(model: WorldModel, train: Split, test: Split, n_train: int = 4000, n_test: int = 1000,
-                 seed: int = 0) -> dict[str, dict[str, float]]:
-    """R^2 of ridge probes from the full latent (``z``) and from its visual part (``visual``)."""
+                 seed: int = 0, mlp: bool = False) -> dict[str, dict[str, float]]:
+    """R^2 of ridge probes from the full latent (``z``) and from its visual part (``visual``);
+    with ``mlp``, also an MLP probe from the visual part (``visual_mlp``)."""
     was_training = model.training
     model.eval()
     rng = np.random.default_rng(seed)
@@ -60,4 +87,8 @@ def linear_probe(model: WorldModel, train: Split, test: Split, n_train: int = 40
     for part, sl in (("z", slice(None)), ("visual", slice(0, model.visual_dim))):
         r2 = ridge_r2(ztr[:, sl], ytr, zte[:, sl], yte)
         out[part] = {k: round(float(v), 4) for k, v in zip(PROBE_TARGETS, r2)}
+    if mlp:
+        v = slice(0, model.visual_dim)
+        r2 = mlp_r2(ztr[:, v], ytr, zte[:, v], yte, seed=seed)
+        out["visual_mlp"] = {k: round(float(x), 4) for k, x in zip(PROBE_TARGETS, r2)}
     return out

@@ -39,6 +39,8 @@ class Recipe:
     """trajectories collected per unseen shape (half held out as goals, like a test split)"""
     covariance_weight: float = 0.0
     """weight of the covariance penalty (see TrainConfig)"""
+    reconstruction_weight: float = 0.0
+    """weight of the auxiliary pixel reconstruction (see TrainConfig)"""
     ship_as: str | None = None
     """file stem under adajepa_mini/checkpoints/ when the result is shipped"""
 
@@ -76,7 +78,8 @@ def run_recipe(name: str, root: str = ".", seed: int = 0, ship: bool = False, pr
     if r.unseen_shapes:
         collect_unseen(name, root, seed, progress)
     metrics = train(TrainConfig(data=str(data), out=str(run), steps=r.train_steps, minutes=r.train_minutes, seed=seed,
-                                covariance_weight=r.covariance_weight), progress=progress)
+                                covariance_weight=r.covariance_weight,
+                                reconstruction_weight=r.reconstruction_weight), progress=progress)
     dec = train_decoder(str(run / "model.pt"), data=str(data), epochs=100, minutes=r.decoder_minutes, seed=seed,
                         progress=progress)
     summary = {"recipe": name, "command": f"python -m adajepa_mini recipe {name}" + (" --ship" if ship else ""),

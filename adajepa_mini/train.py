@@ -76,6 +76,9 @@ class TrainConfig:
     """weight of the variance hinge that keeps latents from collapsing"""
     covariance_weight: float = 0.0
     """weight of a VICReg-style covariance penalty (decorrelates latent dims)"""
+    reconstruction_weight: float = 0.0
+    """weight of an auxiliary pixel reconstruction of each window's first frame from its visual latent
+    (gradients reach the encoder, so the latent must keep what the image shows, e.g. the block angle)"""
     seed: int = 0
     """seed for initialisation and batch order"""
     device: str = "cpu"
@@ -126,9 +129,11 @@ def selection_score(record: dict) -> float:
     return record["val_rollout5"] / max(record["val_rollout5_copy"], 1e-12)
 
 
-def make_optimizer(model: WorldModel, cfg: TrainConfig) -> torch.optim.Optimizer:
+def make_optimizer(model: WorldModel, cfg: TrainConfig, aux: Decoder | None = None) -> torch.optim.Optimizer:
     g = parameter_groups(model)
-    return torch.optim.AdamW([
+    extra = [] if aux is None else [{"params": list(aux.parameters()), "lr": cfg.lr_predictor, "weight_decay": 0.0,
+                                     "name": "aux_decoder"}]
+    return torch.optim.AdamW(extra + [
         {"params": g["encoder"], "lr": cfg.lr_encoder, "weight_decay": 0.0, "name": "encoder"},
         {"params": g["predictor"], "lr": cfg.lr_predictor, "weight_decay": cfg.weight_decay, "name": "predictor"},
         {"params": g["action_proprio"], "lr": cfg.lr_action_proprio, "weight_decay": cfg.weight_decay,
@@ -136,8 +141,10 @@ def make_optimizer(model: WorldModel, cfg: TrainConfig) -> torch.optim.Optimizer
     ])
 
 
-def jepa_loss(model: WorldModel, batch: dict[str, torch.Tensor], cfg: TrainConfig) -> dict[str, torch.Tensor]:
-    """Prediction MSE to stop-gradient targets + curvature + variance hinge on one batch of windows."""
+def jepa_loss(model: WorldModel, batch: dict[str, torch.Tensor], cfg: TrainConfig,
+              aux: Decoder | None = None) -> dict[str, torch.Tensor]:
+    """Prediction MSE to stop-gradient targets + curvature + variance hinge (+ optional covariance and
+    auxiliary reconstruction terms) on one batch of windows."""
     z = model.encode(batch["pixels"], batch["proprio"])                 # (B, 4, obs_dim)
     actions = model.normalize_actions(batch["actions"].to(z.device))
     pred = model.sequence_loss(z, actions, stop_grad=True)
@@ -146,7 +153,12 @@ def jepa_loss(model: WorldModel, batch: dict[str, torch.Tensor], cfg: TrainConfi
     var = variance_hinge(zv)
     cov = covariance_penalty(zv) if cfg.covariance_weight > 0 else zv.new_zeros(())
     loss = pred + cfg.curvature_weight * curv + cfg.variance_weight * var + cfg.covariance_weight * cov
-    return {"loss": loss, "pred": pred, "curvature": curv, "variance": var, "covariance": cov}
+    out = {"loss": loss, "pred": pred, "curvature": curv, "variance": var, "covariance": cov}
+    if aux is not None:
+        target = batch["pixels"][:, 0].to(z.device).permute(0, 3, 1, 2).float() / 127.5 - 1
+        out["reconstruction"] = F.mse_loss(aux(zv[:, 0]), target)
+        out["loss"] = loss + cfg.reconstruction_weight * out["reconstruction"]
+    return out
 
 
 def covariance_penalty(z: torch.Tensor) -> torch.Tensor:
@@ -226,7 +238,8 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
     model = WorldModel(mcfg).to(device)
     s = ds.stats
     model.set_normalization(s["proprio_mean"], s["proprio_std"], s["action_mean"], s["action_std"])
-    opt = make_optimizer(model, cfg)
+    aux = Decoder(mcfg).to(device) if cfg.reconstruction_weight > 0 else None
+    opt = make_optimizer(model, cfg, aux)
     for g in opt.param_groups:
         g["base_lr"] = g["lr"]
     step, epoch, metrics = 0, 0, {"epochs": [], "train_log": []}
@@ -240,6 +253,8 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
             raise CheckpointError(f"cannot resume from {cfg.resume}: it holds no optimizer state (a shipped "
                                   "checkpoint); resume from RUN/last.pt")
         model.load_state_dict(payload["state_dict"])
+        if aux is not None:
+            aux.load_state_dict(payload["aux_decoder"])
         opt.load_state_dict(payload["optimizer"])
         step, epoch, metrics = payload["step"], payload["epoch"], payload["metrics"]
         if (out / "model.pt").is_file():  # resuming in place: beat the best epoch so far to replace it
@@ -280,7 +295,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
             for g in opt.param_groups:
                 g["lr"] = g["base_lr"] * factor
             batch = {k: v.to(device) for k, v in batch.items()}
-            losses = jepa_loss(model, batch, cfg)
+            losses = jepa_loss(model, batch, cfg, aux)
             opt.zero_grad(set_to_none=True)
             losses["loss"].backward()
             opt.step()
@@ -307,7 +322,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
                   f"rollout5 {record['val_rollout5']:.4f} (x{record['score']:.3f} of copy), "
                   f"latent std {record['latent_std_mean']:.3f}" + ("  [best]" if improved else ""))
         save_checkpoint(out / "last.pt", model, optimizer=opt.state_dict(), step=step, epoch=epoch,
-                        metrics=metrics, **extra)
+                        metrics=metrics, aux_decoder=None if aux is None else aux.state_dict(), **extra)
         if improved:
             best = record["score"]
             metrics["best_epoch"] = epoch

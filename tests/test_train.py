@@ -113,6 +113,21 @@ def test_steps_fix_the_run_length(run, tmp_path):
     assert m["steps"] == 7 and len(m["epochs"]) == 1 and m["epochs"][0]["step"] == 7
 
 
+def test_reconstruction_term_trains_a_decoder_that_resumes(run, tmp_path):
+    root, cfg, _ = run
+    rc = replace(cfg, out=str(tmp_path / "rec"), epochs=None, steps=20, reconstruction_weight=1.0, probe=False,
+                 log_every=5)
+    m = train(rc, progress=False)
+    log = m["train_log"]
+    assert all(r["loss"] > r["pred"] + 0.5 * r["reconstruction"] for r in log)   # the term is in the loss
+    assert log[-1]["reconstruction"] < log[0]["reconstruction"]
+    last = read_checkpoint(tmp_path / "rec" / "last.pt")
+    assert last["aux_decoder"] and "aux_decoder" not in read_checkpoint(tmp_path / "rec" / "model.pt")
+    m2 = train(replace(rc, out=str(tmp_path / "rec2"), steps=30, resume=str(tmp_path / "rec" / "last.pt")),
+               progress=False)
+    assert m2["steps"] == 30
+
+
 def test_bad_learning_rate_is_refused(run):
     _, cfg, _ = run
     for bad in (0.0, -1e-3, float("nan")):

@@ -1,0 +1,31 @@
+"""What a checkpoint's latents carry: ridge (linear) and MLP probe R^2 for the block pose and agent position.
+
+Usage: python benchmarks/probe_latents.py --checkpoint CKPT --data DATASET_DIR
+The linear probe is the training metric (targets: block x, y >= 0.9, cos/sin of the angle >= 0.8); the
+MLP probe on the visual latent says whether a quantity is there at all when the linear read-out misses it.
+"""
+from __future__ import annotations
+
+import argparse
+
+from adajepa_mini.checkpoint import load_checkpoint
+from adajepa_mini.data import load_dataset
+from adajepa_mini.probe import linear_probe
+from common import report
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--data", required=True, help="dataset directory (frames needed)")
+    p.add_argument("--name", default=None, help="result name (default: probe_<checkpoint stem>)")
+    args = p.parse_args()
+    model, _ = load_checkpoint(args.checkpoint)
+    ds = load_dataset(args.data, mmap=True)
+    r2 = linear_probe(model, ds["train"], ds["test"], mlp=True)
+    name = args.name or f"probe_{args.checkpoint.replace('/', '_').removesuffix('.pt')}"
+    report(name, {"checkpoint": args.checkpoint, "data": args.data, "r2": r2})
+
+
+if __name__ == "__main__":
+    main()
