@@ -46,11 +46,13 @@ class Recipe:
 
 
 RECIPES: dict[str, Recipe] = {
-    "quick": Recipe(shapes=("T",), trajectories=1000, train_steps=2200, train_minutes=8.0, decoder_minutes=1.0),
-    "pusht": Recipe(shapes=("T",), trajectories=1000, train_steps=9000, train_minutes=85.0, decoder_minutes=5.0,
-                    ship_as="pusht"),
-    "pushobj": Recipe(shapes=("T", "L", "Z", "+"), trajectories=2000, train_steps=9000, train_minutes=85.0,
-                      decoder_minutes=5.0, ship_as="pushobj", unseen_shapes=("I", "smallT", "square")),
+    "quick": Recipe(shapes=("T",), trajectories=1000, train_steps=1800, train_minutes=8.0, decoder_minutes=1.0,
+                    reconstruction_weight=1.0),
+    "pusht": Recipe(shapes=("T",), trajectories=1000, train_steps=5000, train_minutes=85.0, decoder_minutes=5.0,
+                    reconstruction_weight=1.0, ship_as="pusht"),
+    "pushobj": Recipe(shapes=("T", "L", "Z", "+"), trajectories=2000, train_steps=5000, train_minutes=85.0,
+                      decoder_minutes=5.0, reconstruction_weight=1.0, ship_as="pushobj",
+                      unseen_shapes=("I", "smallT", "square")),
 }
 
 

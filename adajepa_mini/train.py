@@ -155,10 +155,26 @@ def jepa_loss(model: WorldModel, batch: dict[str, torch.Tensor], cfg: TrainConfi
     loss = pred + cfg.curvature_weight * curv + cfg.variance_weight * var + cfg.covariance_weight * cov
     out = {"loss": loss, "pred": pred, "curvature": curv, "variance": var, "covariance": cov}
     if aux is not None:
-        target = batch["pixels"][:, 0].to(z.device).permute(0, 3, 1, 2).float() / 127.5 - 1
-        out["reconstruction"] = F.mse_loss(aux(zv[:, 0]), target)
+        out["reconstruction"] = reconstruction_loss(aux(zv[:, 0]), batch["pixels"][:, 0].to(z.device))
         out["loss"] = loss + cfg.reconstruction_weight * out["reconstruction"]
     return out
+
+
+FOREGROUND_WEIGHT = 10.0  # non-white pixels (block, pusher, anchor: ~5% of the image) count this much more
+
+
+def reconstruction_loss(pred: torch.Tensor, pixels: torch.Tensor) -> torch.Tensor:
+    """Pixel MSE of decoded images (B, 3, S, S) in [-1, 1] to uint8 frames (B, S, S, 3), foreground-weighted."""
+    target = pixels.permute(0, 3, 1, 2).float() / 127.5 - 1
+    w = 1 + (FOREGROUND_WEIGHT - 1) * (pixels.amin(-1) < 250).float()[:, None]
+    return (w * (pred - target) ** 2).sum() / (w.sum() * 3)
+
+
+def init_decoder_bias(dec: Decoder, frames: np.ndarray) -> None:
+    """Start a decoder at the mean colour (mostly white) instead of grey: tanh stays off its saturated end."""
+    with torch.no_grad():
+        mean = torch.from_numpy(np.asarray(frames[:: max(1, len(frames) // 512)])).float().mean((0, 1, 2)) / 127.5 - 1
+        dec.out.bias.copy_(torch.atanh(mean.clamp(-0.95, 0.95)))
 
 
 def covariance_penalty(z: torch.Tensor) -> torch.Tensor:
@@ -238,7 +254,10 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
     model = WorldModel(mcfg).to(device)
     s = ds.stats
     model.set_normalization(s["proprio_mean"], s["proprio_std"], s["action_mean"], s["action_std"])
-    aux = Decoder(mcfg).to(device) if cfg.reconstruction_weight > 0 else None
+    aux = None
+    if cfg.reconstruction_weight > 0:
+        aux = Decoder(mcfg).to(device)
+        init_decoder_bias(aux, ds["train"].frames[:, 0])
     opt = make_optimizer(model, cfg, aux)
     for g in opt.param_groups:
         g["base_lr"] = g["lr"]
@@ -364,9 +383,7 @@ def train_decoder(checkpoint: str, data: str | None = None, out: str | None = No
     opt = torch.optim.Adam(dec.parameters(), lr=lr)
     frames = ds["train"].frames.reshape(-1, *ds["train"].frames.shape[2:])
     test = ds["test"].frames.reshape(-1, *ds["test"].frames.shape[2:])
-    with torch.no_grad():  # start from the mean colour (mostly white background), not from grey
-        mean = torch.from_numpy(frames[::97]).float().mean((0, 1, 2)) / 127.5 - 1
-        dec.out.bias.copy_(torch.atanh(mean.clamp(-0.95, 0.95)))
+    init_decoder_bias(dec, frames[::97])
     deadline = time.perf_counter() + 60 * minutes if minutes else math.inf
     rng = np.random.default_rng(seed)
     bar = tqdm(total=epochs * math.ceil(len(frames) / batch_size), desc="decoder", unit="step", disable=not progress)
