@@ -28,6 +28,10 @@
 #   otherwise encoder + predictor could collapse to a constant.
 # - *Curvature*: `1 - cos` between successive latent steps (weight 0.1) straightens latent
 #   trajectories, which makes planning by gradient descent and CEM easier.
+# - *Auxiliary reconstruction* (this project's addition at CPU scale): a small decoder reconstructs each
+#   window's first frame from its visual latent, with gradients into the encoder. Without it, the
+#   prediction loss alone let the latent drop the block angle (a probe could not read it back, and a
+#   post-hoc decoder drew the block as a round blob), and the success test needs the angle within 20 deg.
 
 # %%
 import os
@@ -35,7 +39,8 @@ import os
 QUICK = os.environ.get("ADAJEPA_QUICK") == "1"
 TRAJECTORIES = 24 if QUICK else 1000
 PRESET = "tiny" if QUICK else "default"
-TRAIN = dict(epochs=1, log_every=2, val_windows=128) if QUICK else dict(minutes=8.0)
+TRAIN = dict(epochs=1, log_every=2, val_windows=128) if QUICK else dict(steps=1800, minutes=8.0)
+TRAIN["reconstruction_weight"] = 1.0  # the recipes' auxiliary reconstruction (see below)
 DECODER = dict(epochs=1) if QUICK else dict(epochs=100, minutes=1.0)
 
 import matplotlib.pyplot as plt
