@@ -56,10 +56,11 @@ class AdaptConfig:
     """fnmatch patterns on named_parameters names, used when preset == "custom" (e.g. "predictor.head.*")"""
     steps: int = 1
     """U: gradient steps per adaptation (0: record losses only)"""
-    pred_lr: float = 5e-5
-    """lr of everything outside the image encoder (chosen for this scale; see benchmarks; paper 5e-4)"""
-    enc_lr: float = 1e-5
-    """lr of image-encoder parameters (chosen for this scale; see benchmarks; paper 1e-5)"""
+    pred_lr: float = 5e-4
+    """lr of everything outside the image encoder (the paper's 5e-4; best of x1/x3/x10 of 5e-5 on the
+    dark-shift tuning seed, results/ablation_T_dark_gd_seed100.md)"""
+    enc_lr: float = 1e-4
+    """lr of image-encoder parameters (10x the paper's 1e-5, chosen with pred_lr on the tuning seed)"""
     lr_scale: float = 1.0
     """multiplier on both learning rates (the paper's ablation grid)"""
     optimizer: str = "adam"
