@@ -34,7 +34,8 @@ def rows_of(path: Path, clean: dict | None) -> list[str]:
     setting = cfg["shape"] + (f" / {cfg['shift']}" + (f" {cfg['shift_level']:g}" if cfg.get("shift_level") is not None
                                                       else "") if cfg.get("shift") else " (clean)")
     f = methods["frozen"]
-    drop = "" if clean is None else f"{100 * (clean['methods']['frozen']['success_rate'] - f['success_rate']):+.1f}"
+    same = clean is not None and clean["config"]["planner"] == cfg["planner"] and cfg.get("shift")
+    drop = f"{100 * (f['success_rate'] - clean['methods']['frozen']['success_rate']):+.1f}" if same else ""
     out = []
     for name, a in methods.items():
         if name == "frozen":
@@ -58,7 +59,7 @@ def main() -> None:
              "|---|---|---|---|---|---|---|---|---|---|"]
     files = [Path(f) for f in args.files]
     for f in files:
-        lines += rows_of(f, clean if f != Path(args.clean or "") else None)
+        lines += rows_of(f, clean)
     means = {}
     for f in files:
         s = json.loads(f.read_text())

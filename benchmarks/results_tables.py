@@ -1,6 +1,7 @@
 """Markdown tables of evaluation JSONs (the README's result tables come from here).
 
 Usage: python benchmarks/results_tables.py OUT.md RESULT.json [RESULT.json ...]
+A RESULT may also be COMPARE.json:METHOD (one method's result inside a ``compare`` JSON).
 Each row: method, success % with 95% Wilson interval, per-seed rates, no-op rate, median plan ms,
 median final errors; then the goal statistics of the first result's problems and the exact commands.
 """
@@ -27,8 +28,15 @@ def command_of(cfg: dict) -> str:
 
 
 def main() -> None:
-    out, files = Path(sys.argv[1]), [Path(f) for f in sys.argv[2:]]
-    results = [json.loads(f.read_text()) for f in files]
+    out, specs = Path(sys.argv[1]), sys.argv[2:]
+    files, results = [], []
+    for spec in specs:
+        path, _, method = spec.partition(":")
+        r = json.loads(Path(path).read_text())
+        if method:
+            r = r["results"][method]
+        files.append(Path(path))
+        results.append(r)
     lines = ["| method | planner | success % (95% CI) | per seed % | no-op % | plan ms (median) | final pos err px | final angle err rad |",
              "|---|---|---|---|---|---|---|---|"]
     for f, r in zip(files, results):
@@ -43,7 +51,9 @@ def main() -> None:
     if cfg is not None:
         gs = goal_statistics(make_problems(cfg, c["data"]))
         lines += ["", "Start-to-goal distribution of these episodes: " + ", ".join(f"{k} {v}" for k, v in gs.items())]
-    lines += ["", "Commands:", ""] + [f"- `{command_of(r['config'])} --out {f}`" for f, r in zip(files, results)]
+    lines += ["", "Commands (each `compare` runs the frozen and the adapted method on the same problems):", ""]
+    lines += list(dict.fromkeys(f"- `{command_of(r['config'])} --out {f}`" if "command" not in json.loads(f.read_text())
+                                else f"- `{json.loads(f.read_text())['command']}`" for f, r in zip(files, results)))
     text = "\n".join(lines) + "\n"
     atomic_write_bytes(out, text.encode())
     print(text)
