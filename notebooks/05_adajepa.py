@@ -53,7 +53,7 @@ print("model:", nm.source)
 # %% [markdown]
 # ## Which weights adapt
 # The default preset `predlast+enclast`: the last predictor block, the predictor's final norm and the
-# encoder's projection head. Learning rates: 5e-5 (predictor), 1e-5 (encoder), a fresh Adam every step.
+# encoder's projection head. Learning rates: 5e-4 (predictor), 1e-4 (encoder), a fresh Adam every step.
 
 # %%
 adapt_cfg = AdaptConfig(preset="predlast+enclast")
