@@ -59,6 +59,19 @@ def result_tables(pattern: str) -> list[Path]:
     return sorted((Path(__file__).resolve().parents[1] / "results").glob(pattern))
 
 
+def notebook_cem(quick: bool):
+    """The notebooks' CEM settings: the official 200 / 30 / 10, or a tiny 16 / 4 / 2 in quick mode."""
+    from .planning import CEMConfig
+    return CEMConfig(samples=16, topk=4, iterations=2) if quick else CEMConfig()
+
+
+def notebook_problems(nm: "NotebookModel", episodes: int, seed: int = 0, **eval_kw: Any) -> list:
+    """The start/goal problems a notebook runs (drawn from the notebook model's goal data)."""
+    from .evaluation import EvalConfig, make_problems
+    return make_problems(EvalConfig(checkpoint=nm.checkpoint, data=nm.data, episodes=episodes, seeds=(seed,),
+                                    **eval_kw), nm.data)
+
+
 def notebook_model(quick: bool, name: str = "pusht", progress: bool = True) -> NotebookModel:
     """The model a notebook uses (reused when already there).
 

@@ -32,11 +32,10 @@ from IPython.display import Markdown, display
 
 from adajepa_mini import plots
 from adajepa_mini.checkpoint import load_checkpoint
-from adajepa_mini.evaluation import EvalConfig, make_problems
 from adajepa_mini.mpc import MPCConfig, collect_records
-from adajepa_mini.planning import CEMConfig, GDConfig
+from adajepa_mini.planning import GDConfig
 
-CEM = CEMConfig(samples=16, topk=4, iterations=2) if QUICK else CEMConfig()   # official: 200 / 30 / 10
+CEM = plots.notebook_cem(QUICK)   # official: 200 / 30 / 10
 GD = GDConfig(steps=5) if QUICK else GDConfig()                              # official: Adam lr 0.1, 100 steps
 nm = plots.notebook_model(QUICK)
 model, _ = load_checkpoint(nm.checkpoint)
@@ -50,7 +49,7 @@ print("model:", nm.source)
 # weighted mean over all of them (`all`); `staged` uses `last` for the first 5 MPC steps, then `all`.
 
 # %%
-problems = make_problems(EvalConfig(checkpoint=nm.checkpoint, data=nm.data, episodes=EPISODES, seeds=(0,)), nm.data)
+problems = plots.notebook_problems(nm, EPISODES)
 plots.plot_goals([p.goal for p in problems]);
 
 # %%

@@ -39,15 +39,13 @@ from IPython.display import Markdown, display
 from adajepa_mini import plots
 from adajepa_mini.adaptation import AdaptConfig, make_adapter_factory, select_parameters
 from adajepa_mini.checkpoint import load_checkpoint
-from adajepa_mini.evaluation import EvalConfig, make_problems
 from adajepa_mini.mpc import MPCConfig, collect_records
-from adajepa_mini.planning import CEMConfig
 
-CEM = CEMConfig(samples=16, topk=4, iterations=2) if QUICK else CEMConfig()
+CEM = plots.notebook_cem(QUICK)
 mpc = MPCConfig(planner="cem", max_steps=MAX_STEPS, cem=CEM)
 nm = plots.notebook_model(QUICK)
 model, _ = load_checkpoint(nm.checkpoint)
-problems = make_problems(EvalConfig(checkpoint=nm.checkpoint, data=nm.data, episodes=EPISODES, seeds=(0,)), nm.data)
+problems = plots.notebook_problems(nm, EPISODES)
 print("model:", nm.source)
 
 # %% [markdown]

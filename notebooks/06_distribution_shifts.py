@@ -42,10 +42,9 @@ from adajepa_mini.data import CollectConfig, collect
 from adajepa_mini.envs import UNSEEN_SHAPES
 from adajepa_mini.evaluation import EvalConfig, make_problems
 from adajepa_mini.mpc import MPCConfig, collect_records
-from adajepa_mini.planning import CEMConfig
 from adajepa_mini.recipes import SHIPPED
 
-CEM = CEMConfig(samples=16, topk=4, iterations=2) if QUICK else CEMConfig()
+CEM = plots.notebook_cem(QUICK)
 mpc = MPCConfig(planner="cem", max_steps=MAX_STEPS, cem=CEM)
 adapt_cfg = AdaptConfig(preset="predlast+enclast")
 nm = plots.notebook_model(QUICK)
@@ -62,8 +61,7 @@ plots.shift_gallery("T", [None, *SHIFT_LIST]);
 # %%
 runs = {}
 for shift in SHIFT_LIST:
-    problems = make_problems(EvalConfig(checkpoint=nm.checkpoint, data=nm.data, episodes=EPISODES, seeds=(0,),
-                                        shift=shift), nm.data)
+    problems = plots.notebook_problems(nm, EPISODES, shift=shift)
     runs[shift] = {"frozen": collect_records(model, problems, mpc),
                    "adapted": collect_records(model, problems, mpc, make_adapter_factory(adapt_cfg)(model, len(problems)))}
 
