@@ -73,6 +73,9 @@ class AdaptConfig:
     """k: adapt after every k-th executed chunk (the buffer still receives every chunk)"""
     stop_grad: bool = True
     """detach the targets of the adaptation loss (False: the paper's ablation)"""
+    gate: float = 0.0
+    """surprise gate: update only when the newest transition's loss before the update exceeds this
+    (latent MSE; 0 = always, as in the paper; the shipped PushT model's validation loss is ~0.006)"""
     lora_rank: int = 8
     """LoRA rank r"""
     lora_alpha: float = 16.0
@@ -98,6 +101,9 @@ class AdaptConfig:
             raise ValueError(f"unknown buffer {self.buffer!r}; valid buffers: recentN, hardN, none")
         if self.optimizer not in OPTIMIZERS:
             raise ValueError(f"unknown optimizer {self.optimizer!r}; valid optimizers: {', '.join(OPTIMIZERS)}")
+        if not isinstance(self.gate, (int, float)) or isinstance(self.gate, bool) or not math.isfinite(self.gate) \
+                or self.gate < 0:
+            raise ValueError(f"gate must be a finite number >= 0, got {self.gate!r}")
         for name in ("pred_lr", "enc_lr", "lr_scale", "lora_alpha"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
@@ -211,11 +217,11 @@ class AdaptedModel:
 
     def encode(self, pixels: Any, proprio: Any) -> Tensor:
         """(E, ..., H, W, 3) images + (E, ..., 4) proprio -> (E, ..., obs_dim) with each episode's weights."""
-        return self.adapter._encode(self.params, pixels, proprio)
+        return self.adapter._encode(self.params, pixels, proprio, self.ids)
 
     def rollout(self, z_hist: Tensor, a_hist: Tensor | None, actions: Tensor) -> Tensor:
         """WorldModel.rollout with per-episode weights; actions (E*N, H, 10) are episode-major."""
-        return self.adapter._rollout(self.params, z_hist, a_hist, actions)
+        return self.adapter._rollout(self.params, z_hist, a_hist, actions, self.ids)
 
 
 class Adapter:
@@ -247,6 +253,8 @@ class Adapter:
         self.trunk_adapted = any(k.startswith("encoder.") and not k.startswith("encoder.proj.") for k in init)
         self.buffers: list[list[dict]] = [[] for _ in range(self.n)]
         self.count, self.skips = [0] * self.n, [0] * self.n
+        self.touched = [False] * self.n
+        """episode e's weights differ from the pretrained ones (untouched episodes plan with the base model)"""
         self._cache: OrderedDict[bytes, Tensor] = OrderedDict()
         self.cache_size = 16 * self.n + 64
         self._scratch_bufs: dict[str, Tensor] = {}
@@ -332,23 +340,42 @@ class Adapter:
             self._cache.popitem(last=False)
         return out
 
-    def _encode(self, params: dict[str, Tensor], pixels: Any, proprio: Any) -> Tensor:
+    def _by_episode(self, ids: list[int] | None, base: Callable, adapted: Callable, params: dict[str, Tensor],
+                    *data: Tensor) -> Tensor:
+        """adapted(params, *data) for the episodes whose weights moved, base(*data) for the others
+        (same result, far cheaper: a gated or not yet adapted episode plans like a frozen one)."""
+        moved = torch.tensor([self.touched[e] for e in ids]) if ids is not None else torch.ones(1, dtype=torch.bool)
+        if bool(moved.all()):
+            return adapted(params, *data)
+        if not bool(moved.any()):
+            return base(*data)
+        dev = data[0].device
+        ti, ui = moved.nonzero()[:, 0].to(dev), (~moved).nonzero()[:, 0].to(dev)
+        out_t = adapted({k: v.index_select(0, ti) for k, v in params.items()}, *(d.index_select(0, ti) for d in data))
+        out_u = base(*(d.index_select(0, ui) for d in data))
+        return torch.cat([out_t, out_u]).index_select(0, torch.argsort(torch.cat([ti, ui])))
+
+    def _encode(self, params: dict[str, Tensor], pixels: Any, proprio: Any, ids: list[int] | None = None) -> Tensor:
         dev = self.model.proprio_mean.device
         pixels, proprio = torch.as_tensor(pixels, device=dev), torch.as_tensor(proprio, device=dev).float()
         ep = {k: params[k] for k in self.enc_keys}
         rows = math.prod(proprio.shape[1:-1])
         with eval_mode(self.model):
             if self.trunk_adapted:
-                return self._map(lambda p, x, pr: self._call(p, lambda m, x, pr: m.encode(x, pr), x, pr),
-                                 ep, pixels, proprio, rows=rows, batched=False)
+                return self._by_episode(
+                    ids, self.model.encode, lambda q, x, pr: self._map(
+                        lambda p, x, pr: self._call(p, lambda m, x, pr: m.encode(x, pr), x, pr),
+                        q, x, pr, rows=rows, batched=False), ep, pixels, proprio)
             feats = self.features(pixels).to(dev)
             if not ep:
                 return _head(self.model, feats, proprio)
-            return self._map(lambda p, f, pr: self._call(p, _head, f, pr), ep, feats, proprio, rows=rows)
+            return self._by_episode(ids, lambda f, pr: _head(self.model, f, pr), lambda q, f, pr: self._map(
+                lambda p, f, pr: self._call(p, _head, f, pr), q, f, pr, rows=rows), ep, feats, proprio)
 
-    def _rollout(self, params: dict[str, Tensor], z_hist: Tensor, a_hist: Tensor | None, actions: Tensor) -> Tensor:
+    def _rollout(self, params: dict[str, Tensor], z_hist: Tensor, a_hist: Tensor | None, actions: Tensor,
+                 ids: list[int] | None = None) -> Tensor:
         dp = {k: params[k] for k in self.dyn_keys}
-        if not dp:
+        if not dp or (ids is not None and not any(self.touched[e] for e in ids)):
             with eval_mode(self.model):
                 return self.model.rollout(z_hist, a_hist, actions)
         E = next(iter(dp.values())).shape[0]
@@ -364,8 +391,11 @@ class Adapter:
         n0 = N if B0 == B else 1
         zh, ah = z_hist.reshape(E, n0, h, D), a_hist.reshape(E, n0, *a_hist.shape[1:])
         fn = lambda p, zh, ah, ac: self._call(p, lambda m, *a: m.rollout(*a), zh, ah, ac)  # noqa: E731
+        base = lambda zh, ah, ac: self.model.rollout(  # noqa: E731
+            zh.flatten(0, 1), ah.flatten(0, 1), ac.flatten(0, 1)).reshape(*ac.shape[:2], H + 1, -1)
         with eval_mode(self.model):
-            out = self._map(fn, dp, zh, ah, actions.reshape(E, N, H, A), rows=N)
+            out = self._by_episode(ids, base, lambda q, *d: self._map(fn, q, *d, rows=N),
+                                   dp, zh, ah, actions.reshape(E, N, H, A))
         return out.reshape(B, H + 1, -1)
 
     # -- adaptation
@@ -425,6 +455,7 @@ class Adapter:
         cached, rows = not self.trunk_adapted, x.shape[1] * x.shape[2]
         terms = lambda q, x, p, a: self._call(q, _loss_terms, x, p, a, cfg.stop_grad, cached)  # noqa: E731
         skipped = torch.zeros(len(ids), dtype=torch.bool)
+        gated = torch.zeros(len(ids), dtype=torch.bool)
         if adapt:
             state: dict[str, tuple[Tensor, Tensor]] = {}
             for u in range(cfg.steps):
@@ -432,11 +463,12 @@ class Adapter:
                                        rows=rows, batched=cached)
                 if u == 0:
                     before = out  # the loss before any step
+                    gated = (out[1][1] <= cfg.gate).cpu() if cfg.gate > 0 else gated  # not surprised: no update
                 ok = torch.isfinite(out[0]).cpu()
                 for g in grads.values():
                     ok &= torch.isfinite(g.flatten(1).sum(1)).cpu()
                 skipped |= ~ok
-                self._step(params, grads, ok, u + 1, state)
+                self._step(params, grads, ok & ~gated, u + 1, state)
             after = self._map(terms, params, x, p, a, rows=rows, batched=cached)
             if params is not self.params:  # write the copies back
                 for k, v in params.items():
@@ -448,11 +480,13 @@ class Adapter:
         recs = {}
         for i, e in enumerate(ids):
             self.skips[e] += int(skipped[i])
+            self.touched[e] |= adapt and not bool(skipped[i] or gated[i])
             for s, score in zip(self.buffers[e], after[1][0][i].tolist()):
                 s["score"] = score  # hard buffer: re-scored after the update
             recs[e] = {"loss_before": float(before[0][i]), "loss_after": float(after[0][i]),
                        "new_loss_before": float(before[1][1][i]), "skipped": bool(skipped[i]),
-                       "skips": self.skips[e], "updated": adapt and not bool(skipped[i]),
+                       "skips": self.skips[e], "gated": bool(gated[i]),
+                       "updated": adapt and not bool(skipped[i] or gated[i]),
                        "param_change": float(change[i]), "buffer": len(self.buffers[e])}
         return recs
 

@@ -62,7 +62,7 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
 def _adapt_overrides(args: argparse.Namespace) -> dict:
     lrs = {k: v for k, v in (("pred_lr", args.pred_lr), ("enc_lr", args.enc_lr)) if v is not None}
     return dict(steps=args.adapt_steps, lr_scale=args.lr_scale, buffer=args.buffer, every=args.adapt_every,
-                stop_grad=not args.no_stop_grad, **lrs)
+                stop_grad=not args.no_stop_grad, optimizer=args.optimizer, gate=args.gate, **lrs)
 
 
 def _eval_config(args: argparse.Namespace):
@@ -116,6 +116,9 @@ def _add_eval_args(v: argparse.ArgumentParser) -> None:
     v.add_argument("--enc-lr", type=float, default=None, help="adaptation lr of the image encoder")
     v.add_argument("--buffer", default="recent5", help="adaptation buffer: recentN, hardN or none")
     v.add_argument("--adapt-every", type=int, default=1, help="adapt after every k-th MPC step")
+    v.add_argument("--optimizer", default="adam", help="adaptation optimizer: adam (fresh each MPC step) or sgd")
+    v.add_argument("--gate", type=float, default=0.0,
+                   help="surprise gate: update only when the newest transition's loss exceeds this (0: always)")
     v.add_argument("--no-stop-grad", action="store_true", help="let gradients flow through the loss targets")
 
 
@@ -191,7 +194,7 @@ def build_parser() -> argparse.ArgumentParser:
     c2.add_argument("--presets", default="predlast+enclast", help="comma-separated adaptation presets")
     c2.add_argument("--grid", action="append", metavar="KEY=V1,V2",
                     help="sweep an adaptation knob for every preset (repeatable): lr_scale, pred_lr, enc_lr, "
-                         "steps, optimizer, buffer, every, stop_grad; e.g. --grid lr_scale=0.3,1,3")
+                         "steps, optimizer, buffer, every, stop_grad, gate; e.g. --grid lr_scale=0.3,1,3")
     c2.add_argument("--out", default=None, help="output JSON (.md and .png beside it)")
     c2.add_argument("--quiet", action="store_true", help="no progress bar")
     c2.set_defaults(func=cmd_compare)

@@ -85,7 +85,7 @@ def markdown_table(results: dict[str, dict], pairs: dict[str, dict], command: st
     return "\n".join(lines) + f"\n\nCommand: `{command}`\n"
 
 
-GRID_KEYS = ("lr_scale", "pred_lr", "enc_lr", "steps", "optimizer", "buffer", "every", "stop_grad")
+GRID_KEYS = ("lr_scale", "pred_lr", "enc_lr", "steps", "optimizer", "buffer", "every", "stop_grad", "gate")
 
 
 def parse_grid(items: list[str]) -> dict[str, list]:

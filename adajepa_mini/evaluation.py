@@ -122,6 +122,12 @@ def iterate_evaluation(model: Any, problems: list[Problem], mpc: MPCConfig, batc
         yield from run_episodes(model, chunk, mpc, adapter)
 
 
+def _update_fraction(records: list[EpisodeRecord]) -> float:
+    """Fraction of adaptation opportunities (MPC steps with an adapter) that changed the weights."""
+    recs = [st.adapt for r in records for st in r.steps if st.adapt]
+    return float(np.mean([bool(a.get("updated")) for a in recs])) if recs else 0.0
+
+
 def summarise(records: list[EpisodeRecord], seeds: tuple[int, ...]) -> dict[str, Any]:
     """Success rate (mean over seeds), its std over seeds, per-seed rates, Wilson 95% CI, timings."""
     per_seed = {str(s): float(np.mean([r.success for r in records if r.seed == s])) for s in seeds}
@@ -133,7 +139,8 @@ def summarise(records: list[EpisodeRecord], seeds: tuple[int, ...]) -> dict[str,
            "success_ci95": list(wilson_interval(k, n)), "successes": int(k), "n_episodes": n,
            "plan_ms_median": float(statistics.median(plan_ms)) if plan_ms else 0.0,
            "adapt_ms_median": float(statistics.median(adapt_ms)) if adapt_ms else 0.0,
-           "adapt_skips": int(sum(st.adapt.get("skipped", False) for r in records for st in r.steps if st.adapt))}
+           "adapt_skips": int(sum(st.adapt.get("skipped", False) for r in records for st in r.steps if st.adapt)),
+           "adapt_update_fraction": _update_fraction(records)}
     dists = [r.distances() for r in records]
     for key in ("final_pos_err", "min_pos_err", "final_block_err", "final_angle_err"):
         out[f"{key}_median"] = float(np.median([d[key] for d in dists]))

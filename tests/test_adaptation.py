@@ -290,6 +290,45 @@ def test_adapt_every_k_and_zero_steps(setup):
     assert not any(ad.observe([0], [t])[0]["updated"] for t in transitions(2)) and not changed(ad, model)
 
 
+def test_surprise_gate_updates_only_surprised_episodes(setup):
+    _, _, model = setup
+    clean, dark = transitions(1)[0], transitions(1, shift="dark")[0]
+    probe = Adapter(model, 2, AdaptConfig(buffer="none", steps=0)).observe([0, 1], [clean, dark])
+    lo, hi = sorted(r["new_loss_before"] for r in probe)
+    assert lo < hi
+    ad = Adapter(model, 2, AdaptConfig(buffer="none", gate=(lo + hi) / 2, **FAST))
+    recs = ad.observe([0, 1], [clean, dark] if probe[0]["new_loss_before"] == lo else [dark, clean])
+    quiet, surprised = recs
+    assert quiet["gated"] and not quiet["updated"] and not changed(ad, model, 0) and quiet["param_change"] == 0
+    assert not surprised["gated"] and surprised["updated"] and changed(ad, model, 1)
+    assert quiet["loss_after"] == quiet["loss_before"] and not quiet["skipped"]  # gating is not a skip
+    for bad in (-0.1, math.nan, math.inf):
+        with pytest.raises(ValueError, match="gate must be a finite number >= 0"):
+            AdaptConfig(gate=bad).validate()
+
+
+@pytest.mark.parametrize("preset", ["predlast+enclast", "lora"])
+def test_episodes_that_never_moved_plan_with_the_base_model(setup, preset):
+    _, _, model = setup
+    ad = Adapter(model, 3, AdaptConfig(preset=preset, buffer="none", **FAST))
+    ad.observe([1], transitions(1))  # only episode 1 adapts
+    assert ad.touched == [False, True, False]
+    am, g = ad.model_for([0, 1, 2]), torch.Generator().manual_seed(0)
+    tr = transitions(1)[0]
+    pix, prop = (torch.from_numpy(np.stack([x] * 3))[:, None] for x in (tr["pixels"][1], tr["proprio"][1]))
+    acts = torch.randn(3 * 4, 2, model.cfg.action_dim_in, generator=g)
+    with torch.no_grad():
+        z = am.encode(pix, prop)
+        split = am.rollout(z, None, acts)
+        base = model.rollout(model.encode(pix, prop), None, acts)
+        ad.touched = [True] * 3  # force every episode through the per-episode (vmapped) weights
+        full = am.rollout(am.encode(pix, prop), None, acts)
+    torch.testing.assert_close(split, full, rtol=1e-5, atol=1e-5)  # same numbers either way
+    torch.testing.assert_close(split[:4], base[:4], rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(split[8:], base[8:], rtol=1e-5, atol=1e-5)
+    assert (split[4:8] - base[4:8]).abs().max() > 1e-4  # the adapted episode imagines differently
+
+
 def test_cli_evaluate_with_adaptation(setup, tmp_path, capsys):
     root, _, model = setup
     from adajepa_mini.checkpoint import save_checkpoint
