@@ -73,9 +73,11 @@ class AdaptConfig:
     """k: adapt after every k-th executed chunk (the buffer still receives every chunk)"""
     stop_grad: bool = True
     """detach the targets of the adaptation loss (False: the paper's ablation)"""
-    gate: float = 0.0
+    gate: float = 0.05
     """surprise gate: update only when the newest transition's loss before the update exceeds this
-    (latent MSE; 0 = always, as in the paper; the shipped PushT model's validation loss is ~0.006)"""
+    (latent MSE; 0 = always, as in the paper). Shipped PushT model: validation loss 0.006, clean MPC
+    transitions 0.005 median / 0.065 at the 99th percentile, dark 0.2, snp 0.3-0.6; 0.05 chosen on
+    tuning seed 100 (results/tune_gate*_seed100.md)"""
     lora_rank: int = 8
     """LoRA rank r"""
     lora_alpha: float = 16.0

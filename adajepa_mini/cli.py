@@ -61,8 +61,9 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
 
 def _adapt_overrides(args: argparse.Namespace) -> dict:
     lrs = {k: v for k, v in (("pred_lr", args.pred_lr), ("enc_lr", args.enc_lr)) if v is not None}
+    lrs.update({k: v for k, v in (("optimizer", args.optimizer), ("gate", args.gate)) if v is not None})
     return dict(steps=args.adapt_steps, lr_scale=args.lr_scale, buffer=args.buffer, every=args.adapt_every,
-                stop_grad=not args.no_stop_grad, optimizer=args.optimizer, gate=args.gate, **lrs)
+                stop_grad=not args.no_stop_grad, **lrs)
 
 
 def _eval_config(args: argparse.Namespace):
@@ -116,9 +117,10 @@ def _add_eval_args(v: argparse.ArgumentParser) -> None:
     v.add_argument("--enc-lr", type=float, default=None, help="adaptation lr of the image encoder")
     v.add_argument("--buffer", default="recent5", help="adaptation buffer: recentN, hardN or none")
     v.add_argument("--adapt-every", type=int, default=1, help="adapt after every k-th MPC step")
-    v.add_argument("--optimizer", default="adam", help="adaptation optimizer: adam (fresh each MPC step) or sgd")
-    v.add_argument("--gate", type=float, default=0.0,
-                   help="surprise gate: update only when the newest transition's loss exceeds this (0: always)")
+    v.add_argument("--optimizer", default=None, help="adaptation optimizer: adam (default; fresh each MPC step) or sgd")
+    v.add_argument("--gate", type=float, default=None,
+                   help="surprise gate: update only when the newest transition's loss exceeds this "
+                        "(default 0.05; 0: always, as in the paper)")
     v.add_argument("--no-stop-grad", action="store_true", help="let gradients flow through the loss targets")
 
 

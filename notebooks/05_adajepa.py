@@ -24,6 +24,11 @@
 # prediction) on that buffer. No reward, no goal: the model just corrects its own prediction errors in
 # the conditions it meets. Each episode gets its own copy of the adapted weights; the base model is
 # never written.
+#
+# Adaptation only makes sense when the model is *wrong*: on in-distribution goals an update mostly adds
+# noise. So updates are gated by surprise: the weights move only when the newest transition's prediction
+# loss exceeds `gate` (0.05 by default; about 0.005 on clean PushT transitions, 0.2 when the image is
+# darkened). This notebook therefore runs its episodes under the `dark` shift (half brightness).
 
 # %%
 import os
@@ -45,20 +50,33 @@ CEM = plots.notebook_cem(QUICK)
 mpc = MPCConfig(planner="cem", max_steps=MAX_STEPS, cem=CEM)
 nm = plots.notebook_model(QUICK)
 model, _ = load_checkpoint(nm.checkpoint)
-problems = plots.notebook_problems(nm, EPISODES)
+SHIFT = "dark"
+problems = plots.notebook_problems(nm, EPISODES, shift=SHIFT)
+clean_problems = plots.notebook_problems(nm, 1)
 print("model:", nm.source)
 
 # %% [markdown]
 # ## Which weights adapt
 # The default preset `predlast+enclast`: the last predictor block, the predictor's final norm and the
-# encoder's projection head. Learning rates: 5e-4 (predictor), 1e-4 (encoder), a fresh Adam every step.
+# encoder's projection head. Learning rates: 5e-4 (predictor), 1e-4 (encoder), a fresh Adam every step,
+# surprise gate 0.05 (`AdaptConfig(gate=0)` adapts on every step, as in the paper).
 
 # %%
 adapt_cfg = AdaptConfig(preset="predlast+enclast")
 print("\n".join(select_parameters(model, adapt_cfg)))
 
 # %% [markdown]
-# ## One episode, step by step
+# ## The surprise gate on a clean episode
+# The same loop on an undistorted goal: the model predicts well, so (almost) no step passes the gate.
+
+# %%
+clean_trace = plots.trace_episode(model, clean_problems, mpc, make_adapter_factory(adapt_cfg)(model, 1))
+clean_steps = clean_trace["records"][0].steps
+print(f"clean episode: {sum(s.adapt['updated'] for s in clean_steps)} of {len(clean_steps)} MPC steps updated the "
+      f"weights; newest-transition loss median {sorted(s.adapt['new_loss_before'] for s in clean_steps)[len(clean_steps) // 2]:.4f}")
+
+# %% [markdown]
+# ## One episode under the dark shift, step by step
 # `loss before` / `loss after`: the prediction loss on the buffer before and after that MPC step's
 # update; `pred error`: how well the model (before the update) predicted the chunk it just executed.
 
@@ -83,7 +101,7 @@ plots.plot_weight_changes(changes, "Which weights moved in this episode (L2 chan
 results = {"frozen": collect_records(model, problems, mpc),
            "adapted": collect_records(model, problems, mpc, make_adapter_factory(adapt_cfg)(model, len(problems)))}
 display(Markdown(plots.markdown_table(plots.summary_rows(results, MAX_STEPS))))
-plots.plot_cumulative(results, MAX_STEPS, "Frozen vs adapted (predlast+enclast), CEM");
+plots.plot_cumulative(results, MAX_STEPS, f"Frozen vs adapted (predlast+enclast), CEM, {SHIFT} shift");
 
 # %% [markdown]
 # Toggle between the two runs to see each one's executed paths on the first problem.

@@ -20,8 +20,9 @@
 # (`ADAJEPA_QUICK=1`): about 20 seconds.
 #
 # Pick which layers adapt (every preset, LoRA included), scale the learning rates, set the number of
-# gradient steps per MPC step and the buffer, press **Run**: the setting is evaluated on the same problems
-# as the frozen baseline and added to the plot.
+# gradient steps per MPC step, the buffer and the surprise gate (0 = update on every step, as in the paper),
+# press **Run**: the setting is evaluated on the same problems as the frozen baseline and added to the plot.
+# The problems use the `dark` shift, where the frozen model is wrong and adaptation has something to fix.
 
 # %%
 import os
@@ -43,17 +44,17 @@ CEM = plots.notebook_cem(QUICK)
 mpc = MPCConfig(planner="cem", max_steps=MAX_STEPS, cem=CEM)
 nm = plots.notebook_model(QUICK)
 model, _ = load_checkpoint(nm.checkpoint)
-problems = plots.notebook_problems(nm, EPISODES)
+problems = plots.notebook_problems(nm, EPISODES, shift="dark")
 results = {"frozen": collect_records(model, problems, mpc)}
 print("model:", nm.source)
 
 # %%
 out = widgets.Output()
 
-def run_setting(preset="predlast+enclast", lr_scale=1.0, steps=1, buffer="recent5"):
+def run_setting(preset="predlast+enclast", lr_scale=1.0, steps=1, buffer="recent5", gate=0.05):
     """Evaluate one adaptation setting on the shared problems; store and return its summary row."""
-    cfg = AdaptConfig(preset=preset, lr_scale=lr_scale, steps=steps, buffer=buffer)
-    name = f"{preset} lr x{lr_scale:g} U={steps} {buffer}"
+    cfg = AdaptConfig(preset=preset, lr_scale=lr_scale, steps=steps, buffer=buffer, gate=gate)
+    name = f"{preset} lr x{lr_scale:g} U={steps} {buffer} gate {gate:g}"
     results[name] = collect_records(model, problems, mpc, make_adapter_factory(cfg)(model, len(problems)))
     rows = plots.summary_rows(results, MAX_STEPS)
     with out:
@@ -69,9 +70,10 @@ lr_w = widgets.FloatLogSlider(value=1.0, base=10, min=-1, max=1, step=0.25, desc
 steps_w = widgets.IntSlider(value=1, min=1, max=5, description="grad steps")
 buffer_w = widgets.Dropdown(options=["recent5", "recent1", "recent10", "hard3", "none"], value="recent5",
                             description="buffer")
+gate_w = widgets.FloatSlider(value=0.05, min=0.0, max=0.2, step=0.01, description="gate")
 button = widgets.Button(description="Run", button_style="primary")
-button.on_click(lambda _: run_setting(preset_w.value, lr_w.value, steps_w.value, buffer_w.value))
-display(widgets.VBox([widgets.HBox([preset_w, lr_w]), widgets.HBox([steps_w, buffer_w, button]), out]))
+button.on_click(lambda _: run_setting(preset_w.value, lr_w.value, steps_w.value, buffer_w.value, gate_w.value))
+display(widgets.VBox([widgets.HBox([preset_w, lr_w, gate_w]), widgets.HBox([steps_w, buffer_w, button]), out]))
 
 # %% [markdown]
 # Headless (and as a starting point): two settings run by calling the callback directly.
@@ -94,6 +96,6 @@ plots.plot_cumulative(results, MAX_STEPS, "Ablation settings: success vs MPC ste
 # value on the same problems; its markdown tables (with the exact command) and plots are in `results/`.
 
 # %%
-for md in plots.result_tables("ablation*.md"):
+for md in plots.result_tables("ablation*.md") + plots.result_tables("tune_*.md"):
     display(Markdown(f"**{md.stem}**\n\n" + md.read_text()))
-print(len(plots.result_tables("ablation*.md")), "precomputed ablation tables")
+print(len(plots.result_tables("ablation*.md")) + len(plots.result_tables("tune_*.md")), "precomputed ablation tables")

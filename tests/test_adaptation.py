@@ -18,7 +18,7 @@ from adajepa_mini.planning import CEMConfig, GDConfig
 from helpers import tiny_world
 
 SMALL = MPCConfig(planner="cem", max_steps=3, cem=CEMConfig(samples=16, topk=4, iterations=2), gd=GDConfig(steps=3))
-FAST = dict(pred_lr=1e-3, enc_lr=1e-3)  # large enough that every selected tensor visibly moves
+FAST = dict(pred_lr=1e-3, enc_lr=1e-3, gate=0.0)  # every selected tensor visibly moves, on every step
 
 
 @pytest.fixture(scope="module")
@@ -296,7 +296,7 @@ def test_surprise_gate_updates_only_surprised_episodes(setup):
     probe = Adapter(model, 2, AdaptConfig(buffer="none", steps=0)).observe([0, 1], [clean, dark])
     lo, hi = sorted(r["new_loss_before"] for r in probe)
     assert lo < hi
-    ad = Adapter(model, 2, AdaptConfig(buffer="none", gate=(lo + hi) / 2, **FAST))
+    ad = Adapter(model, 2, AdaptConfig(buffer="none", **{**FAST, "gate": (lo + hi) / 2}))
     recs = ad.observe([0, 1], [clean, dark] if probe[0]["new_loss_before"] == lo else [dark, clean])
     quiet, surprised = recs
     assert quiet["gated"] and not quiet["updated"] and not changed(ad, model, 0) and quiet["param_change"] == 0
