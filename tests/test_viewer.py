@@ -250,6 +250,12 @@ def test_bad_control_values_are_refused_with_a_notice(app):
         app.spec_from_controls()
     app.steps_in.value = 20
     assert app.spec_from_controls().max_steps == 20
+    app.gate_in.value = 0.2
+    assert app.spec_from_controls().adapt.gate == 0.2
+    app.gate_in.value = -1.0
+    with pytest.raises(ValueError, match="gate must be"):
+        app.spec_from_controls()
+    app.gate_in.value = 0.05
 
 
 def test_default_checkpoint_missing_is_a_clear_error(monkeypatch, tmp_path):

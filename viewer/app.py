@@ -167,6 +167,9 @@ class ViewerApp:
                                         marks=((-2, "0.01x"), (-1, "0.1x"), (0, "1x"), (1, "10x")))
             self.grad_in = gui.add_number("gradient steps", 1, min=0, max=100, step=1)
             self.buffer_in = gui.add_text("buffer", "recent5", hint="recentN, hardN or none")
+            self.gate_in = gui.add_number("surprise gate", AdaptConfig.gate, min=0.0, max=1.0, step=0.01,
+                                          hint="update only when the newest transition's loss exceeds this "
+                                               "(0: every step, as in the paper)")
         self.run_button = gui.add_button("Run", color="green", icon=viser.Icon.PLAYER_PLAY)
         self.pause_button = gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
         self.stop_button = gui.add_button("Stop", color="red", icon=viser.Icon.PLAYER_STOP)
@@ -242,7 +245,8 @@ class ViewerApp:
         """Read and validate the controls (ValueError naming the bad control)."""
         shift = None if self.shift_in.value == "none" else self.shift_in.value
         adapt = AdaptConfig(preset=self.preset_in.value, steps=parse_integer(self.grad_in.value, "gradient steps"),
-                            lr_scale=float(10 ** float(self.lr_in.value)), buffer=str(self.buffer_in.value).strip())
+                            lr_scale=float(10 ** float(self.lr_in.value)), buffer=str(self.buffer_in.value).strip(),
+                            gate=float(self.gate_in.value))
         return RunSpec(env=self.env_in.value, shape=self.shape_in.value, shift=shift,
                        shift_level=parse_level(self.level_in.value), planner=self.planner_in.value,
                        fast=bool(self.fast_in.value), mode=self.mode_in.value, adapt=adapt,
