@@ -142,7 +142,7 @@ def compare(cfg: EvalConfig, presets: list[str], adapt_overrides: dict | None = 
                "results": results}
     if out:
         path = Path(out)
-        atomic_write_json(path, summary)
+        atomic_write_json(path, summary, digits=6, indent=1)
         atomic_write_bytes(path.with_suffix(".md"), markdown_table(results, pairs, command).encode())
         plot_comparison(results, cfg.max_steps, path.with_suffix(".png"),
                         f"{cfg.shape}{' / ' + cfg.shift if cfg.shift else ''}, {cfg.planner.upper()}")

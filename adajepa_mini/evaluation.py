@@ -222,7 +222,7 @@ def evaluate(cfg: EvalConfig, model: Any = None, adapter_factory: Any = None, la
               "episodes": [r.to_dict() for r in records]}
     if cfg.out:
         out = Path(cfg.out)
-        atomic_write_json(out, result)
+        atomic_write_json(out, result, digits=6, indent=1)
         plot_cumulative({label: np.array(result["cumulative_success"])}, out.with_suffix(".png"),
                         f"{cfg.shape}{' / ' + cfg.shift if cfg.shift else ''}, {cfg.planner.upper()}")
     return result

@@ -4,11 +4,19 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import shutil
 import tempfile
 from pathlib import Path
 from typing import Any, Iterator
+
+
+def _umask() -> int:
+    """The process umask (read by setting and restoring it)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
@@ -21,6 +29,7 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600 files; give the usual permissions
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -28,9 +37,21 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
         raise
 
 
-def atomic_write_json(path: str | Path, obj: Any) -> None:
-    """Write ``obj`` as indented JSON, atomically."""
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
+def round_floats(obj: Any, digits: int = 6) -> Any:
+    """A copy of a JSON-like object with every float rounded to ``digits`` significant digits."""
+    if isinstance(obj, float):
+        return float(f"{obj:.{digits}g}") if math.isfinite(obj) else obj
+    if isinstance(obj, dict):
+        return {k: round_floats(v, digits) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [round_floats(v, digits) for v in obj]
+    return obj
+
+
+def atomic_write_json(path: str | Path, obj: Any, digits: int | None = None, indent: int = 2) -> None:
+    """Write ``obj`` as JSON, atomically (``digits``: round floats to that many significant digits)."""
+    obj = round_floats(obj, digits) if digits else obj
+    atomic_write_bytes(path, (json.dumps(obj, indent=indent, sort_keys=False) + "\n").encode())
 
 
 @contextlib.contextmanager
@@ -52,6 +73,7 @@ def atomic_directory(out: str | Path, overwrite: bool = False) -> Iterator[Path]
             old = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.old-"))
             os.rmdir(old)
             os.replace(out, old)
+        os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700 directories
         os.replace(tmp, out)
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)

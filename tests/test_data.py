@@ -174,3 +174,21 @@ def test_concatenated_splits_serve_goals_of_every_shape(dataset, tmp_path):
     with pytest.raises(ValueError, match="equal length"):
         D.concat_splits([dataset["test"], D.Split(states=np.zeros((1, 5, 7)), actions=np.zeros((1, 4, 2)),
                                                   frames=None, contacts=np.zeros((1, 4)), shapes=["T"])])
+
+
+def test_atomic_writes_use_normal_permissions_and_round_floats(tmp_path):
+    import json
+    import os
+    import stat
+
+    from adajepa_mini.storage import atomic_directory, atomic_write_json
+    mask = os.umask(0o022)
+    try:
+        atomic_write_json(tmp_path / "r.json", {"x": [1 / 3, 2.0, 7], "y": {"z": 123456.789}}, digits=4)
+        with atomic_directory(tmp_path / "d") as d:
+            (d / "f").write_text("ok")
+    finally:
+        os.umask(mask)
+    assert stat.S_IMODE(os.stat(tmp_path / "r.json").st_mode) == 0o644
+    assert stat.S_IMODE(os.stat(tmp_path / "d").st_mode) == 0o755
+    assert json.loads((tmp_path / "r.json").read_text()) == {"x": [0.3333, 2.0, 7], "y": {"z": 123500.0}}
