@@ -43,6 +43,7 @@ PRESETS = ("frozen", "predlast+enclast", "predfirst+enclast", "predfirstlast+enc
            "predlast+encfrozen", "lora", "custom")
 BUFFERS = ("recent", "hard", "none")
 OPTIMIZERS = ("adam", "sgd")
+GATE_SIGNALS = ("buffer", "newest")
 ADAM_BETAS, ADAM_EPS = (0.9, 0.999), 1e-8
 
 
@@ -74,10 +75,13 @@ class AdaptConfig:
     stop_grad: bool = True
     """detach the targets of the adaptation loss (False: the paper's ablation)"""
     gate: float = 0.05
-    """surprise gate: update only when the newest transition's loss before the update exceeds this
+    """surprise gate: update only when the loss named by ``gate_on`` before the update exceeds this
     (latent MSE; 0 = always, as in the paper). Shipped PushT model: validation loss 0.006, clean MPC
     transitions 0.005 median / 0.065 at the 99th percentile, dark 0.2, snp 0.3-0.6; 0.05 chosen on
     tuning seed 100 (results/tune_gate*_seed100.md)"""
+    gate_on: str = "buffer"
+    """what the gate looks at: "buffer" (the adaptation loss on the whole buffer: a lone contact spike
+    on clean goals is averaged away, a shift is not) or "newest" (the newest transition only)"""
     lora_rank: int = 8
     """LoRA rank r"""
     lora_alpha: float = 16.0
@@ -101,6 +105,8 @@ class AdaptConfig:
             raise ValueError("preset 'custom' needs parameter-name patterns in `custom`")
         if self.buffer not in BUFFERS:
             raise ValueError(f"unknown buffer {self.buffer!r}; valid buffers: recentN, hardN, none")
+        if self.gate_on not in GATE_SIGNALS:
+            raise ValueError(f"unknown gate_on {self.gate_on!r}; valid choices: {', '.join(GATE_SIGNALS)}")
         if self.optimizer not in OPTIMIZERS:
             raise ValueError(f"unknown optimizer {self.optimizer!r}; valid optimizers: {', '.join(OPTIMIZERS)}")
         if not isinstance(self.gate, (int, float)) or isinstance(self.gate, bool) or not math.isfinite(self.gate) \
@@ -465,7 +471,8 @@ class Adapter:
                                        rows=rows, batched=cached)
                 if u == 0:
                     before = out  # the loss before any step
-                    gated = (out[1][1] <= cfg.gate).cpu() if cfg.gate > 0 else gated  # not surprised: no update
+                    signal = out[0] if cfg.gate_on == "buffer" else out[1][1]
+                    gated = (signal <= cfg.gate).cpu() if cfg.gate > 0 else gated  # not surprised: no update
                 ok = torch.isfinite(out[0]).cpu()
                 for g in grads.values():
                     ok &= torch.isfinite(g.flatten(1).sum(1)).cpu()

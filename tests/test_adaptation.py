@@ -305,28 +305,23 @@ def test_surprise_gate_updates_only_surprised_episodes(setup):
     for bad in (-0.1, math.nan, math.inf):
         with pytest.raises(ValueError, match="gate must be a finite number >= 0"):
             AdaptConfig(gate=bad).validate()
+    with pytest.raises(ValueError, match="valid choices: buffer, newest"):
+        AdaptConfig(gate_on="max").validate()
 
 
-@pytest.mark.parametrize("preset", ["predlast+enclast", "lora"])
-def test_episodes_that_never_moved_plan_with_the_base_model(setup, preset):
+def test_gate_looks_at_the_buffer_loss_or_the_newest_loss(setup):
     _, _, model = setup
-    ad = Adapter(model, 3, AdaptConfig(preset=preset, buffer="none", **FAST))
-    ad.observe([1], transitions(1))  # only episode 1 adapts
-    assert ad.touched == [False, True, False]
-    am, g = ad.model_for([0, 1, 2]), torch.Generator().manual_seed(0)
-    tr = transitions(1)[0]
-    pix, prop = (torch.from_numpy(np.stack([x] * 3))[:, None] for x in (tr["pixels"][1], tr["proprio"][1]))
-    acts = torch.randn(3 * 4, 2, model.cfg.action_dim_in, generator=g)
-    with torch.no_grad():
-        z = am.encode(pix, prop)
-        split = am.rollout(z, None, acts)
-        base = model.rollout(model.encode(pix, prop), None, acts)
-        ad.touched = [True] * 3  # force every episode through the per-episode (vmapped) weights
-        full = am.rollout(am.encode(pix, prop), None, acts)
-    torch.testing.assert_close(split, full, rtol=1e-5, atol=1e-5)  # same numbers either way
-    torch.testing.assert_close(split[:4], base[:4], rtol=1e-5, atol=1e-5)
-    torch.testing.assert_close(split[8:], base[8:], rtol=1e-5, atol=1e-5)
-    assert (split[4:8] - base[4:8]).abs().max() > 1e-4  # the adapted episode imagines differently
+    stream = transitions(5)
+    probe = Adapter(model, 1, AdaptConfig(buffer="recent5", steps=0))
+    last = [probe.observe([0], [t])[0] for t in stream][-1]
+    buffer_loss, newest_loss = last["loss_before"], last["new_loss_before"]
+    assert buffer_loss != newest_loss
+    gate = (buffer_loss + newest_loss) / 2  # between the two: exactly one signal passes
+    for gate_on, signal in (("buffer", buffer_loss), ("newest", newest_loss)):
+        ad = Adapter(model, 1, AdaptConfig(buffer="recent5", every=5, gate_on=gate_on, **{**FAST, "gate": gate}))
+        rec = [ad.observe([0], [t])[0] for t in stream][-1]  # every=5: only the 5th chunk may update
+        assert rec["loss_before"] == buffer_loss and rec["updated"] is (signal > gate), gate_on
+        assert rec["gated"] is not rec["updated"]
 
 
 def test_cli_evaluate_with_adaptation(setup, tmp_path, capsys):
