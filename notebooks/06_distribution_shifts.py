@@ -33,7 +33,7 @@ SHIFT_LIST = ["blur"] if QUICK else ["blur", "snp5", "dark", "red_block"]
 UNSEEN_TRAJECTORIES = 4 if QUICK else 20
 
 import matplotlib.pyplot as plt
-from IPython.display import Markdown, display
+from IPython.display import Image, Markdown, display
 
 from adajepa_mini import plots
 from adajepa_mini.adaptation import AdaptConfig, make_adapter_factory
@@ -105,12 +105,15 @@ plots.plot_cumulative(shape_runs, MAX_STEPS, "Unseen shape I: success vs MPC ste
 
 # %% [markdown]
 # ## The full tables (3 seeds x 50 episodes)
-# Produced by the commands recorded in each file (`python -m adajepa_mini compare ...`); listed here when
-# they are in `results/`.
+# One `python -m adajepa_mini compare ...` run per row (frozen and adapted on the same episodes), collected
+# by `benchmarks/adaptation_tables.py` (the commands are listed under each table); shown here when they
+# are in `results/`. The `target` column is the adaptation issue's target for that row.
 
 # %%
-for md in plots.result_tables("shift_*.md") + plots.result_tables("shape_*.md"):
+for md in plots.result_tables("adaptation_*.md"):
     display(Markdown(f"**{md.stem}**\n\n" + md.read_text()))
+    if md.with_suffix(".png").exists():
+        display(Image(filename=str(md.with_suffix(".png"))))
 
 # %%
 assert set(runs) == set(SHIFT_LIST) and all(len(r["adapted"]) == EPISODES for r in runs.values())
