@@ -18,6 +18,9 @@ targets). :class:`Adapter` provides the ``model_for`` / ``observe`` hooks of ``m
   when a frame first arrives, so planning and adaptation only run ``encoder.proj``.
 - A fresh Adam every MPC step (as official: the first step moves each weight by ~lr) or SGD. A
   non-finite loss or gradient skips that episode's update (counted); its weights are not written.
+- Surprise gate (``gate``, not in the paper; 0 turns it off): an episode's update is applied only
+  when its buffer loss exceeds the gate, so an accurate model is left alone. Episodes whose weights
+  never moved plan through the base model directly (the frozen path's speed).
 """
 from __future__ import annotations
 

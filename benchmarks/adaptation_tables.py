@@ -56,7 +56,8 @@ def rows_of(path: Path, clean: dict | None) -> list[str]:
     cfg, methods, curves = s["config"], s["methods"], s["pred_error_curves"]
     setting = setting_of(cfg)
     f = methods["frozen"]
-    same = clean is not None and clean["config"]["planner"] == cfg["planner"] and cfg.get("shift")
+    same = (clean is not None and clean["config"]["planner"] == cfg["planner"]
+            and (cfg.get("shift") or cfg["shape"] != clean["config"]["shape"]))
     drop = f"{100 * (f['success_rate'] - clean['methods']['frozen']['success_rate']):+.1f}" if same else ""
     out = []
     for name, a in methods.items():
@@ -99,7 +100,8 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("out")
     p.add_argument("files", nargs="+")
-    p.add_argument("--clean", default=None, help="compare JSON of the clean (unshifted) setting")
+    p.add_argument("--clean", default=None, help="compare JSON of the clean (unshifted) setting, or of the "
+                   "training shape for shape rows: the frozen drop is measured against it")
     args = p.parse_args()
     clean = json.loads(Path(args.clean).read_text()) if args.clean else None
     lines = ["| setting | planner | adapted | frozen % (95% CI) | adapted % (95% CI) | delta | only adapted / only "
