@@ -67,7 +67,7 @@ def rows_of(path: Path, clean: dict | None) -> list[str]:
         out.append(f"| {setting} | {cfg['planner']} | {name} | {pct(f)} | {pct(a)} | "
                    f"{100 * (a['success_rate'] - f['success_rate']):+.1f} | {pr['only_adapted']} / {pr['only_frozen']} "
                    f"(p={pr['mcnemar_p']:.2f}) | {err_span(curves['frozen'])} | {err_span(curves[name])} | {drop} | "
-                   f"{100 * a.get('adapt_update_fraction', 1.0):.0f}% | {target(cfg, f['success_rate'], a['success_rate'])} |")
+                   f"{100 * a.get('adapt_update_fraction', 1.0):.1f}% | {target(cfg, f['success_rate'], a['success_rate'])} |")
     return out
 
 
