@@ -351,11 +351,11 @@ class Adapter:
             self._cache.popitem(last=False)
         return out
 
-    def _by_episode(self, ids: list[int] | None, base: Callable, adapted: Callable, params: dict[str, Tensor],
+    def _by_episode(self, ids: list[int], base: Callable, adapted: Callable, params: dict[str, Tensor],
                     *data: Tensor) -> Tensor:
         """adapted(params, *data) for the episodes whose weights moved, base(*data) for the others
         (same result, far cheaper: a gated or not yet adapted episode plans like a frozen one)."""
-        moved = torch.tensor([self.touched[e] for e in ids]) if ids is not None else torch.ones(1, dtype=torch.bool)
+        moved = torch.tensor([self.touched[e] for e in ids])
         if bool(moved.all()):
             return adapted(params, *data)
         if not bool(moved.any()):
@@ -366,7 +366,7 @@ class Adapter:
         out_u = base(*(d.index_select(0, ui) for d in data))
         return torch.cat([out_t, out_u]).index_select(0, torch.argsort(torch.cat([ti, ui])))
 
-    def _encode(self, params: dict[str, Tensor], pixels: Any, proprio: Any, ids: list[int] | None = None) -> Tensor:
+    def _encode(self, params: dict[str, Tensor], pixels: Any, proprio: Any, ids: list[int]) -> Tensor:
         dev = self.model.proprio_mean.device
         pixels, proprio = torch.as_tensor(pixels, device=dev), torch.as_tensor(proprio, device=dev).float()
         ep = {k: params[k] for k in self.enc_keys}
@@ -384,9 +384,9 @@ class Adapter:
                 lambda p, f, pr: self._call(p, _head, f, pr), q, f, pr, rows=rows), ep, feats, proprio)
 
     def _rollout(self, params: dict[str, Tensor], z_hist: Tensor, a_hist: Tensor | None, actions: Tensor,
-                 ids: list[int] | None = None) -> Tensor:
+                 ids: list[int]) -> Tensor:
         dp = {k: params[k] for k in self.dyn_keys}
-        if not dp or (ids is not None and not any(self.touched[e] for e in ids)):
+        if not dp or not any(self.touched[e] for e in ids):
             with eval_mode(self.model):
                 return self.model.rollout(z_hist, a_hist, actions)
         E = next(iter(dp.values())).shape[0]

@@ -120,7 +120,7 @@ def _add_eval_args(v: argparse.ArgumentParser) -> None:
     v.add_argument("--adapt-every", type=int, default=1, help="adapt after every k-th MPC step")
     v.add_argument("--optimizer", default=None, help="adaptation optimizer: adam (default; fresh each MPC step) or sgd")
     v.add_argument("--gate", type=float, default=None,
-                   help="surprise gate: update only when the newest transition's loss exceeds this "
+                   help="surprise gate: update only when the loss chosen by --gate-on exceeds this "
                         "(default 0.05; 0: always, as in the paper)")
     v.add_argument("--gate-on", default=None, help="what the gate looks at: buffer (default; the buffer's loss) "
                                                    "or newest (the newest transition's loss)")

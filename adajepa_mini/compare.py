@@ -50,6 +50,7 @@ def loss_curve(result: dict, max_steps: int) -> list[float | None]:
 
 def plot_comparison(results: dict[str, dict], max_steps: int, path: Path, title: str) -> None:
     from matplotlib.figure import Figure  # no pyplot: never changes a notebook's backend
+    from matplotlib.ticker import MaxNLocator
 
     fig = Figure(figsize=(11, 3.8))
     ax = fig.subplots(1, 2)
@@ -63,7 +64,6 @@ def plot_comparison(results: dict[str, dict], max_steps: int, path: Path, title:
         ax[1].plot(steps, curve, marker=".", color=colour, label=name)
     ax[0].set(xlabel="MPC step", ylabel="cumulative success (%)", title=title, ylim=(0, 100))
     ax[1].set(xlabel="MPC step", ylabel="latent MSE of executed chunk", title="Prediction error while acting")
-    from matplotlib.ticker import MaxNLocator
     for a in ax:
         a.xaxis.set_major_locator(MaxNLocator(integer=True))
         a.grid(alpha=0.3)

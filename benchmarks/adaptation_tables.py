@@ -51,8 +51,8 @@ def setting_of(cfg: dict) -> str:
     return cfg["shape"] + (f" / {cfg['shift']}{level}" if cfg.get("shift") else " (clean)")
 
 
-def rows_of(path: Path, clean: dict | None) -> list[str]:
-    s = json.loads(path.read_text())
+def rows_of(s: dict, clean: dict | None) -> list[str]:
+    """Table rows of one compare JSON (already loaded)."""
     cfg, methods, curves = s["config"], s["methods"], s["pred_error_curves"]
     setting = setting_of(cfg)
     f = methods["frozen"]
@@ -71,14 +71,13 @@ def rows_of(path: Path, clean: dict | None) -> list[str]:
     return out
 
 
-def plot_rows(files: list[Path], path: Path) -> None:
-    """Grouped bars: frozen vs each adapted method per file, with Wilson 95% intervals."""
+def plot_rows(data: list[dict], path: Path) -> None:
+    """Grouped bars: frozen vs the first adapted method per compare JSON, with Wilson 95% intervals."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    data = [json.loads(f.read_text()) for f in files]
-    fig, ax = plt.subplots(figsize=(max(6.0, 0.9 * len(files) + 2), 3.8))
-    x = np.arange(len(files))
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.9 * len(data) + 2), 3.8))
+    x = np.arange(len(data))
     for j, (label, colour, pick) in enumerate((("frozen", FROZEN_COLOUR, lambda m: m["frozen"]),
                                                ("adapted", ADAPTED_COLOUR,
                                                 lambda m: next(v for k, v in m.items() if k != "frozen")))):
@@ -108,20 +107,18 @@ def main() -> None:
              "frozen (McNemar p) | frozen pred err step 1 -> last | adapted pred err step 1 -> last | frozen drop vs clean "
              "| steps that updated | target |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    files = [Path(f) for f in args.files]
-    for f in files:
-        lines += rows_of(f, clean)
-    means = {}
-    for f in files:
-        s = json.loads(f.read_text())
+    data = [json.loads(Path(f).read_text()) for f in args.files]
+    means: dict[str, list[float]] = {}
+    for s in data:
+        lines += rows_of(s, clean)
         for name, m in s["methods"].items():
             means.setdefault(name, []).append(m["success_rate"])
     lines += ["", "Mean over these rows: " + ", ".join(f"{k} {100 * np.mean(v):.1f}%" for k, v in means.items()),
               "", "Commands:", ""]
-    lines += [f"- `{json.loads(f.read_text())['command']}`" for f in files]
+    lines += [f"- `{s['command']}`" for s in data]
     text = "\n".join(lines) + "\n"
     atomic_write_bytes(Path(args.out), text.encode())
-    plot_rows(files, Path(args.out).with_suffix(".png"))
+    plot_rows(data, Path(args.out).with_suffix(".png"))
     print(text)
 
 

@@ -29,14 +29,14 @@ def command_of(cfg: dict) -> str:
 
 def main() -> None:
     out, specs = Path(sys.argv[1]), sys.argv[2:]
-    files, results = [], []
+    files, results, commands = [], [], []
     for spec in specs:
         path, _, method = spec.partition(":")
-        r = json.loads(Path(path).read_text())
-        if method:
-            r = r["results"][method]
+        whole = json.loads(Path(path).read_text())
+        r = whole["results"][method] if method else whole
         files.append(Path(path))
         results.append(r)
+        commands.append(whole.get("command") or f"{command_of(r['config'])} --out {path}")  # compare JSONs record theirs
     lines = ["| method | planner | success % (95% CI) | per seed % | no-op % | plan ms (median) | final pos err px | final angle err rad |",
              "|---|---|---|---|---|---|---|---|"]
     for f, r in zip(files, results):
@@ -52,8 +52,7 @@ def main() -> None:
         gs = goal_statistics(make_problems(cfg, c["data"]))
         lines += ["", "Start-to-goal distribution of these episodes: " + ", ".join(f"{k} {v}" for k, v in gs.items())]
     lines += ["", "Commands (each `compare` runs the frozen and the adapted method on the same problems):", ""]
-    lines += list(dict.fromkeys(f"- `{command_of(r['config'])} --out {f}`" if "command" not in json.loads(f.read_text())
-                                else f"- `{json.loads(f.read_text())['command']}`" for f, r in zip(files, results)))
+    lines += list(dict.fromkeys(f"- `{c}`" for c in commands))
     text = "\n".join(lines) + "\n"
     atomic_write_bytes(out, text.encode())
     print(text)

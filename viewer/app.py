@@ -168,7 +168,7 @@ class ViewerApp:
             self.grad_in = gui.add_number("gradient steps", 1, min=0, max=100, step=1)
             self.buffer_in = gui.add_text("buffer", "recent5", hint="recentN, hardN or none")
             self.gate_in = gui.add_number("surprise gate", AdaptConfig.gate, min=0.0, max=1.0, step=0.01,
-                                          hint="update only when the newest transition's loss exceeds this "
+                                          hint="update only when the buffer's prediction loss exceeds this "
                                                "(0: every step, as in the paper)")
         self.run_button = gui.add_button("Run", color="green", icon=viser.Icon.PLAYER_PLAY)
         self.pause_button = gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
