@@ -16,7 +16,8 @@ targets). :class:`Adapter` provides the ``model_for`` / ``observe`` hooks of ``m
   (The official code adapts in train mode.)
 - Caching: unless rb1..rb5 adapt, ``encoder.trunk`` features are cached per frame (content hash)
   when a frame first arrives, so planning and adaptation only run ``encoder.proj``.
-- A fresh Adam every MPC step (as official: the first step moves each weight by ~lr) or SGD. A
+- A fresh Adam every MPC step (as official: the first step moves each weight by ~lr) or SGD; with
+  ``lr_decay`` < 1 an episode's later updates shrink geometrically (not in the paper). A
   non-finite loss or gradient skips that episode's update (counted); its weights are not written.
 - Surprise gate (``gate``, not in the paper; 0 turns it off): an episode's update is applied only
   when its buffer loss exceeds the gate, so an accurate model is left alone. Episodes whose weights
@@ -67,6 +68,9 @@ class AdaptConfig:
     """lr of image-encoder parameters (10x the paper's 1e-5, chosen with pred_lr on the tuning seed)"""
     lr_scale: float = 1.0
     """multiplier on both learning rates (the paper's ablation grid)"""
+    lr_decay: float = 1.0
+    """an episode's n-th applied update uses lr x lr_decay^(n-1) (1 = constant, as in the paper): a fresh
+    Adam moves every weight by about lr whatever the gradient, so later, smaller corrections overshoot"""
     optimizer: str = "adam"
     """adam (fresh state every MPC step, as in the official code) or sgd"""
     buffer: str = "recent"
@@ -115,6 +119,9 @@ class AdaptConfig:
         if not isinstance(self.gate, (int, float)) or isinstance(self.gate, bool) or not math.isfinite(self.gate) \
                 or self.gate < 0:
             raise ValueError(f"gate must be a finite number >= 0, got {self.gate!r}")
+        if not isinstance(self.lr_decay, (int, float)) or isinstance(self.lr_decay, bool) \
+                or not (0 < self.lr_decay <= 1):
+            raise ValueError(f"lr_decay must be a number in (0, 1], got {self.lr_decay!r}")
         for name in ("pred_lr", "enc_lr", "lr_scale", "lora_alpha"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
@@ -263,7 +270,7 @@ class Adapter:
         self.dyn_keys = [k for k in init if k not in self.enc_keys]
         self.trunk_adapted = any(k.startswith("encoder.") and not k.startswith("encoder.proj.") for k in init)
         self.buffers: list[list[dict]] = [[] for _ in range(self.n)]
-        self.count, self.skips = [0] * self.n, [0] * self.n
+        self.count, self.skips, self.updates = [0] * self.n, [0] * self.n, [0] * self.n
         self.touched = [False] * self.n
         """episode e's weights differ from the pretrained ones (untouched episodes plan with the base model)"""
         self._cache: OrderedDict[bytes, Tensor] = OrderedDict()
@@ -469,6 +476,7 @@ class Adapter:
         gated = torch.zeros(len(ids), dtype=torch.bool)
         if adapt:
             state: dict[str, tuple[Tensor, Tensor]] = {}
+            decay = torch.tensor([cfg.lr_decay ** self.updates[e] for e in ids])
             for u in range(cfg.steps):
                 grads, out = self._map(grad_and_value(terms, has_aux=True), params, x, p, a,
                                        rows=rows, batched=cached)
@@ -480,7 +488,7 @@ class Adapter:
                 for g in grads.values():
                     ok &= torch.isfinite(g.flatten(1).sum(1)).cpu()
                 skipped |= ~ok
-                self._step(params, grads, ok & ~gated, u + 1, state)
+                self._step(params, grads, ok & ~gated, u + 1, state, decay)
             after = self._map(terms, params, x, p, a, rows=rows, batched=cached)
             if params is not self.params:  # write the copies back
                 for k, v in params.items():
@@ -493,6 +501,7 @@ class Adapter:
         for i, e in enumerate(ids):
             self.skips[e] += int(skipped[i])
             self.touched[e] |= adapt and not bool(skipped[i] or gated[i])
+            self.updates[e] += int(adapt and not bool(skipped[i] or gated[i]))
             for s, score in zip(self.buffers[e], after[1][0][i].tolist()):
                 s["score"] = score  # hard buffer: re-scored after the update
             recs[e] = {"loss_before": float(before[0][i]), "loss_after": float(after[0][i]),
@@ -510,23 +519,27 @@ class Adapter:
         return buf[: like.shape[0]]
 
     def _step(self, params: dict[str, Tensor], grads: dict[str, Tensor], ok: Tensor, t: int,
-              state: dict[str, tuple[Tensor, Tensor]]) -> None:
-        """One in-place optimiser step on the stacked tensors; episodes with ok False are left unchanged."""
+              state: dict[str, tuple[Tensor, Tensor]], decay: Tensor) -> None:
+        """One in-place optimiser step on the stacked tensors; episodes with ok False are left unchanged,
+        episode i's step is scaled by decay[i] (lr_decay^updates so far)."""
         cfg, (b1, b2) = self.cfg, ADAM_BETAS
+        scaled = not bool((decay == 1).all())
         for k, w in params.items():
             g, lr = grads[k], self.lrs[k]
+            shape = (-1, *([1] * (g.dim() - 1)))
             if not bool(ok.all()):
-                g = torch.where(ok.to(g.device).view(-1, *([1] * (g.dim() - 1))), g, torch.zeros_like(g))
+                g = torch.where(ok.to(g.device).view(shape), g, torch.zeros_like(g))
+            d = decay.to(w.device, w.dtype).view(shape)
             if cfg.optimizer == "sgd":
-                w.add_(g, alpha=-lr)
-            elif cfg.steps == 1:  # a fresh Adam's first step: m_hat = g, v_hat = g^2
-                w.addcdiv_(g, torch.abs(g, out=self._scratch(k, g)).add_(ADAM_EPS), value=-lr)
+                w.sub_(g * d if scaled else g, alpha=lr)
+            elif cfg.steps == 1:  # a fresh Adam's first step: m_hat = g, v_hat = g^2 (a step of ~lr per weight)
+                w.addcdiv_(g * d if scaled else g, torch.abs(g, out=self._scratch(k, g)).add_(ADAM_EPS), value=-lr)
             else:
                 m, v = state.setdefault(k, (torch.zeros_like(w), torch.zeros_like(w)))
                 m.mul_(b1).add_(g, alpha=1 - b1)
                 v.mul_(b2).addcmul_(g, g, value=1 - b2)
                 denom = (v / (1 - b2 ** t)).sqrt_().add_(ADAM_EPS)
-                w.addcdiv_(m, denom, value=-lr / (1 - b1 ** t))
+                w.addcdiv_(m * d if scaled else m, denom, value=-lr / (1 - b1 ** t))
 
 
 def make_adapter_factory(cfg: AdaptConfig) -> Callable[[nn.Module, int], Adapter] | None:

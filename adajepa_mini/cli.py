@@ -61,7 +61,8 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
 
 def _adapt_overrides(args: argparse.Namespace) -> dict:
     lrs = {k: v for k, v in (("pred_lr", args.pred_lr), ("enc_lr", args.enc_lr)) if v is not None}
-    lrs.update({k: v for k, v in (("optimizer", args.optimizer), ("gate", args.gate), ("gate_on", args.gate_on))
+    lrs.update({k: v for k, v in (("optimizer", args.optimizer), ("gate", args.gate), ("gate_on", args.gate_on),
+                                             ("lr_decay", args.lr_decay))
                 if v is not None})
     return dict(steps=args.adapt_steps, lr_scale=args.lr_scale, buffer=args.buffer, every=args.adapt_every,
                 stop_grad=not args.no_stop_grad, **lrs)
@@ -124,6 +125,8 @@ def _add_eval_args(v: argparse.ArgumentParser) -> None:
                         "(default 0.05; 0: always, as in the paper)")
     v.add_argument("--gate-on", default=None, help="what the gate looks at: buffer (default; the buffer's loss) "
                                                    "or newest (the newest transition's loss)")
+    v.add_argument("--lr-decay", type=float, default=None,
+                   help="an episode's n-th update uses lr x this^(n-1) (default 1: constant, as in the paper)")
     v.add_argument("--no-stop-grad", action="store_true", help="let gradients flow through the loss targets")
 
 
@@ -199,7 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     c2.add_argument("--presets", default="predlast+enclast", help="comma-separated adaptation presets")
     c2.add_argument("--grid", action="append", metavar="KEY=V1,V2",
                     help="sweep an adaptation knob for every preset (repeatable): lr_scale, pred_lr, enc_lr, "
-                         "steps, optimizer, buffer, every, stop_grad, gate, gate_on; e.g. --grid lr_scale=0.3,1,3")
+                         "steps, optimizer, buffer, every, stop_grad, gate, gate_on, lr_decay; e.g. --grid lr_scale=0.3,1,3")
     c2.add_argument("--out", default=None, help="output JSON (.md and .png beside it)")
     c2.add_argument("--quiet", action="store_true", help="no progress bar")
     c2.set_defaults(func=cmd_compare)

@@ -87,7 +87,8 @@ def markdown_table(results: dict[str, dict], pairs: dict[str, dict], command: st
     return "\n".join(lines) + f"\n\nCommand: `{command}`\n"
 
 
-GRID_KEYS = ("lr_scale", "pred_lr", "enc_lr", "steps", "optimizer", "buffer", "every", "stop_grad", "gate", "gate_on")
+GRID_KEYS = ("lr_scale", "pred_lr", "enc_lr", "steps", "optimizer", "buffer", "every", "stop_grad", "gate", "gate_on",
+             "lr_decay")
 
 
 def parse_grid(items: list[str]) -> dict[str, list]:

@@ -340,3 +340,27 @@ def test_cli_evaluate_with_adaptation(setup, tmp_path, capsys):
     assert r["label"] == "predlast+enclast" and r["adapt_ms_median"] > 0
     assert r["config"]["adapt"] == {**r["config"]["adapt"], "buffer": "hard3", "steps": 2, "lr_scale": 2.0}
     assert all(s["adapt"]["loss_before"] > 0 for ep in r["episodes"] for s in ep["steps"])
+
+
+@pytest.mark.parametrize("optimizer", ["adam", "sgd"])
+def test_lr_decay_shrinks_each_later_update_geometrically(setup, optimizer):
+    """Same weights and buffer before the second update, so its step under lr_decay=0.5 is exactly half."""
+    _, _, model = setup
+    trs = transitions(2)
+    deltas = []
+    for decay in (1.0, 0.5):
+        ad = Adapter(model, 1, AdaptConfig(buffer="recent5", optimizer=optimizer, lr_decay=decay, **FAST))
+        ad.observe([0], trs[:1])
+        w1 = {k: v.clone() for k, v in ad.episode_parameters(0).items()}
+        ad.observe([0], trs[1:])
+        deltas.append({k: ad.episode_parameters(0)[k] - w1[k] for k in ad.init})
+        if decay == 1.0:
+            first = w1
+        else:
+            assert all(torch.equal(first[k], w1[k]) for k in ad.init)  # the first update is not decayed
+    assert any(d.abs().max() > 0 for d in deltas[0].values())
+    for k in deltas[0]:
+        torch.testing.assert_close(deltas[1][k], 0.5 * deltas[0][k], rtol=1e-4, atol=1e-7)
+    for bad in (0.0, 1.5, math.nan, True):
+        with pytest.raises(ValueError, match="lr_decay must be a number in"):
+            AdaptConfig(lr_decay=bad).validate()
