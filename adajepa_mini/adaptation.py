@@ -527,8 +527,8 @@ class Adapter:
         for k, w in params.items():
             g, lr = grads[k], self.lrs[k]
             shape = (-1, *([1] * (g.dim() - 1)))
-            if not bool(ok.all()):
-                g = torch.where(ok.to(g.device).view(shape), g, torch.zeros_like(g))
+            if not bool(ok.all()):  # in place (a fresh where/zeros pair cost a third of the step); NaN -> 0
+                g = g.masked_fill_(~ok.to(g.device).view(shape), 0.0)
             d = decay.to(w.device, w.dtype).view(shape)
             if cfg.optimizer == "sgd":
                 w.sub_(g * d if scaled else g, alpha=lr)
