@@ -20,8 +20,9 @@ targets). :class:`Adapter` provides the ``model_for`` / ``observe`` hooks of ``m
   ``lr_decay`` < 1 an episode's later updates shrink geometrically (not in the paper). A
   non-finite loss or gradient skips that episode's update (counted); its weights are not written.
 - Surprise gate (``gate``, not in the paper; 0 turns it off): an episode's update is applied only
-  when its buffer loss exceeds the gate, so an accurate model is left alone. Episodes whose weights
-  never moved plan through the base model directly (the frozen path's speed).
+  when its buffer loss exceeds the gate, so an accurate model is left alone. The gate is read from a
+  forward pass, so held-back episodes cost no backward; episodes whose weights never moved plan
+  through the base model directly (the frozen path's speed).
 """
 from __future__ import annotations
 
@@ -212,6 +213,20 @@ def _stack_tree(outs: list) -> Any:
     if isinstance(first, dict):
         return {k: _stack_tree([o[k] for o in outs]) for k in first}
     return type(first)(_stack_tree(list(x)) for x in zip(*outs))
+
+
+def _index_copy_tree(base: Any, idx: Tensor, rows: Any) -> Any:
+    """A copy of ``base`` (tensors/tuples) with the rows ``idx`` along dim 0 replaced by ``rows``."""
+    if isinstance(base, Tensor):
+        return base.index_copy(0, idx.to(base.device), rows)
+    return type(base)(_index_copy_tree(b, idx, r) for b, r in zip(base, rows))
+
+
+def _rows_tree(t: Any, idx: Tensor) -> Any:
+    """Rows ``idx`` along dim 0 of every tensor in ``t`` (tensors/tuples)."""
+    if isinstance(t, Tensor):
+        return t.index_select(0, idx.to(t.device))
+    return type(t)(_rows_tree(x, idx) for x in t)
 
 
 class AdaptedModel:
@@ -464,37 +479,54 @@ class Adapter:
         return [recs[e] for e in episode_ids]
 
     def _adapt(self, ids: list[int], adapt: bool) -> dict[int, dict]:
-        """Losses before, U optimiser steps, losses after, for episodes with equal buffer shapes."""
+        """Losses before, U optimiser steps, losses after, for episodes with equal buffer shapes.
+
+        The gate is checked on a forward pass first, so held-back episodes cost no backward."""
         cfg, params = self.cfg, self.params
-        idx = torch.as_tensor([self.rows.index(e) for e in ids], device=self.model.proprio_mean.device)
+        dev = self.model.proprio_mean.device
+        idx = torch.as_tensor([self.rows.index(e) for e in ids], device=dev)
         if ids != self.rows:  # a subset (episodes whose buffers differ in shape): work on a copy
             params = {k: v.index_select(0, idx) for k, v in params.items()}
-        x, p, a = (torch.stack(t).to(self.model.proprio_mean.device) for t in zip(*(self._data(e) for e in ids)))
+        x, p, a = (torch.stack(t).to(dev) for t in zip(*(self._data(e) for e in ids)))
         cached, rows = not self.trunk_adapted, x.shape[1] * x.shape[2]
         terms = lambda q, x, p, a: self._call(q, _loss_terms, x, p, a, cfg.stop_grad, cached)  # noqa: E731
         skipped = torch.zeros(len(ids), dtype=torch.bool)
         gated = torch.zeros(len(ids), dtype=torch.bool)
-        if adapt:
+        check = not adapt or cfg.gate > 0  # without a gate the first gradient call gives the loss before
+        before = after = self._map(terms, params, x, p, a, rows=rows, batched=cached) if check else None
+        if adapt and cfg.gate > 0:  # not surprised: no update (NaN is never <= gate: it goes on and is skipped)
+            gated = ((before[0] if cfg.gate_on == "buffer" else before[1][1]) <= cfg.gate).cpu()
+        act = (~gated).nonzero()[:, 0]
+        if adapt and len(act):
+            # most episodes update: run them all and mask the held-back ones (no row copies); else a subset
+            use = torch.arange(len(ids)) if 2 * len(act) > len(ids) else act
+            whole, live, ud = len(use) == len(ids), (~gated)[use], use.to(dev)
+            sub = params if whole else {k: v.index_select(0, ud) for k, v in params.items()}
+            xs, ps, as_ = (x, p, a) if whole else (t.index_select(0, ud) for t in (x, p, a))
+            decay = torch.tensor([cfg.lr_decay ** self.updates[ids[i]] for i in use.tolist()])
             state: dict[str, tuple[Tensor, Tensor]] = {}
-            decay = torch.tensor([cfg.lr_decay ** self.updates[e] for e in ids])
+            bad = torch.zeros(len(use), dtype=torch.bool)
             for u in range(cfg.steps):
-                grads, out = self._map(grad_and_value(terms, has_aux=True), params, x, p, a,
+                grads, out = self._map(grad_and_value(terms, has_aux=True), sub, xs, ps, as_,
                                        rows=rows, batched=cached)
-                if u == 0:
-                    before = out  # the loss before any step
-                    signal = out[0] if cfg.gate_on == "buffer" else out[1][1]
-                    gated = (signal <= cfg.gate).cpu() if cfg.gate > 0 else gated  # not surprised: no update
+                before = out if before is None else before  # (gate 0: every row is in `use`)
                 ok = torch.isfinite(out[0]).cpu()
                 for g in grads.values():
                     ok &= torch.isfinite(g.flatten(1).sum(1)).cpu()
-                skipped |= ~ok
-                self._step(params, grads, ok & ~gated, u + 1, state, decay)
-            after = self._map(terms, params, x, p, a, rows=rows, batched=cached)
+                bad |= ~ok & live
+                self._step(sub, grads, ok & live, u + 1, state, decay)
+            after = self._map(terms, sub, xs, ps, as_, rows=rows, batched=cached)
+            skipped[use] = bad
+            if not whole:
+                for k, v in sub.items():
+                    params[k].index_copy_(0, ud, v)
+                after = _index_copy_tree(before, ud, after)
+            elif len(act) < len(ids):  # held-back rows keep their loss before (their weights did not move)
+                held = gated.nonzero()[:, 0].to(dev)
+                after = _index_copy_tree(after, held, _rows_tree(before, held))
             if params is not self.params:  # write the copies back
                 for k, v in params.items():
                     self.params[k].index_copy_(0, idx, v)
-        else:
-            before = after = self._map(terms, params, x, p, a, rows=rows, batched=cached)
         change = [math.hypot(*(torch.linalg.vector_norm(torch.sub(v[i], self.init[k], out=self._scratch(k + "/1", v[i])))
                                .item() for k, v in params.items())) for i in range(len(ids))]  # no fresh temporaries
         recs = {}

@@ -364,3 +364,26 @@ def test_lr_decay_shrinks_each_later_update_geometrically(setup, optimizer):
     for bad in (0.0, 1.5, math.nan, True):
         with pytest.raises(ValueError, match="lr_decay must be a number in"):
             AdaptConfig(lr_decay=bad).validate()
+
+
+def test_gated_rows_match_whether_masked_or_split_off(setup):
+    """2 of 3 surprised: one masked batched step; 1 of 3: a subset step. Either way the surprised episodes
+    end exactly where they would alone and the quiet one is untouched."""
+    _, _, model = setup
+    clean, dark = transitions(1)[0], transitions(1, shift="dark")[0]
+    probe = Adapter(model, 2, AdaptConfig(buffer="none", steps=0)).observe([0, 1], [clean, dark])
+    gate = (probe[0]["new_loss_before"] + probe[1]["new_loss_before"]) / 2
+    quiet_tr, loud_tr = (clean, dark) if probe[0]["new_loss_before"] < gate else (dark, clean)
+    cfg = AdaptConfig(buffer="none", **{**FAST, "gate": gate})
+    alone = Adapter(model, 1, cfg)
+    alone.observe([0], [loud_tr])
+    for trs in ([loud_tr, quiet_tr, loud_tr], [quiet_tr, loud_tr, quiet_tr]):
+        ad = Adapter(model, 3, cfg)
+        recs = ad.observe([0, 1, 2], trs)
+        for e, (tr, r) in enumerate(zip(trs, recs)):
+            if tr is quiet_tr:
+                assert r["gated"] and not changed(ad, model, e) and r["loss_after"] == r["loss_before"]
+            else:
+                assert r["updated"]
+                for k, v in alone.episode_parameters(0).items():
+                    torch.testing.assert_close(ad.episode_parameters(e)[k], v, rtol=1e-5, atol=1e-6)
