@@ -35,7 +35,7 @@ def main() -> None:
     only = [s.strip() for s in args.only.split(",") if s.strip()]
     paths = [q for q in sorted((ROOT / "notebooks").glob("[0-9][0-9]_*.py")) if not only or q.name[:2] in only]
     nb_root = ROOT / "runs" / ("notebooks_quick" if args.quick else "notebooks")
-    os.environ.update(ADAJEPA_NB_ROOT=str(nb_root), MPLBACKEND="Agg")
+    os.environ["ADAJEPA_NB_ROOT"] = str(nb_root)  # the kernel keeps its inline backend: figures are saved
     os.environ["ADAJEPA_QUICK"] = "1" if args.quick else "0"
     out_dir = Path(args.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -14,7 +14,7 @@
 # %% [markdown]
 # # 2. Offline data: reward-free trajectories, contacts, windows
 #
-# **Time on a 2-core CPU:** full mode about 1 minute (200 trajectories); quick mode (`ADAJEPA_QUICK=1`)
+# **Time on a 2-core CPU:** full mode under 1 minute (200 trajectories; 6 s measured); quick mode (`ADAJEPA_QUICK=1`)
 # a few seconds (20 trajectories). Data goes under `runs/notebooks/` (or `$ADAJEPA_NB_ROOT`), never into
 # tracked files.
 #

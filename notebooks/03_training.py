@@ -14,8 +14,8 @@
 # %% [markdown]
 # # 3. Training a JEPA world model
 #
-# **Time on a 2-core CPU:** full mode about 12 minutes (collect 1,000 trajectories ~1-2 min, train the
-# default model 8 min, decoder 1 min, probes); quick mode (`ADAJEPA_QUICK=1`) about 20 seconds (24
+# **Time on a 2-core CPU:** full mode about 10 minutes (9.6 measured: collect 1,000 trajectories, train
+# the default model 8 min, decoder 1 min, probes); quick mode (`ADAJEPA_QUICK=1`) about 20 seconds (24
 # trajectories, the "tiny" preset, 1 epoch). This is the `quick` recipe done step by step.
 #
 # **The model.**

@@ -14,7 +14,7 @@
 # %% [markdown]
 # # 4. Planning with MPC in latent space
 #
-# **Time on a 2-core CPU:** full mode about 5-10 minutes with the shipped checkpoint
+# **Time on a 2-core CPU:** full mode about 1 minute with the shipped checkpoint
 # `adajepa_mini/checkpoints/pusht.pt` (one CEM and one GD episode of up to 20 MPC steps, then 10 frozen
 # CEM episodes); add about 10 minutes the first time if the checkpoint is not there (the `quick` recipe is
 # trained instead). Quick mode (`ADAJEPA_QUICK=1`): about 20 seconds with a tiny model and tiny planners,

@@ -14,7 +14,7 @@
 # %% [markdown]
 # # 5. AdaJEPA: plan, execute, adapt, replan
 #
-# **Time on a 2-core CPU:** full mode about 10-15 minutes with the shipped checkpoint (one adapted episode
+# **Time on a 2-core CPU:** full mode about 2 minutes with the shipped checkpoint (one adapted episode
 # step by step, then 10 problems frozen and adapted with CEM, up to 20 MPC steps); add about 10 minutes the
 # first time if the checkpoint is missing (the `quick` recipe is trained). Quick mode (`ADAJEPA_QUICK=1`):
 # about 20 seconds (tiny model, tiny CEM; the numbers mean nothing).

@@ -14,7 +14,7 @@
 # %% [markdown]
 # # 6. Distribution shifts: visual corruptions and unseen shapes
 #
-# **Time on a 2-core CPU:** full mode about 20-30 minutes with the shipped PushT checkpoint (4 visual
+# **Time on a 2-core CPU:** full mode about 7 minutes with the shipped PushT checkpoint (4 visual
 # shifts x frozen/adapted x 10 problems of up to 20 CEM MPC steps, plus a small unseen-shape run); add
 # about 10 minutes the first time if no checkpoint is shipped (the `quick` recipe is trained). Quick mode
 # (`ADAJEPA_QUICK=1`): about 30 seconds (one shift, 2 problems, tiny CEM; the numbers mean nothing).

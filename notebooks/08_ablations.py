@@ -16,7 +16,7 @@
 #
 # **Time on a 2-core CPU:** full mode about 2-4 minutes per setting you run (10 problems, up to 20 CEM
 # MPC steps, shipped PushT checkpoint; the cells below run the frozen baseline and 2 settings, about
-# 10 minutes); add about 10 minutes the first time if no checkpoint is shipped. Quick mode
+# 3.5 minutes measured); add about 10 minutes the first time if no checkpoint is shipped. Quick mode
 # (`ADAJEPA_QUICK=1`): about 20 seconds.
 #
 # Pick which layers adapt (every preset, LoRA included), scale the learning rates, set the number of

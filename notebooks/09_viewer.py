@@ -14,7 +14,7 @@
 # %% [markdown]
 # # 9. The live viewer: frozen and adaptive side by side
 #
-# **Time on a 2-core CPU:** full mode about 1-2 minutes for the scripted side-by-side episode (standard
+# **Time on a 2-core CPU:** full mode under 1 minute for the scripted side-by-side episode (standard
 # CEM, up to 20 MPC steps, twice: frozen and adaptive), then as long as you like to play in the browser.
 # Quick mode (`ADAJEPA_QUICK=1`): about 10 seconds (tiny model, tiny CEM, 3 MPC steps).
 #
