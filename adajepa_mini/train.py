@@ -231,8 +231,10 @@ def plot_losses(metrics: dict, path: Path) -> None:
     if tr:
         ax[0].plot([r["step"] for r in tr], [r["pred"] for r in tr], label="prediction MSE")
         ax[0].plot([r["step"] for r in tr], [r["loss"] for r in tr], label="total loss", alpha=0.7)
+        ax[0].legend()
+    else:  # a run shorter than one log interval
+        ax[0].text(0.5, 0.5, "no training log yet", ha="center", va="center", transform=ax[0].transAxes)
     ax[0].set(title="Training", xlabel="step", ylabel="loss", yscale="log")
-    ax[0].legend()
     ep = metrics["epochs"]
     steps = [r["step"] for r in ep]
     for key, label in (("val_pred", "teacher-forced"), ("val_copy_last", "copy last latent"),
