@@ -222,13 +222,6 @@ def _index_copy_tree(base: Any, idx: Tensor, rows: Any) -> Any:
     return type(base)(_index_copy_tree(b, idx, r) for b, r in zip(base, rows))
 
 
-def _rows_tree(t: Any, idx: Tensor) -> Any:
-    """Rows ``idx`` along dim 0 of every tensor in ``t`` (tensors/tuples)."""
-    if isinstance(t, Tensor):
-        return t.index_select(0, idx.to(t.device))
-    return type(t)(_rows_tree(x, idx) for x in t)
-
-
 class AdaptedModel:
     """The model as seen by the planner for episodes ``ids`` (leading dims follow their order)."""
 
@@ -286,8 +279,8 @@ class Adapter:
         self.trunk_adapted = any(k.startswith("encoder.") and not k.startswith("encoder.proj.") for k in init)
         self.buffers: list[list[dict]] = [[] for _ in range(self.n)]
         self.count, self.skips, self.updates = [0] * self.n, [0] * self.n, [0] * self.n
-        self.touched = [False] * self.n
-        """episode e's weights differ from the pretrained ones (untouched episodes plan with the base model)"""
+        """per episode: chunks buffered, updates skipped (non-finite), updates applied (> 0: its weights moved,
+        so it plans with its own copy; untouched episodes plan with the base model)"""
         self._cache: OrderedDict[bytes, Tensor] = OrderedDict()
         self.cache_size = 16 * self.n + 64
         self._scratch_bufs: dict[str, Tensor] = {}
@@ -377,7 +370,7 @@ class Adapter:
                     *data: Tensor) -> Tensor:
         """adapted(params, *data) for the episodes whose weights moved, base(*data) for the others
         (same result, far cheaper: a gated or not yet adapted episode plans like a frozen one)."""
-        moved = torch.tensor([self.touched[e] for e in ids])
+        moved = torch.tensor([self.updates[e] > 0 for e in ids])
         if bool(moved.all()):
             return adapted(params, *data)
         if not bool(moved.any()):
@@ -408,7 +401,7 @@ class Adapter:
     def _rollout(self, params: dict[str, Tensor], z_hist: Tensor, a_hist: Tensor | None, actions: Tensor,
                  ids: list[int]) -> Tensor:
         dp = {k: params[k] for k in self.dyn_keys}
-        if not dp or not any(self.touched[e] for e in ids):
+        if not dp or not any(self.updates[e] for e in ids):
             with eval_mode(self.model):
                 return self.model.rollout(z_hist, a_hist, actions)
         E = next(iter(dp.values())).shape[0]
@@ -517,13 +510,10 @@ class Adapter:
                 self._step(sub, grads, ok & live, u + 1, state, decay)
             after = self._map(terms, sub, xs, ps, as_, rows=rows, batched=cached)
             skipped[use] = bad
-            if not whole:
+            if not whole:  # (in the whole batch, held-back rows' weights did not move: after == before there)
                 for k, v in sub.items():
                     params[k].index_copy_(0, ud, v)
                 after = _index_copy_tree(before, ud, after)
-            elif len(act) < len(ids):  # held-back rows keep their loss before (their weights did not move)
-                held = gated.nonzero()[:, 0].to(dev)
-                after = _index_copy_tree(after, held, _rows_tree(before, held))
             if params is not self.params:  # write the copies back
                 for k, v in params.items():
                     self.params[k].index_copy_(0, idx, v)
@@ -532,7 +522,6 @@ class Adapter:
         recs = {}
         for i, e in enumerate(ids):
             self.skips[e] += int(skipped[i])
-            self.touched[e] |= adapt and not bool(skipped[i] or gated[i])
             self.updates[e] += int(adapt and not bool(skipped[i] or gated[i]))
             for s, score in zip(self.buffers[e], after[1][0][i].tolist()):
                 s["score"] = score  # hard buffer: re-scored after the update
@@ -559,7 +548,7 @@ class Adapter:
         for k, w in params.items():
             g, lr = grads[k], self.lrs[k]
             shape = (-1, *([1] * (g.dim() - 1)))
-            if not bool(ok.all()):  # in place (a fresh where/zeros pair cost a third of the step); NaN -> 0
+            if not bool(ok.all()):  # in place: no fresh where/zeros temporaries; NaN -> 0
                 g = g.masked_fill_(~ok.to(g.device).view(shape), 0.0)
             d = decay.to(w.device, w.dtype).view(shape)
             if cfg.optimizer == "sgd":

@@ -60,12 +60,9 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
 
 
 def _adapt_overrides(args: argparse.Namespace) -> dict:
-    lrs = {k: v for k, v in (("pred_lr", args.pred_lr), ("enc_lr", args.enc_lr)) if v is not None}
-    lrs.update({k: v for k, v in (("optimizer", args.optimizer), ("gate", args.gate), ("gate_on", args.gate_on),
-                                             ("lr_decay", args.lr_decay))
-                if v is not None})
+    optional = {k: getattr(args, k) for k in ("pred_lr", "enc_lr", "optimizer", "gate", "gate_on", "lr_decay")}
     return dict(steps=args.adapt_steps, lr_scale=args.lr_scale, buffer=args.buffer, every=args.adapt_every,
-                stop_grad=not args.no_stop_grad, **lrs)
+                stop_grad=not args.no_stop_grad, **{k: v for k, v in optional.items() if v is not None})
 
 
 def _eval_config(args: argparse.Namespace):

@@ -49,7 +49,8 @@ def main() -> None:
             nbclient.NotebookClient(nb, timeout=args.timeout, kernel_name="python3",
                                     resources={"metadata": {"path": str(nb_root)}}).execute()
         except Exception as e:  # noqa: BLE001 - record which cell failed and go on with the next notebook
-            status = f"{type(e).__name__}: {str(e).strip().splitlines()[-1][:300] if str(e).strip() else ''}"
+            last = (str(e).strip().splitlines() or [""])[-1]
+            status = f"{type(e).__name__}: {last[:300]}"
         seconds = time.perf_counter() - t0
         nbformat.write(nb, out_dir / f"{path.stem}.ipynb")
         rows[path.stem] = {"seconds": round(seconds, 1), "minutes": round(seconds / 60, 2), "status": status}
