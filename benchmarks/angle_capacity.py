@@ -7,6 +7,10 @@ Usage: python benchmarks/angle_capacity.py --data data/pusht [--checkpoint CKPT]
   states); R^2 on held-out frames.
 - ``checkpoint_trunk`` / ``checkpoint_latent``: ridge probes of a trained model's trunk features (before
   ``encoder.proj``) and of its visual latent (ridge lambda 0.1 for both): where the angle is lost.
+- ``pixels_centroid`` / ``pixels_moments``: no learning at all: the centroid of the block-coloured pixels of
+  each frame, then that plus their 2nd- and 3rd-order central moments, as ridge features. What a latent
+  that knows only where the block's pixels are can reach (x/y below 1: the body origin is not the
+  silhouette's centroid), and how linear the angle is in the silhouette's shape moments.
 - ``autoencoder`` (with --autoencoder-steps N): encoder + the shipped ``Decoder`` trained on the
   foreground-weighted reconstruction loss alone; ridge probe of its latent: does pixel reconstruction
   alone teach the angle at this size?
@@ -22,6 +26,7 @@ from tqdm import tqdm
 
 from adajepa_mini.checkpoint import load_checkpoint
 from adajepa_mini.data import load_dataset
+from adajepa_mini.envs.pushobj import BLOCK_COLOUR
 from adajepa_mini.model import Decoder, Encoder, ModelConfig
 from adajepa_mini.probe import PROBE_TARGETS, probe_targets, ridge_r2
 from adajepa_mini.train import init_decoder_bias, reconstruction_loss
@@ -64,6 +69,18 @@ def train_encoder(cfg: ModelConfig, frames: torch.Tensor, loss_fn, head: torch.n
     return enc.eval()
 
 
+def block_pixel_moments(frames: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame: (centroid x, y) of the block-coloured pixels, and their central moments of order 2 and 3."""
+    f = frames.numpy().astype(np.int16)
+    mask = (np.abs(f - np.array(BLOCK_COLOUR)) < 20).all(-1).astype(np.float64)   # (N, H, W)
+    ys, xs = np.mgrid[0:f.shape[1], 0:f.shape[2]]
+    m = mask.sum((1, 2)) + 1e-6
+    cx, cy = (mask * xs).sum((1, 2)) / m, (mask * ys).sum((1, 2)) / m
+    dx, dy = xs[None] - cx[:, None, None], ys[None] - cy[:, None, None]
+    moments = [(mask * dx ** p * dy ** q).sum((1, 2)) / m for p in range(4) for q in range(4 - p) if p + q >= 2]
+    return np.stack([cx, cy], 1), np.stack(moments, 1)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", required=True, help="dataset directory with frames (e.g. data/pusht)")
@@ -84,6 +101,9 @@ def main() -> None:
         for name, fn in (("checkpoint_trunk", model.encoder.trunk), ("checkpoint_latent", model.encoder)):
             a, b = features(fn, f_tr[:n_fit]), features(fn, f_te)
             out[name] = scores(ridge_r2(a, y_tr[:n_fit], b, y_te, lam=1e-1))
+    (c_tr, m_tr), (c_te, m_te) = block_pixel_moments(f_tr), block_pixel_moments(f_te)
+    out["pixels_centroid"] = scores(ridge_r2(c_tr, y_tr, c_te, y_te, lam=1e-4))
+    out["pixels_moments"] = scores(ridge_r2(np.hstack([c_tr, m_tr]), y_tr, np.hstack([c_te, m_te]), y_te, lam=1e-4))
     if args.supervised_steps > 0:
         mu, sd = y_tr.mean(0), y_tr.std(0) + 1e-6
         y = torch.tensor((y_tr - mu) / sd, dtype=torch.float32)
