@@ -12,13 +12,17 @@ Usage: python benchmarks/angle_autoencoder.py --data data/pusht --decoder broadc
   x_t+1 - x_t of consecutive frames, changed pixels weighted (only what moved, e.g. a rotating block, counts);
   ``--decoder sprite``: analysis by synthesis (``SpriteDecoder``): learned sprites placed and turned by a
   linear read-out of the latent, a pyramid loss; the sprites only move for ``--sprite-warmup`` steps and
-  keep fixed one-colour shapes (a half-disc block) for ``--sprite-fixed`` steps;
+  keep fixed one-colour shapes (a half-disc block) for ``--sprite-fixed`` steps; ``--crop sprite`` adds a
+  second decoder that draws, from the latent, the 32 px crop of the frame centred where the block sprite
+  sits (the block without its position); ``--crop pixels`` centres it on the block-coloured pixels instead
+  (a diagnostic: is the position the obstacle?);
   ``--decoder spatial``: transposed convs from the 8x8 trunk map (each cell draws its own patch); also
   probes the trunk map (flattened and channel-averaged);
 - ``--size``: reconstruction target size (64 = full frames, 32 = 2x2 average-pooled);
 - every ``--probe-every`` steps: ridge probe R^2 (held-out frames) of block x, y, cos, sin, agent x, y.
 ``--init CKPT`` starts the encoder from a trained world model's (suffix ``_init``).
-Writes benchmarks/results/angle_autoencoder_<decoder><size or order>[_init].json after every probe.
+Writes benchmarks/results/angle_autoencoder_<decoder><size or order>[_init][_fixedN][_cropC].json after
+every probe.
 """
 from __future__ import annotations
 
@@ -174,6 +178,9 @@ def main() -> None:
     p.add_argument("--sprite-warmup", type=int, default=600, help="sprite: steps before the sprites turn")
     p.add_argument("--sprite-fixed", type=int, default=0,
                    help="sprite: steps before the sprites' shapes are learned (until then: fixed one-colour shapes)")
+    p.add_argument("--crop", choices=("sprite", "pixels"), default=None,
+                   help="sprite: also draw from the latent the 32 px crop of the frame centred where the block "
+                        "sprite sits (or, as a diagnostic, on the block-coloured pixels' centroid)")
     p.add_argument("--size", type=int, default=32, help="reconstruction target size (64 or 32)")
     p.add_argument("--minutes", type=float, default=12.0)
     p.add_argument("--probe-every", type=int, default=500)
@@ -189,6 +196,7 @@ def main() -> None:
     cfg = ModelConfig(image_size=f_tr.shape[1])
     torch.manual_seed(args.seed)
     enc = Encoder(cfg)
+    crop_dec: nn.Module | None = None
     if args.init:
         enc.load_state_dict(load_checkpoint(args.init)[0].encoder.state_dict())
     if args.decoder == "deconv":
@@ -198,6 +206,13 @@ def main() -> None:
         init_decoder_bias(dec, f_tr[:2000].numpy())
     elif args.decoder == "sprite":
         dec = SpriteDecoder(cfg.visual_dim, cfg.image_size)
+        if args.crop == "pixels":
+            from angle_capacity import block_pixel_moments
+            c = np.concatenate([block_pixel_moments(f_tr[i:i + 2000])[0] for i in range(0, len(f_tr), 2000)])
+            block_centroids = (c + 0.5) / cfg.image_size * 2 - 1           # pixel indices -> [-1, 1]
+        if args.crop:
+            crop_dec = Decoder(replace(cfg, image_size=32))
+            init_decoder_bias(crop_dec, f_tr[:2000].numpy())
         with torch.no_grad():
             dec.background.copy_(torch.atanh(to_input(f_tr[:2000]).mean(0).clamp(-0.95, 0.95)))
     elif args.decoder == "difference":
@@ -217,10 +232,11 @@ def main() -> None:
         m_mu, m_sd = m_all.mean(0), m_all.std(0) + 1e-6
         m_all = (m_all - m_mu) / m_sd
         dec = nn.Sequential(nn.Linear(cfg.visual_dim, 256), nn.GELU(), nn.Linear(256, m_all.shape[1]))
-    opt = torch.optim.Adam(list(enc.parameters()) + list(dec.parameters()), lr=args.lr)
+    params = list(enc.parameters()) + list(dec.parameters()) + ([] if crop_dec is None else list(crop_dec.parameters()))
+    opt = torch.optim.Adam(params, lr=args.lr)
     g = torch.Generator().manual_seed(args.seed)
     name = "angle_autoencoder_" + (f"moments{args.order}" if args.decoder == "moments" else f"{args.decoder}{args.size}")
-    name += ("_init" if args.init else "") + (f"_fixed{args.sprite_fixed}" if args.sprite_fixed else "")
+    name += ("_init" if args.init else "") + (f"_fixed{args.sprite_fixed}" if args.sprite_fixed else "") + (f"_crop{args.crop}" if args.crop else "")
     curve, step, t0 = [], 0, time.perf_counter()
     bar = tqdm(desc=f"{args.decoder}{args.size}", unit="step")
     while time.perf_counter() - t0 < 60 * args.minutes:
@@ -230,7 +246,17 @@ def main() -> None:
             dec.block_alpha.requires_grad_(not fixed_shape)
             dec.agent_alpha.requires_grad_(not fixed_shape)
             target, w = target_of(f_tr[idx], 64)
-            loss = sprite_loss(dec(enc(to_input(f_tr[idx])), rotate=not moving_only, flat=fixed_shape), target, w)
+            z = enc(to_input(f_tr[idx]))
+            loss = sprite_loss(dec(z, rotate=not moving_only, flat=step < args.sprite_fixed), target, w)
+            if crop_dec is not None:  # the frame around where the block sprite sits, drawn from the latent
+                at = torch.tanh(dec.pose(z)[:, :2]).detach()
+                if args.crop == "pixels":  # diagnostic: centred on the block-coloured pixels instead
+                    at = torch.from_numpy(block_centroids[idx.numpy()]).float()
+                theta = torch.cat([torch.eye(2).expand(len(z), 2, 2) * 0.5, at[:, :, None]], -1)
+                grid = F.affine_grid(theta, (len(z), 3, 32, 32), align_corners=False)
+                crop = F.grid_sample(target, grid, align_corners=False, padding_mode="border")
+                cw = F.grid_sample(w, grid, align_corners=False, padding_mode="border")
+                loss = loss + (cw * (crop_dec(z) - crop) ** 2).sum() / (cw.sum() * 3)
         elif args.decoder == "difference":
             a, b = to_input(f_now[idx]), to_input(f_next[idx])
             z = enc(torch.cat([a, b]))
