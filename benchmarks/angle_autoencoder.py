@@ -15,7 +15,8 @@ Usage: python benchmarks/angle_autoencoder.py --data data/pusht --decoder broadc
   keep fixed one-colour shapes (a half-disc block) for ``--sprite-fixed`` steps; ``--crop sprite`` adds a
   second decoder that draws, from the latent, the 32 px crop of the frame centred where the block sprite
   sits (the block without its position); ``--crop pixels`` centres it on the block-coloured pixels instead
-  (a diagnostic: is the position the obstacle?);
+  (a diagnostic: is the position the obstacle?); ``--crop-target moments`` predicts the crop's windowed
+  central moments (``crop_moments``) instead of drawing it;
   ``--decoder spatial``: transposed convs from the 8x8 trunk map (each cell draws its own patch); also
   probes the trunk map (flattened and channel-averaged);
 - ``--size``: reconstruction target size (64 = full frames, 32 = 2x2 average-pooled);
@@ -127,6 +128,19 @@ class SpriteDecoder(nn.Module):
         return img * (1 - agt[:, 3:]) + agt[:, :3] * agt[:, 3:]
 
 
+def crop_moments(crop: torch.Tensor) -> torch.Tensor:
+    """Shape statistics of a crop (N, 3, S, S) in [-1, 1]: per channel, the darkness centroid and its
+    central moments of order 2 and 3 under a Gaussian window (N, 27); no colour is singled out."""
+    ax = torch.linspace(-1, 1, crop.shape[-1])
+    win = torch.exp(-(ax[None] ** 2 + ax[:, None] ** 2) / (2 * 0.5 ** 2))
+    d = (1 - crop) / 2 * win
+    m = d.sum((2, 3)) + 1e-6
+    cx, cy = (d * ax).sum((2, 3)) / m, (d * ax[:, None]).sum((2, 3)) / m
+    dx, dy = ax[None, None, None, :] - cx[..., None, None], ax[None, None, :, None] - cy[..., None, None]
+    mom = [(d * dx ** p * dy ** q).sum((2, 3)) / m for p in range(4) for q in range(4 - p) if p + q >= 2]
+    return torch.cat([cx, cy] + mom, 1)
+
+
 def sprite_loss(pred: torch.Tensor, target: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     """Weighted MSE over a pyramid (1x ... 32x average pooling: misplaced sprites still overlap at coarse
     levels) + each channel's darkness mass and centroid (a pull from anywhere in the frame)."""
@@ -181,6 +195,9 @@ def main() -> None:
     p.add_argument("--crop", choices=("sprite", "pixels"), default=None,
                    help="sprite: also draw from the latent the 32 px crop of the frame centred where the block "
                         "sprite sits (or, as a diagnostic, on the block-coloured pixels' centroid)")
+    p.add_argument("--crop-after", type=int, default=0, help="crop: steps before its loss starts (tracker first)")
+    p.add_argument("--crop-target", choices=("pixels", "moments"), default="pixels",
+                   help="crop: draw its pixels, or predict its windowed central moments (crop_moments)")
     p.add_argument("--size", type=int, default=32, help="reconstruction target size (64 or 32)")
     p.add_argument("--minutes", type=float, default=12.0)
     p.add_argument("--probe-every", type=int, default=500)
@@ -210,9 +227,11 @@ def main() -> None:
             from angle_capacity import block_pixel_moments
             c = np.concatenate([block_pixel_moments(f_tr[i:i + 2000])[0] for i in range(0, len(f_tr), 2000)])
             block_centroids = (c + 0.5) / cfg.image_size * 2 - 1           # pixel indices -> [-1, 1]
-        if args.crop:
+        if args.crop and args.crop_target == "pixels":
             crop_dec = Decoder(replace(cfg, image_size=32))
             init_decoder_bias(crop_dec, f_tr[:2000].numpy())
+        elif args.crop:
+            crop_dec = nn.Sequential(nn.Linear(cfg.visual_dim, 256), nn.GELU(), nn.Linear(256, 27))
         with torch.no_grad():
             dec.background.copy_(torch.atanh(to_input(f_tr[:2000]).mean(0).clamp(-0.95, 0.95)))
     elif args.decoder == "difference":
@@ -236,7 +255,8 @@ def main() -> None:
     opt = torch.optim.Adam(params, lr=args.lr)
     g = torch.Generator().manual_seed(args.seed)
     name = "angle_autoencoder_" + (f"moments{args.order}" if args.decoder == "moments" else f"{args.decoder}{args.size}")
-    name += ("_init" if args.init else "") + (f"_fixed{args.sprite_fixed}" if args.sprite_fixed else "") + (f"_crop{args.crop}" if args.crop else "")
+    name += ("_init" if args.init else "") + (f"_fixed{args.sprite_fixed}" if args.sprite_fixed else "") + (f"_crop{args.crop}" if args.crop else "") + ("_moments" if args.crop and args.crop_target == "moments" else "")
+    name += f"_after{args.crop_after}" if args.crop and args.crop_after else ""
     curve, step, t0 = [], 0, time.perf_counter()
     bar = tqdm(desc=f"{args.decoder}{args.size}", unit="step")
     while time.perf_counter() - t0 < 60 * args.minutes:
@@ -248,7 +268,7 @@ def main() -> None:
             target, w = target_of(f_tr[idx], 64)
             z = enc(to_input(f_tr[idx]))
             loss = sprite_loss(dec(z, rotate=not moving_only, flat=step < args.sprite_fixed), target, w)
-            if crop_dec is not None:  # the frame around where the block sprite sits, drawn from the latent
+            if crop_dec is not None and step >= args.crop_after:  # the frame around where the block sprite sits
                 at = torch.tanh(dec.pose(z)[:, :2]).detach()
                 if args.crop == "pixels":  # diagnostic: centred on the block-coloured pixels instead
                     at = torch.from_numpy(block_centroids[idx.numpy()]).float()
@@ -256,7 +276,12 @@ def main() -> None:
                 grid = F.affine_grid(theta, (len(z), 3, 32, 32), align_corners=False)
                 crop = F.grid_sample(target, grid, align_corners=False, padding_mode="border")
                 cw = F.grid_sample(w, grid, align_corners=False, padding_mode="border")
-                loss = loss + (cw * (crop_dec(z) - crop) ** 2).sum() / (cw.sum() * 3)
+                if args.crop_target == "moments":
+                    m = crop_moments(crop)
+                    m = (m - m.mean(0)) / (m.std(0) + 1e-6)
+                    loss = loss + F.mse_loss(crop_dec(z), m)
+                else:
+                    loss = loss + (cw * (crop_dec(z) - crop) ** 2).sum() / (cw.sum() * 3)
         elif args.decoder == "difference":
             a, b = to_input(f_now[idx]), to_input(f_next[idx])
             z = enc(torch.cat([a, b]))
