@@ -163,11 +163,20 @@ def jepa_loss(model: WorldModel, batch: dict[str, torch.Tensor], cfg: TrainConfi
 FOREGROUND_WEIGHT = 10.0  # non-white pixels (block, pusher, anchor: ~5% of the image) count this much more
 
 
+def reconstruction_target(pixels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """uint8 frames (B, S, S, 3) -> targets (B, 3, S, S) in [-1, 1] and foreground weights (B, 1, S, S)."""
+    target = pixels.permute(0, 3, 1, 2).float() / 127.5 - 1
+    return target, 1 + (FOREGROUND_WEIGHT - 1) * (pixels.amin(-1) < 250).float()[:, None]
+
+
+def weighted_mse(pred: torch.Tensor, target: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """Per-pixel weighted MSE of RGB images (B, 3, S, S); ``w`` (B, 1, S, S) weighs every channel alike."""
+    return (w * (pred - target) ** 2).sum() / (w.sum() * 3)
+
+
 def reconstruction_loss(pred: torch.Tensor, pixels: torch.Tensor) -> torch.Tensor:
     """Pixel MSE of decoded images (B, 3, S, S) in [-1, 1] to uint8 frames (B, S, S, 3), foreground-weighted."""
-    target = pixels.permute(0, 3, 1, 2).float() / 127.5 - 1
-    w = 1 + (FOREGROUND_WEIGHT - 1) * (pixels.amin(-1) < 250).float()[:, None]
-    return (w * (pred - target) ** 2).sum() / (w.sum() * 3)
+    return weighted_mse(pred, *reconstruction_target(pixels))
 
 
 def init_decoder_bias(dec: Decoder, frames: np.ndarray) -> None:

@@ -41,8 +41,8 @@ from adajepa_mini.checkpoint import load_checkpoint
 from adajepa_mini.data import load_dataset
 from adajepa_mini.model import Decoder, Encoder, ModelConfig
 from adajepa_mini.probe import ridge_r2
-from adajepa_mini.train import FOREGROUND_WEIGHT, init_decoder_bias
-from angle_capacity import features, sample, scores, to_input
+from adajepa_mini.train import FOREGROUND_WEIGHT, init_decoder_bias, reconstruction_target, weighted_mse
+from angle_capacity import block_pixel_moments, features, sample, scores, to_input
 from common import report
 
 
@@ -71,8 +71,9 @@ class SpatialDecoder(nn.Module):
 
     def __init__(self, c: int, width: int = 48):
         super().__init__()
-        self.up = nn.Sequential(nn.ConvTranspose2d(c, width, 4, 2, 1), nn.GELU(), nn.ConvTranspose2d(width, 32, 4, 2, 1),
-                                nn.GELU(), nn.ConvTranspose2d(32, 16, 4, 2, 1), nn.GELU())
+        self.up = nn.Sequential(nn.ConvTranspose2d(c, width, 4, 2, 1), nn.GELU(),
+                                nn.ConvTranspose2d(width, 32, 4, 2, 1), nn.GELU(),
+                                nn.ConvTranspose2d(32, 16, 4, 2, 1), nn.GELU())
         self.out = nn.Conv2d(16, 3, 3, 1, 1)
 
     def forward(self, fmap: torch.Tensor) -> torch.Tensor:
@@ -147,7 +148,7 @@ def sprite_loss(pred: torch.Tensor, target: torch.Tensor, w: torch.Tensor) -> to
     loss = pred.new_zeros(())
     for k in (1, 2, 4, 8, 16, 32):
         pk, tk, wk = (F.avg_pool2d(x, k) if k > 1 else x for x in (pred, target, w))
-        loss = loss + (wk * (pk - tk) ** 2).sum() / (wk.sum() * 3)
+        loss = loss + weighted_mse(pk, tk, wk)
     ax = torch.linspace(-1, 1, pred.shape[-1])
 
     def moments(img: torch.Tensor) -> torch.Tensor:
@@ -176,18 +177,18 @@ class MomentBasis(nn.Module):
 
 def target_of(u8: torch.Tensor, size: int) -> tuple[torch.Tensor, torch.Tensor]:
     """uint8 frames (N, H, W, 3) -> ([-1, 1] target (N, 3, size, size), foreground weights (N, 1, size, size))."""
-    x = to_input(u8)
-    fg = (u8.amin(-1) < 250).float()[:, None]
-    if size != x.shape[-1]:
+    x, w = reconstruction_target(u8)
+    if size != x.shape[-1]:  # the weights are affine in the foreground mask, so pooling them pools the mask
         k = x.shape[-1] // size
-        x, fg = F.avg_pool2d(x, k), F.avg_pool2d(fg, k)
-    return x, 1 + (FOREGROUND_WEIGHT - 1) * fg
+        x, w = F.avg_pool2d(x, k), F.avg_pool2d(w, k)
+    return x, w
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", required=True)
-    p.add_argument("--decoder", choices=("deconv", "broadcast", "moments", "spatial", "difference", "sprite"), default="broadcast")
+    p.add_argument("--decoder", choices=("deconv", "broadcast", "moments", "spatial", "difference", "sprite"),
+                   default="broadcast")
     p.add_argument("--order", type=int, default=4, help="moments: highest polynomial order")
     p.add_argument("--sprite-warmup", type=int, default=600, help="sprite: steps before the sprites turn")
     p.add_argument("--sprite-fixed", type=int, default=0,
@@ -224,7 +225,6 @@ def main() -> None:
     elif args.decoder == "sprite":
         dec = SpriteDecoder(cfg.visual_dim, cfg.image_size)
         if args.crop == "pixels":
-            from angle_capacity import block_pixel_moments
             c = np.concatenate([block_pixel_moments(f_tr[i:i + 2000])[0] for i in range(0, len(f_tr), 2000)])
             block_centroids = (c + 0.5) / cfg.image_size * 2 - 1           # pixel indices -> [-1, 1]
         if args.crop and args.crop_target == "pixels":
@@ -251,12 +251,16 @@ def main() -> None:
         m_mu, m_sd = m_all.mean(0), m_all.std(0) + 1e-6
         m_all = (m_all - m_mu) / m_sd
         dec = nn.Sequential(nn.Linear(cfg.visual_dim, 256), nn.GELU(), nn.Linear(256, m_all.shape[1]))
-    params = list(enc.parameters()) + list(dec.parameters()) + ([] if crop_dec is None else list(crop_dec.parameters()))
-    opt = torch.optim.Adam(params, lr=args.lr)
+    modules = [enc, dec] + ([] if crop_dec is None else [crop_dec])
+    opt = torch.optim.Adam([q for m in modules for q in m.parameters()], lr=args.lr)
     g = torch.Generator().manual_seed(args.seed)
-    name = "angle_autoencoder_" + (f"moments{args.order}" if args.decoder == "moments" else f"{args.decoder}{args.size}")
-    name += ("_init" if args.init else "") + (f"_fixed{args.sprite_fixed}" if args.sprite_fixed else "") + (f"_crop{args.crop}" if args.crop else "") + ("_moments" if args.crop and args.crop_target == "moments" else "")
-    name += f"_after{args.crop_after}" if args.crop and args.crop_after else ""
+    variant = f"moments{args.order}" if args.decoder == "moments" else f"{args.decoder}{args.size}"
+    name = f"angle_autoencoder_{variant}"
+    name += "_init" if args.init else ""
+    name += f"_fixed{args.sprite_fixed}" if args.sprite_fixed else ""
+    if args.crop:
+        name += f"_crop{args.crop}" + ("_moments" if args.crop_target == "moments" else "")
+        name += f"_after{args.crop_after}" if args.crop_after else ""
     curve, step, t0 = [], 0, time.perf_counter()
     bar = tqdm(desc=f"{args.decoder}{args.size}", unit="step")
     while time.perf_counter() - t0 < 60 * args.minutes:
@@ -281,23 +285,23 @@ def main() -> None:
                     m = (m - m.mean(0)) / (m.std(0) + 1e-6)
                     loss = loss + F.mse_loss(crop_dec(z), m)
                 else:
-                    loss = loss + (cw * (crop_dec(z) - crop) ** 2).sum() / (cw.sum() * 3)
+                    loss = loss + weighted_mse(crop_dec(z), crop, cw)
         elif args.decoder == "difference":
             a, b = to_input(f_now[idx]), to_input(f_next[idx])
             z = enc(torch.cat([a, b]))
             target = (b - a) / 2
             w = 1 + (FOREGROUND_WEIGHT - 1) * (target.abs().amax(1, keepdim=True) > 0.02).float()
-            loss = (w * (dec(torch.cat([z[:64], z[64:]], -1)) - target) ** 2).sum() / (w.sum() * 3)
+            loss = weighted_mse(dec(torch.cat([z[:64], z[64:]], -1)), target, w)
         elif args.decoder == "spatial":
             side = cfg.image_size // 8
             target, w = target_of(f_tr[idx], 64)
             fmap = enc.trunk(to_input(f_tr[idx])).view(64, -1, side, side)
-            loss = (w * (dec(fmap) - target) ** 2).sum() / (w.sum() * 3)
+            loss = weighted_mse(dec(fmap), target, w)
         elif args.decoder == "moments":
             loss = F.mse_loss(dec(enc(to_input(f_tr[idx]))), m_all[idx])
         else:
             target, w = target_of(f_tr[idx], args.size)
-            loss = (w * (dec(enc(to_input(f_tr[idx]))) - target) ** 2).sum() / (w.sum() * 3)
+            loss = weighted_mse(dec(enc(to_input(f_tr[idx]))), target, w)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
