@@ -32,7 +32,7 @@ def cmd_train(args: argparse.Namespace) -> None:
                       batch_size=args.batch_size, lr_encoder=args.lr_encoder, lr_predictor=args.lr_predictor,
                       lr_action_proprio=args.lr_action_proprio, seed=args.seed, device=args.device,
                       covariance_weight=args.covariance_weight, variance_weight=args.variance_weight,
-                      reconstruction_weight=args.reconstruction_weight,
+                      reconstruction_weight=args.reconstruction_weight, shape_weight=args.shape_weight,
                       resume=args.resume, probe=not args.no_probe)
     m = train(cfg, progress=not args.quiet)
     last = m["epochs"][-1]
@@ -166,7 +166,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--variance-weight", type=float, default=d.variance_weight, help="variance hinge weight")
     t.add_argument("--covariance-weight", type=float, default=d.covariance_weight, help="covariance penalty weight")
     t.add_argument("--reconstruction-weight", type=float, default=d.reconstruction_weight,
-                   help="auxiliary pixel reconstruction weight (keeps the block angle in the latent)")
+                   help="auxiliary pixel reconstruction weight")
+    t.add_argument("--shape-weight", type=float, default=d.shape_weight,
+                   help="auxiliary block-silhouette moment read-out weight (keeps the block angle in the latent)")
     t.add_argument("--seed", type=int, default=d.seed, help="seed")
     t.add_argument("--device", default="cpu", help="cpu or cuda")
     t.add_argument("--resume", default=None, help="checkpoint to continue from (RUN/last.pt)")

@@ -5,6 +5,7 @@ import numpy as np
 import torch
 
 from .data import Split, proprio_from_states
+from .envs.shapes import get_shape
 from .model import WorldModel
 
 PROBE_TARGETS = ("block_x", "block_y", "block_cos", "block_sin", "agent_x", "agent_y")
@@ -58,10 +59,11 @@ def mlp_r2(x_train: np.ndarray, y_train: np.ndarray, x_test: np.ndarray, y_test:
 
 
 @torch.no_grad()
-def encode_frames(model: WorldModel, split: Split, n: int, rng: np.random.Generator,
-                  batch: int = 256) -> tuple[np.ndarray, np.ndarray]:
-    """Encode ``n`` random frames of a split; returns (latents (n, obs_dim), states (n, 7))."""
-    traj = rng.integers(0, len(split), n)
+def encode_frames(model: WorldModel, split: Split, n: int, rng: np.random.Generator, batch: int = 256,
+                  trajectories: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Encode ``n`` random frames of a split (of the given ``trajectories`` only, if any); returns
+    (latents (n, obs_dim), states (n, 7))."""
+    traj = rng.integers(0, len(split), n) if trajectories is None else rng.choice(trajectories, n)
     t = rng.integers(0, split.states.shape[1], n)
     states = np.asarray(split.states[traj, t])
     prop = torch.from_numpy(proprio_from_states(states))
@@ -91,4 +93,36 @@ def linear_probe(model: WorldModel, train: Split, test: Split, n_train: int = 40
         v = slice(0, model.visual_dim)
         r2 = mlp_r2(ztr[:, v], ytr, zte[:, v], yte, seed=seed)
         out["visual_mlp"] = {k: round(float(x), 4) for k, x in zip(PROBE_TARGETS, r2)}
+    return out
+
+
+SHAPE_PROBE_TARGETS = ("block_x", "block_y", "block_cos_k", "block_sin_k")
+
+
+def pose_targets(states: np.ndarray, symmetry: int = 1) -> np.ndarray:
+    """(N, 7) states -> (N, 4): block x, y, cos and sin of ``symmetry`` x block angle (a pose that looks the
+    same gives the same target)."""
+    k = symmetry * states[:, 4]
+    return np.stack([states[:, 2], states[:, 3], np.cos(k), np.sin(k)], axis=1)
+
+
+def shape_probe(model: WorldModel, train: Split, test: Split, n_train: int = 2000, n_test: int = 500,
+                seed: int = 0) -> dict[str, dict[str, float]]:
+    """Per block shape, R^2 of a ridge probe from the visual latent to block x, y and cos / sin of
+    k x angle, with k the shape's rotational symmetry (the angle of a Z is defined modulo pi, of a + modulo
+    pi / 2), fit on that shape's training frames. The pose probe of a multi-shape model."""
+    was_training = model.training
+    model.eval()
+    rng, out = np.random.default_rng(seed), {}
+    v = slice(0, model.visual_dim)
+    for name in sorted(set(test.shapes), key=list(test.shapes).index):
+        k = get_shape(name).symmetry
+        pools = [np.flatnonzero(np.asarray(split.shapes) == name) for split in (train, test)]
+        if len(pools[0]) == 0:
+            continue
+        (ztr, s_tr), (zte, s_te) = (encode_frames(model, split, n, rng, trajectories=pool)
+                                    for split, n, pool in zip((train, test), (n_train, n_test), pools))
+        r2 = ridge_r2(ztr[:, v], pose_targets(s_tr, k), zte[:, v], pose_targets(s_te, k))
+        out[name] = {"symmetry": k, **{t: round(float(x), 4) for t, x in zip(SHAPE_PROBE_TARGETS, r2)}}
+    model.train(was_training)
     return out

@@ -18,9 +18,10 @@ import torch.nn.functional as F
 from tqdm.auto import tqdm
 
 from .checkpoint import CheckpointError, config_mismatch, load_checkpoint, read_checkpoint, save_checkpoint
+from .envs.pushobj import BLOCK_COLOUR
 from .data import OfflineDataset, WindowDataset, load_dataset
 from .model import Decoder, ModelConfig, WorldModel, curvature, latent_std, parameter_groups, variance_hinge
-from .probe import linear_probe
+from .probe import linear_probe, shape_probe
 from .settings import resolve_device
 from .storage import atomic_write_bytes, atomic_write_figure, atomic_write_json
 
@@ -79,6 +80,9 @@ class TrainConfig:
     reconstruction_weight: float = 0.0
     """weight of an auxiliary pixel reconstruction of each window's first frame from its visual latent
     (gradients reach the encoder, so the latent must keep what the image shows, e.g. the block angle)"""
+    shape_weight: float = 0.0
+    """weight of an auxiliary linear read-out of the block silhouette's pixel moments (centroid, 2nd and 3rd
+    central moments of the block-coloured pixels of every frame, standardised) from the visual latent"""
     seed: int = 0
     """seed for initialisation and batch order"""
     device: str = "cpu"
@@ -94,6 +98,11 @@ class TrainConfig:
 
     def validate(self) -> None:
         model_preset(self.preset)
+        for name in ("curvature_weight", "variance_weight", "covariance_weight", "reconstruction_weight",
+                     "shape_weight"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
         for name in ("lr_encoder", "lr_predictor", "lr_action_proprio"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -129,10 +138,11 @@ def selection_score(record: dict) -> float:
     return record["val_rollout5"] / max(record["val_rollout5_copy"], 1e-12)
 
 
-def make_optimizer(model: WorldModel, cfg: TrainConfig, aux: Decoder | None = None) -> torch.optim.Optimizer:
+def make_optimizer(model: WorldModel, cfg: TrainConfig, aux: Decoder | None = None,
+                   shape: ShapeHead | None = None) -> torch.optim.Optimizer:
     g = parameter_groups(model)
-    extra = [] if aux is None else [{"params": list(aux.parameters()), "lr": cfg.lr_predictor, "weight_decay": 0.0,
-                                     "name": "aux_decoder"}]
+    extra = [{"params": list(m.parameters()), "lr": cfg.lr_predictor, "weight_decay": 0.0, "name": name}
+             for name, m in (("aux_decoder", aux), ("aux_shape", shape)) if m is not None]
     return torch.optim.AdamW(extra + [
         {"params": g["encoder"], "lr": cfg.lr_encoder, "weight_decay": 0.0, "name": "encoder"},
         {"params": g["predictor"], "lr": cfg.lr_predictor, "weight_decay": cfg.weight_decay, "name": "predictor"},
@@ -142,9 +152,9 @@ def make_optimizer(model: WorldModel, cfg: TrainConfig, aux: Decoder | None = No
 
 
 def jepa_loss(model: WorldModel, batch: dict[str, torch.Tensor], cfg: TrainConfig,
-              aux: Decoder | None = None) -> dict[str, torch.Tensor]:
-    """Prediction MSE to stop-gradient targets + curvature + variance hinge (+ optional covariance and
-    auxiliary reconstruction terms) on one batch of windows."""
+              aux: Decoder | None = None, shape: ShapeHead | None = None) -> dict[str, torch.Tensor]:
+    """Prediction MSE to stop-gradient targets + curvature + variance hinge (+ optional covariance,
+    auxiliary reconstruction and shape-moment terms) on one batch of windows."""
     z = model.encode(batch["pixels"], batch["proprio"])                 # (B, 4, obs_dim)
     actions = model.normalize_actions(batch["actions"].to(z.device))
     pred = model.sequence_loss(z, actions, stop_grad=True)
@@ -156,8 +166,44 @@ def jepa_loss(model: WorldModel, batch: dict[str, torch.Tensor], cfg: TrainConfi
     out = {"loss": loss, "pred": pred, "curvature": curv, "variance": var, "covariance": cov}
     if aux is not None:
         out["reconstruction"] = reconstruction_loss(aux(zv[:, 0]), batch["pixels"][:, 0].to(z.device))
-        out["loss"] = loss + cfg.reconstruction_weight * out["reconstruction"]
+        out["loss"] = out["loss"] + cfg.reconstruction_weight * out["reconstruction"]
+    if shape is not None:
+        out["shape"] = shape.loss(zv, batch["pixels"].to(z.device))
+        out["loss"] = out["loss"] + cfg.shape_weight * out["shape"]
     return out
+
+
+def block_moments(pixels: torch.Tensor, colour: tuple[int, int, int] = BLOCK_COLOUR,
+                  tolerance: int = 20) -> torch.Tensor:
+    """uint8 frames (..., S, S, 3) -> (..., 9): centroid (x, y) of the pixels within ``tolerance`` of
+    ``colour`` and their central moments of order 2 and 3 (mu20, mu11, mu02, mu30, mu21, mu12, mu03;
+    ``mu_pq`` = mean of dx^p dy^q), coordinates in image widths. Pure pixel statistics: no simulator state."""
+    size = pixels.shape[-2]
+    mask = ((pixels.int() - torch.tensor(colour, device=pixels.device)).abs() < tolerance).all(-1).float()
+    coord = (torch.arange(size, device=pixels.device, dtype=torch.float32) + 0.5) / size
+    mass = mask.sum((-2, -1)).clamp_min(1.0)
+    cx = (mask * coord).sum((-2, -1)) / mass
+    cy = (mask * coord[:, None]).sum((-2, -1)) / mass
+    dx, dy = coord - cx[..., None, None], coord[:, None] - cy[..., None, None]
+    orders = ((2, 0), (1, 1), (0, 2), (3, 0), (2, 1), (1, 2), (0, 3))
+    moments = [(mask * dx ** p * dy ** q).sum((-2, -1)) / mass for p, q in orders]
+    return torch.stack([cx, cy, *moments], -1)
+
+
+class ShapeHead(torch.nn.Module):
+    """A linear read-out of the block's silhouette moments (``block_moments``) from a visual latent, with the
+    targets standardised by fixed statistics of the training frames (so batches agree on the scale)."""
+
+    def __init__(self, visual_dim: int, frames: np.ndarray | torch.Tensor):
+        super().__init__()
+        targets = block_moments(torch.as_tensor(np.asarray(frames)))
+        self.register_buffer("mean", targets.mean(0))
+        self.register_buffer("std", targets.std(0).clamp_min(1e-8))
+        self.linear = torch.nn.Linear(visual_dim, len(self.mean))
+
+    def loss(self, zv: torch.Tensor, pixels: torch.Tensor) -> torch.Tensor:
+        """MSE of the read-out of latents (..., visual_dim) to the standardised moments of frames (..., S, S, 3)."""
+        return F.mse_loss(self.linear(zv), (block_moments(pixels) - self.mean) / self.std)
 
 
 FOREGROUND_WEIGHT = 10.0  # non-white pixels (block, pusher, anchor: ~5% of the image) count this much more
@@ -269,7 +315,12 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
     if cfg.reconstruction_weight > 0:
         aux = Decoder(mcfg).to(device)
         init_decoder_bias(aux, ds["train"].frames[:, 0])
-    opt = make_optimizer(model, cfg, aux)
+    shape = None
+    if cfg.shape_weight > 0:
+        frames = ds["train"].frames  # (N, T+1, S, S, 3): a fixed sample of ~2,500 frames sets the target scale
+        sample = frames[:: max(1, len(frames) // 256), ::10]
+        shape = ShapeHead(mcfg.visual_dim, sample.reshape(-1, *sample.shape[2:])).to(device)
+    opt = make_optimizer(model, cfg, aux, shape)
     for g in opt.param_groups:
         g["base_lr"] = g["lr"]
     step, epoch, metrics = 0, 0, {"epochs": [], "train_log": []}
@@ -285,6 +336,8 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
         model.load_state_dict(payload["state_dict"])
         if aux is not None:
             aux.load_state_dict(payload["aux_decoder"])
+        if shape is not None:
+            shape.load_state_dict(payload["aux_shape"])
         opt.load_state_dict(payload["optimizer"])
         step, epoch, metrics = payload["step"], payload["epoch"], payload["metrics"]
         if (out / "model.pt").is_file():  # resuming in place: beat the best epoch so far to replace it
@@ -325,7 +378,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
             for g in opt.param_groups:
                 g["lr"] = g["base_lr"] * factor
             batch = {k: v.to(device) for k, v in batch.items()}
-            losses = jepa_loss(model, batch, cfg, aux)
+            losses = jepa_loss(model, batch, cfg, aux, shape)
             opt.zero_grad(set_to_none=True)
             losses["loss"].backward()
             opt.step()
@@ -352,7 +405,8 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
                   f"rollout5 {record['val_rollout5']:.4f} (x{record['score']:.3f} of copy), "
                   f"latent std {record['latent_std_mean']:.3f}" + ("  [best]" if improved else ""))
         save_checkpoint(out / "last.pt", model, optimizer=opt.state_dict(), step=step, epoch=epoch,
-                        metrics=metrics, aux_decoder=None if aux is None else aux.state_dict(), **extra)
+                        metrics=metrics, aux_decoder=None if aux is None else aux.state_dict(),
+                        aux_shape=None if shape is None else shape.state_dict(), **extra)
         if improved:
             best = record["score"]
             metrics["best_epoch"] = epoch
@@ -362,6 +416,8 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
     model, payload = load_checkpoint(out / "model.pt")  # the best epoch's weights
     if cfg.probe:
         metrics["probe_r2"] = linear_probe(model.eval(), ds["train"], ds["test"])
+        if len(set(ds["test"].shapes)) > 1:
+            metrics["probe_r2_by_shape"] = shape_probe(model, ds["train"], ds["test"])
     metrics.update({"train_config": asdict(cfg), "model_config": mcfg.to_dict(), "steps": step,
                     "stopped_by": "steps" if total_steps is not None and step >= total_steps else "minutes",
                     "best_epoch": metrics.get("best_epoch", epoch), "best_step": payload["step"],

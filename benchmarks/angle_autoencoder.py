@@ -41,8 +41,8 @@ from adajepa_mini.checkpoint import load_checkpoint
 from adajepa_mini.data import load_dataset
 from adajepa_mini.model import Decoder, Encoder, ModelConfig
 from adajepa_mini.probe import ridge_r2
-from adajepa_mini.train import FOREGROUND_WEIGHT, init_decoder_bias, reconstruction_target, weighted_mse
-from angle_capacity import block_pixel_moments, features, sample, scores, to_input
+from adajepa_mini.train import FOREGROUND_WEIGHT, block_moments, init_decoder_bias, reconstruction_target, weighted_mse
+from angle_capacity import features, sample, scores, to_input
 from common import report
 
 
@@ -225,8 +225,8 @@ def main() -> None:
     elif args.decoder == "sprite":
         dec = SpriteDecoder(cfg.visual_dim, cfg.image_size)
         if args.crop == "pixels":
-            c = np.concatenate([block_pixel_moments(f_tr[i:i + 2000])[0] for i in range(0, len(f_tr), 2000)])
-            block_centroids = (c + 0.5) / cfg.image_size * 2 - 1           # pixel indices -> [-1, 1]
+            c = torch.cat([block_moments(f_tr[i:i + 2000])[:, :2] for i in range(0, len(f_tr), 2000)]).numpy()
+            block_centroids = c * 2 - 1                                     # image widths -> [-1, 1]
         if args.crop and args.crop_target == "pixels":
             crop_dec = Decoder(replace(cfg, image_size=32))
             init_decoder_bias(crop_dec, f_tr[:2000].numpy())

@@ -26,10 +26,9 @@ from tqdm import tqdm
 
 from adajepa_mini.checkpoint import load_checkpoint
 from adajepa_mini.data import load_dataset
-from adajepa_mini.envs.pushobj import BLOCK_COLOUR
 from adajepa_mini.model import Decoder, Encoder, ModelConfig
 from adajepa_mini.probe import PROBE_TARGETS, probe_targets, ridge_r2
-from adajepa_mini.train import init_decoder_bias, reconstruction_loss
+from adajepa_mini.train import block_moments, init_decoder_bias, reconstruction_loss
 from common import report
 
 
@@ -69,18 +68,6 @@ def train_encoder(cfg: ModelConfig, frames: torch.Tensor, loss_fn, head: torch.n
     return enc.eval()
 
 
-def block_pixel_moments(frames: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
-    """Per frame: (centroid x, y) of the block-coloured pixels, and their central moments of order 2 and 3."""
-    f = frames.numpy().astype(np.int16)
-    mask = (np.abs(f - np.array(BLOCK_COLOUR)) < 20).all(-1).astype(np.float64)   # (N, H, W)
-    ys, xs = np.mgrid[0:f.shape[1], 0:f.shape[2]]
-    m = mask.sum((1, 2)) + 1e-6
-    cx, cy = (mask * xs).sum((1, 2)) / m, (mask * ys).sum((1, 2)) / m
-    dx, dy = xs[None] - cx[:, None, None], ys[None] - cy[:, None, None]
-    moments = [(mask * dx ** p * dy ** q).sum((1, 2)) / m for p in range(4) for q in range(4 - p) if p + q >= 2]
-    return np.stack([cx, cy], 1), np.stack(moments, 1)
-
-
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", required=True, help="dataset directory with frames (e.g. data/pusht)")
@@ -101,9 +88,9 @@ def main() -> None:
         for name, fn in (("checkpoint_trunk", model.encoder.trunk), ("checkpoint_latent", model.encoder)):
             a, b = features(fn, f_tr[:n_fit]), features(fn, f_te)
             out[name] = scores(ridge_r2(a, y_tr[:n_fit], b, y_te, lam=1e-1))
-    (c_tr, m_tr), (c_te, m_te) = block_pixel_moments(f_tr), block_pixel_moments(f_te)
-    out["pixels_centroid"] = scores(ridge_r2(c_tr, y_tr, c_te, y_te, lam=1e-4))
-    out["pixels_moments"] = scores(ridge_r2(np.hstack([c_tr, m_tr]), y_tr, np.hstack([c_te, m_te]), y_te, lam=1e-4))
+    m_tr, m_te = (block_moments(f).double().numpy() for f in (f_tr, f_te))   # centroid, then central moments
+    out["pixels_centroid"] = scores(ridge_r2(m_tr[:, :2], y_tr, m_te[:, :2], y_te, lam=1e-4))
+    out["pixels_moments"] = scores(ridge_r2(m_tr, y_tr, m_te, y_te, lam=1e-4))
     if args.supervised_steps > 0:
         mu, sd = y_tr.mean(0), y_tr.std(0) + 1e-6
         y = torch.tensor((y_tr - mu) / sd, dtype=torch.float32)

@@ -48,6 +48,11 @@ def test_shape_area_inertia_and_footprint(shape):
     assert n_block == pytest.approx(s.area, rel=0.03)
 
 
+def test_rotational_symmetry_orders():
+    assert {n: SHAPES[n].symmetry for n in SHAPES} == {"T": 1, "L": 1, "Z": 2, "+": 4, "I": 2, "smallT": 1,
+                                                        "square": 4}
+
+
 def test_square_moment_is_textbook():
     assert get_shape("square").moment(1.0) == pytest.approx((80**2 + 80**2) / 12)
 

@@ -3,6 +3,7 @@ import json
 import math
 from dataclasses import replace
 
+import numpy as np
 import pytest
 import torch
 
@@ -10,7 +11,10 @@ from adajepa_mini.checkpoint import CheckpointError, load_checkpoint, read_check
 from adajepa_mini.cli import main as cli_main
 from adajepa_mini.data import CollectConfig, WindowDataset, collect, load_dataset
 from adajepa_mini.model import WorldModel
-from adajepa_mini.train import MODEL_PRESETS, TrainConfig, load_decoder, lr_factor, train, train_decoder, validate
+from adajepa_mini.envs.pushobj import BLOCK_COLOUR
+from adajepa_mini.probe import SHAPE_PROBE_TARGETS, pose_targets, shape_probe
+from adajepa_mini.train import (MODEL_PRESETS, TrainConfig, block_moments, load_decoder, lr_factor, train, train_decoder,
+                                validate)
 
 
 @pytest.fixture(scope="module")
@@ -126,6 +130,59 @@ def test_reconstruction_term_trains_a_decoder_that_resumes(run, tmp_path):
     m2 = train(replace(rc, out=str(tmp_path / "rec2"), steps=30, resume=str(tmp_path / "rec" / "last.pt")),
                progress=False)
     assert m2["steps"] == 30
+
+
+def test_block_moments_follow_the_silhouette():
+    frame = torch.full((1, 64, 64, 3), 255, dtype=torch.uint8)
+    wide = frame.clone()
+    wide[0, 30:34, 16:48] = torch.tensor(BLOCK_COLOUR, dtype=torch.uint8)    # a 32 x 4 px bar
+    tall = wide.transpose(1, 2).clone()                                       # the same bar turned 90 degrees
+    mw, mt = block_moments(wide)[0], block_moments(tall)[0]
+    assert mw[:2].tolist() == pytest.approx([0.5, 0.5]) and mt[:2].tolist() == pytest.approx([0.5, 0.5])
+    assert mw[2] == pytest.approx((32 ** 2 - 1) / 12 / 64 ** 2, rel=1e-4)    # mu20 of a uniform 32 px run
+    assert mw[2] == pytest.approx(mt[4]) and mw[4] == pytest.approx(mt[2]) and mw[2] > 10 * mw[4]
+    # a bump at one end makes the third moments non-zero, and mirroring the shape flips their sign
+    notched = wide.clone()
+    notched[0, 34:38, 40:48] = torch.tensor(BLOCK_COLOUR, dtype=torch.uint8)
+    assert block_moments(notched)[0, 5] < 0 < block_moments(notched.flip(2))[0, 5]    # mu30
+    assert block_moments(frame)[0].abs().max() <= 1.0                          # no block: finite, no NaN
+
+
+def test_shape_term_is_in_the_loss_and_resumes(run, tmp_path):
+    root, cfg, _ = run
+    sc = replace(cfg, out=str(tmp_path / "shape"), epochs=None, steps=20, shape_weight=1.0, probe=False,
+                 log_every=5)
+    m = train(sc, progress=False)
+    log = m["train_log"]
+    assert all(r["loss"] > r["pred"] + 0.5 * r["shape"] for r in log)
+    assert log[-1]["shape"] < log[0]["shape"]
+    last = read_checkpoint(tmp_path / "shape" / "last.pt")
+    assert set(last["aux_shape"]) == {"mean", "std", "linear.weight", "linear.bias"}
+    m2 = train(replace(sc, out=str(tmp_path / "shape2"), steps=30, resume=str(tmp_path / "shape" / "last.pt")),
+               progress=False)
+    assert m2["steps"] == 30
+    with pytest.raises(ValueError, match="shape_weight must be a finite number >= 0"):
+        train(replace(sc, shape_weight=-1.0), progress=False)
+
+
+def test_pose_targets_respect_the_shape_symmetry():
+    s = np.zeros((3, 7))
+    s[:, 4] = [0.3, 0.3 + math.pi, 0.3 + math.pi / 2]
+    z, plus, t = pose_targets(s, 2), pose_targets(s, 4), pose_targets(s, 1)
+    np.testing.assert_allclose(z[0], z[1], atol=1e-12)            # a Z turned by pi looks the same
+    assert np.abs(z[0] - z[2]).max() > 1                          # ... but not turned by pi / 2
+    np.testing.assert_allclose(plus[0], plus[2], atol=1e-12)      # a + turned by pi / 2 looks the same
+    assert np.abs(t[0] - t[1]).max() > 1                          # a T does not
+
+
+def test_shape_probe_scores_each_shape_with_its_symmetry(tmp_path):
+    collect(CollectConfig(out=str(tmp_path / "d"), shapes=("T", "Z"), trajectories=12, steps=20, seed=0,
+                          test_fraction=0.5), progress=False)
+    ds = load_dataset(tmp_path / "d")
+    torch.manual_seed(0)
+    r2 = shape_probe(WorldModel(MODEL_PRESETS["tiny"]), ds["train"], ds["test"], n_train=200, n_test=100)
+    assert {k: v["symmetry"] for k, v in r2.items()} == {"T": 1, "Z": 2}
+    assert all(math.isfinite(v[t]) and v[t] <= 1 for v in r2.values() for t in SHAPE_PROBE_TARGETS)
 
 
 def test_bad_learning_rate_is_refused(run):

@@ -49,6 +49,26 @@ class Shape:
         centres = np.array([((x0 + x1) / 2, (y0 + y1) / 2) for x0, y0, x1, y1 in self.boxes])
         return (self.areas[:, None] * centres).sum(0) / self.area
 
+    @property
+    def symmetry(self) -> int:
+        """Order of the shape's rotational symmetry about its centroid (4, 2 or 1): its pose angle is only
+        defined modulo 2 pi / symmetry, so probes read cos / sin of symmetry x angle."""
+        c = self.centroid
+        lo = np.min([b[:2] for b in self.boxes], 0) - c
+        hi = np.max([b[2:] for b in self.boxes], 0) - c
+        r = float(np.abs(np.concatenate([lo, hi])).max())
+        g = np.linspace(-r, r, 97)
+        pts = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2) + 0.37   # off-grid, so no point sits on an edge
+        inside = lambda q: np.any([(q[:, 0] > x0 - c[0]) & (q[:, 0] < x1 - c[0]) & (q[:, 1] > y0 - c[1])  # noqa: E731
+                                   & (q[:, 1] < y1 - c[1]) for x0, y0, x1, y1 in self.boxes], 0)
+        base = inside(pts)
+        for order in (4, 2):
+            a = 2 * np.pi / order
+            rot = pts @ np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])
+            if np.mean(inside(rot) != base) < 1e-3:
+                return order
+        return 1
+
     def moment(self, mass: float) -> float:
         """Moment of inertia about the centre of gravity for a uniform-density body of ``mass``.
 
