@@ -33,6 +33,7 @@ def cmd_train(args: argparse.Namespace) -> None:
                       lr_action_proprio=args.lr_action_proprio, seed=args.seed, device=args.device,
                       covariance_weight=args.covariance_weight, variance_weight=args.variance_weight,
                       reconstruction_weight=args.reconstruction_weight, shape_weight=args.shape_weight,
+                      shape_order=args.shape_order,
                       resume=args.resume, probe=not args.no_probe)
     m = train(cfg, progress=not args.quiet)
     last = m["epochs"][-1]
@@ -169,6 +170,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="auxiliary pixel reconstruction weight")
     t.add_argument("--shape-weight", type=float, default=d.shape_weight,
                    help="auxiliary block-silhouette moment read-out weight (keeps the block angle in the latent)")
+    t.add_argument("--shape-order", type=int, default=d.shape_order,
+                   help="highest moment order of the shape read-out: 2, 3 or 4 (4 for 4-fold shapes such as +)")
     t.add_argument("--seed", type=int, default=d.seed, help="seed")
     t.add_argument("--device", default="cpu", help="cpu or cuda")
     t.add_argument("--resume", default=None, help="checkpoint to continue from (RUN/last.pt)")

@@ -43,6 +43,8 @@ class Recipe:
     """weight of the auxiliary pixel reconstruction (see TrainConfig)"""
     shape_weight: float = 0.0
     """weight of the auxiliary block-silhouette moment read-out (see TrainConfig)"""
+    shape_order: int = 3
+    """highest moment order of that read-out (see TrainConfig)"""
     ship_as: str | None = None
     """file stem under adajepa_mini/checkpoints/ when the result is shipped"""
 
@@ -53,7 +55,8 @@ RECIPES: dict[str, Recipe] = {
     "pusht": Recipe(shapes=("T",), trajectories=1000, train_steps=5000, train_minutes=85.0, decoder_minutes=5.0,
                     reconstruction_weight=1.0, shape_weight=1.0, ship_as="pusht"),
     "pushobj": Recipe(shapes=("T", "L", "Z", "+"), trajectories=2000, train_steps=5000, train_minutes=85.0,
-                      decoder_minutes=5.0, reconstruction_weight=1.0, shape_weight=1.0, ship_as="pushobj",
+                      decoder_minutes=5.0, reconstruction_weight=1.0, shape_weight=1.0, shape_order=4,
+                      ship_as="pushobj",
                       unseen_shapes=("I", "smallT", "square")),
 }
 
@@ -83,7 +86,8 @@ def run_recipe(name: str, root: str = ".", seed: int = 0, ship: bool = False, pr
         collect_unseen(name, root, seed, progress)
     metrics = train(TrainConfig(data=str(data), out=str(run), steps=r.train_steps, minutes=r.train_minutes, seed=seed,
                                 covariance_weight=r.covariance_weight,
-                                reconstruction_weight=r.reconstruction_weight, shape_weight=r.shape_weight),
+                                reconstruction_weight=r.reconstruction_weight, shape_weight=r.shape_weight,
+                                shape_order=r.shape_order),
                    progress=progress)
     dec = train_decoder(str(run / "model.pt"), data=str(data), epochs=100, minutes=r.decoder_minutes, seed=seed,
                         progress=progress)

@@ -83,6 +83,8 @@ class TrainConfig:
     shape_weight: float = 0.0
     """weight of an auxiliary linear read-out of the block silhouette's pixel moments (centroid, 2nd and 3rd
     central moments of the block-coloured pixels of every frame, standardised) from the visual latent"""
+    shape_order: int = 3
+    """highest moment order of the shape read-out (2, 3 or 4; 4 for shapes with 4-fold symmetry, e.g. +)"""
     seed: int = 0
     """seed for initialisation and batch order"""
     device: str = "cpu"
@@ -111,6 +113,8 @@ class TrainConfig:
             raise ValueError(f"minutes must be > 0, got {self.minutes}")
         if self.steps is not None and self.steps < 1:
             raise ValueError(f"steps must be >= 1, got {self.steps}")
+        if self.shape_order not in MOMENT_ORDERS:
+            raise ValueError(f"shape_order must be one of {MOMENT_ORDERS}, got {self.shape_order!r}")
         if self.lr_schedule not in LR_SCHEDULES:
             raise ValueError(f"unknown lr_schedule {self.lr_schedule!r}; valid: {', '.join(LR_SCHEDULES)}")
         if self.epochs is not None and self.epochs < 1:
@@ -173,11 +177,16 @@ def jepa_loss(model: WorldModel, batch: dict[str, torch.Tensor], cfg: TrainConfi
     return out
 
 
-def block_moments(pixels: torch.Tensor, colour: tuple[int, int, int] = BLOCK_COLOUR,
+def block_moments(pixels: torch.Tensor, order: int = 3, colour: tuple[int, int, int] = BLOCK_COLOUR,
                   tolerance: int = 20) -> torch.Tensor:
-    """uint8 frames (..., S, S, 3) -> (..., 9): centroid (x, y) of the pixels within ``tolerance`` of
-    ``colour`` and their central moments of order 2 and 3 (mu20, mu11, mu02, mu30, mu21, mu12, mu03;
-    ``mu_pq`` = mean of dx^p dy^q), coordinates in image widths. Pure pixel statistics: no simulator state."""
+    """uint8 frames (..., S, S, 3) -> (..., 2 + moments): the centroid (x, y) of the pixels within ``tolerance``
+    of ``colour``, then their central moments ``mu_pq`` (mean of dx^p dy^q) of every order 2 .. ``order``, by
+    order and falling p (mu20, mu11, mu02, mu30, mu21, mu12, mu03, mu40, ...); coordinates in image widths.
+    Pure pixel statistics: no simulator state. Order 3 fixes the pose of a shape without rotational
+    symmetry or with a 2-fold one; a 4-fold one (+, square) has round 2nd and zero 3rd moments, so its
+    angle first shows in order 4."""
+    if order not in MOMENT_ORDERS:
+        raise ValueError(f"moment order must be one of {MOMENT_ORDERS}, got {order!r}")
     size = pixels.shape[-2]
     mask = ((pixels.int() - torch.tensor(colour, device=pixels.device)).abs() < tolerance).all(-1).float()
     coord = (torch.arange(size, device=pixels.device, dtype=torch.float32) + 0.5) / size
@@ -185,25 +194,29 @@ def block_moments(pixels: torch.Tensor, colour: tuple[int, int, int] = BLOCK_COL
     cx = (mask * coord).sum((-2, -1)) / mass
     cy = (mask * coord[:, None]).sum((-2, -1)) / mass
     dx, dy = coord - cx[..., None, None], coord[:, None] - cy[..., None, None]
-    orders = ((2, 0), (1, 1), (0, 2), (3, 0), (2, 1), (1, 2), (0, 3))
+    orders = [(p, n - p) for n in range(2, order + 1) for p in range(n, -1, -1)]
     moments = [(mask * dx ** p * dy ** q).sum((-2, -1)) / mass for p, q in orders]
     return torch.stack([cx, cy, *moments], -1)
+
+
+MOMENT_ORDERS = (2, 3, 4)
 
 
 class ShapeHead(torch.nn.Module):
     """A linear read-out of the block's silhouette moments (``block_moments``) from a visual latent, with the
     targets standardised by fixed statistics of the training frames (so batches agree on the scale)."""
 
-    def __init__(self, visual_dim: int, frames: np.ndarray | torch.Tensor):
+    def __init__(self, visual_dim: int, frames: np.ndarray | torch.Tensor, order: int = 3):
         super().__init__()
-        targets = block_moments(torch.as_tensor(np.asarray(frames)))
+        self.order = order
+        targets = block_moments(torch.as_tensor(np.asarray(frames)), order)
         self.register_buffer("mean", targets.mean(0))
         self.register_buffer("std", targets.std(0).clamp_min(1e-8))
         self.linear = torch.nn.Linear(visual_dim, len(self.mean))
 
     def loss(self, zv: torch.Tensor, pixels: torch.Tensor) -> torch.Tensor:
         """MSE of the read-out of latents (..., visual_dim) to the standardised moments of frames (..., S, S, 3)."""
-        return F.mse_loss(self.linear(zv), (block_moments(pixels) - self.mean) / self.std)
+        return F.mse_loss(self.linear(zv), (block_moments(pixels, self.order) - self.mean) / self.std)
 
 
 FOREGROUND_WEIGHT = 10.0  # non-white pixels (block, pusher, anchor: ~5% of the image) count this much more
@@ -319,7 +332,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
     if cfg.shape_weight > 0:
         frames = ds["train"].frames  # (N, T+1, S, S, 3): a fixed sample of ~2,500 frames sets the target scale
         sample = frames[:: max(1, len(frames) // 256), ::10]
-        shape = ShapeHead(mcfg.visual_dim, sample.reshape(-1, *sample.shape[2:])).to(device)
+        shape = ShapeHead(mcfg.visual_dim, sample.reshape(-1, *sample.shape[2:]), cfg.shape_order).to(device)
     opt = make_optimizer(model, cfg, aux, shape)
     for g in opt.param_groups:
         g["base_lr"] = g["lr"]

@@ -11,6 +11,7 @@ from adajepa_mini.checkpoint import CheckpointError, load_checkpoint, read_check
 from adajepa_mini.cli import main as cli_main
 from adajepa_mini.data import CollectConfig, WindowDataset, collect, load_dataset
 from adajepa_mini.model import WorldModel
+from adajepa_mini.envs import PushObjEnv
 from adajepa_mini.envs.pushobj import BLOCK_COLOUR
 from adajepa_mini.probe import SHAPE_PROBE_TARGETS, pose_targets, shape_probe
 from adajepa_mini.train import (MODEL_PRESETS, TrainConfig, block_moments, load_decoder, lr_factor, train, train_decoder,
@@ -148,21 +149,36 @@ def test_block_moments_follow_the_silhouette():
     assert block_moments(frame)[0].abs().max() <= 1.0                          # no block: finite, no NaN
 
 
+def test_fourth_moments_see_the_angle_of_a_plus():
+    env = PushObjEnv(shape="+", image_size=64)
+    frames = [env.render_state(np.array([100, 100, 256, 256, a, 0, 0.0]), clean=True) for a in (0, math.pi / 4)]
+    m = block_moments(torch.from_numpy(np.stack(frames)), order=4)
+    assert m.shape == (2, 2 + 3 + 4 + 5)
+    mu20, mu22 = m[:, 2], m[:, 11]
+    assert abs(mu20[1] / mu20[0] - 1) < 0.05          # 2nd moments: round whatever the angle
+    assert mu22[1] > 2 * mu22[0]                      # 4th: a + turned by 45 degrees looks different
+    with pytest.raises(ValueError, match=r"one of \(2, 3, 4\)"):
+        block_moments(torch.from_numpy(np.stack(frames)), order=5)
+
+
 def test_shape_term_is_in_the_loss_and_resumes(run, tmp_path):
     root, cfg, _ = run
-    sc = replace(cfg, out=str(tmp_path / "shape"), epochs=None, steps=20, shape_weight=1.0, probe=False,
-                 log_every=5)
+    sc = replace(cfg, out=str(tmp_path / "shape"), epochs=None, steps=20, shape_weight=1.0, shape_order=4,
+                 probe=False, log_every=5)
     m = train(sc, progress=False)
     log = m["train_log"]
     assert all(r["loss"] > r["pred"] + 0.5 * r["shape"] for r in log)
     assert log[-1]["shape"] < log[0]["shape"]
     last = read_checkpoint(tmp_path / "shape" / "last.pt")
     assert set(last["aux_shape"]) == {"mean", "std", "linear.weight", "linear.bias"}
+    assert last["aux_shape"]["linear.weight"].shape[0] == 14      # centroid + 12 moments of orders 2-4
     m2 = train(replace(sc, out=str(tmp_path / "shape2"), steps=30, resume=str(tmp_path / "shape" / "last.pt")),
                progress=False)
     assert m2["steps"] == 30
     with pytest.raises(ValueError, match="shape_weight must be a finite number >= 0"):
         train(replace(sc, shape_weight=-1.0), progress=False)
+    with pytest.raises(ValueError, match="shape_order must be one of"):
+        train(replace(sc, shape_order=1), progress=False)
 
 
 def test_pose_targets_respect_the_shape_symmetry():
