@@ -3,6 +3,7 @@
 ``python -m adajepa_mini recipe quick``  -> a PushT (T, 64 px) model in <= 10 minutes on 2 CPU cores.
 ``python -m adajepa_mini recipe pusht``  -> the shipped default PushT checkpoint (<= 90 minutes).
 ``python -m adajepa_mini recipe pushobj`` -> the shipped PushObj (T, L, Z, +) checkpoint (<= 90 minutes).
+``recipe pusht_shape`` / ``recipe pushobj_shape``: the same + the shape-moment read-out (angle-carrying latents).
 """
 from __future__ import annotations
 
@@ -51,13 +52,18 @@ class Recipe:
 
 RECIPES: dict[str, Recipe] = {
     "quick": Recipe(shapes=("T",), trajectories=1000, train_steps=1800, train_minutes=8.0, decoder_minutes=1.0,
-                    reconstruction_weight=1.0, shape_weight=1.0),
+                    reconstruction_weight=1.0),
     "pusht": Recipe(shapes=("T",), trajectories=1000, train_steps=5000, train_minutes=85.0, decoder_minutes=5.0,
-                    reconstruction_weight=1.0, shape_weight=1.0, ship_as="pusht"),
+                    reconstruction_weight=1.0, ship_as="pusht"),
     "pushobj": Recipe(shapes=("T", "L", "Z", "+"), trajectories=2000, train_steps=5000, train_minutes=85.0,
-                      decoder_minutes=5.0, reconstruction_weight=1.0, shape_weight=1.0, shape_order=4,
-                      ship_as="pushobj",
+                      decoder_minutes=5.0, reconstruction_weight=1.0, ship_as="pushobj",
                       unseen_shapes=("I", "smallT", "square")),
+    # the same with the shape-moment read-out: latents that carry the block angle (probe R^2 >= 0.8)
+    "pusht_shape": Recipe(shapes=("T",), trajectories=1000, train_steps=5000, train_minutes=85.0,
+                          decoder_minutes=5.0, reconstruction_weight=1.0, shape_weight=0.3, ship_as="pusht_shape"),
+    "pushobj_shape": Recipe(shapes=("T", "L", "Z", "+"), trajectories=2000, train_steps=5000, train_minutes=85.0,
+                            decoder_minutes=5.0, reconstruction_weight=1.0, shape_weight=0.3, shape_order=4,
+                            ship_as="pushobj_shape", unseen_shapes=("I", "smallT", "square")),
 }
 
 
@@ -96,6 +102,8 @@ def run_recipe(name: str, root: str = ".", seed: int = 0, ship: bool = False, pr
                "stopped_by": metrics["stopped_by"], "best_step": metrics["best_step"],
                "best": next(r for r in metrics["epochs"] if r["step"] == metrics["best_step"]),
                "final": metrics["epochs"][-1], "probe_r2": metrics.get("probe_r2"), "decoder": dec}
+    if "probe_r2_by_shape" in metrics:
+        summary["probe_r2_by_shape"] = metrics["probe_r2_by_shape"]
     (run / "recipe.json").write_text(json.dumps(summary, indent=2))
     if ship:
         ship_run(name, root)
