@@ -115,7 +115,7 @@ def shape_probe(model: WorldModel, train: Split, test: Split, n_train: int = 200
     model.eval()
     rng, out = np.random.default_rng(seed), {}
     v = slice(0, model.visual_dim)
-    for name in sorted(set(test.shapes), key=list(test.shapes).index):
+    for name in dict.fromkeys(test.shapes):
         k = get_shape(name).symmetry
         pools = [np.flatnonzero(np.asarray(split.shapes) == name) for split in (train, test)]
         if len(pools[0]) == 0:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from .checkpoint import load_checkpoint, save_checkpoint
@@ -58,13 +58,10 @@ RECIPES: dict[str, Recipe] = {
     "pushobj": Recipe(shapes=("T", "L", "Z", "+"), trajectories=2000, train_steps=5000, train_minutes=85.0,
                       decoder_minutes=5.0, reconstruction_weight=1.0, ship_as="pushobj",
                       unseen_shapes=("I", "smallT", "square")),
-    # the same with the shape-moment read-out: latents that carry the block angle (probe R^2 >= 0.8)
-    "pusht_shape": Recipe(shapes=("T",), trajectories=1000, train_steps=5000, train_minutes=85.0,
-                          decoder_minutes=5.0, reconstruction_weight=1.0, shape_weight=0.3, ship_as="pusht_shape"),
-    "pushobj_shape": Recipe(shapes=("T", "L", "Z", "+"), trajectories=2000, train_steps=5000, train_minutes=85.0,
-                            decoder_minutes=5.0, reconstruction_weight=1.0, shape_weight=0.3, shape_order=4,
-                            ship_as="pushobj_shape", unseen_shapes=("I", "smallT", "square")),
 }
+# the same with the shape-moment read-out: latents that carry the block angle (probe R^2 >= 0.8)
+RECIPES["pusht_shape"] = replace(RECIPES["pusht"], shape_weight=0.3, ship_as="pusht_shape")
+RECIPES["pushobj_shape"] = replace(RECIPES["pushobj"], shape_weight=0.3, shape_order=4, ship_as="pushobj_shape")
 
 
 def get_recipe(name: str) -> Recipe:

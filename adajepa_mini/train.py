@@ -81,8 +81,9 @@ class TrainConfig:
     """weight of an auxiliary pixel reconstruction of each window's first frame from its visual latent
     (gradients reach the encoder, so the latent must keep what the image shows, e.g. the block angle)"""
     shape_weight: float = 0.0
-    """weight of an auxiliary linear read-out of the block silhouette's pixel moments (centroid, 2nd and 3rd
-    central moments of the block-coloured pixels of every frame, standardised) from the visual latent"""
+    """weight of an auxiliary linear read-out of the block silhouette's pixel moments (centroid and central
+    moments of order 2 .. ``shape_order`` of the block-coloured pixels of every frame, standardised) from the
+    visual latent"""
     shape_order: int = 3
     """highest moment order of the shape read-out (2, 3 or 4; 4 for shapes with 4-fold symmetry, e.g. +)"""
     seed: int = 0
@@ -177,6 +178,9 @@ def jepa_loss(model: WorldModel, batch: dict[str, torch.Tensor], cfg: TrainConfi
     return out
 
 
+MOMENT_ORDERS = (2, 3, 4)
+
+
 def block_moments(pixels: torch.Tensor, order: int = 3, colour: tuple[int, int, int] = BLOCK_COLOUR,
                   tolerance: int = 20) -> torch.Tensor:
     """uint8 frames (..., S, S, 3) -> (..., 2 + moments): the centroid (x, y) of the pixels within ``tolerance``
@@ -197,9 +201,6 @@ def block_moments(pixels: torch.Tensor, order: int = 3, colour: tuple[int, int, 
     orders = [(p, n - p) for n in range(2, order + 1) for p in range(n, -1, -1)]
     moments = [(mask * dx ** p * dy ** q).sum((-2, -1)) / mass for p, q in orders]
     return torch.stack([cx, cy, *moments], -1)
-
-
-MOMENT_ORDERS = (2, 3, 4)
 
 
 class ShapeHead(torch.nn.Module):
