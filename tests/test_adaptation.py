@@ -19,6 +19,11 @@ from helpers import tiny_world
 
 SMALL = MPCConfig(planner="cem", max_steps=3, cem=CEMConfig(samples=16, topk=4, iterations=2), gd=GDConfig(steps=3))
 FAST = dict(pred_lr=1e-3, enc_lr=1e-3, gate=0.0)  # every selected tensor visibly moves, on every step
+# A fresh Adam's first step moves a weight by lr * g / (|g| + eps): at most lr, and for |g| near eps a
+# change of the gradient's reduction order (CPU-dependent: 3e-6 = 0.3% of lr seen) moves it by a visible
+# fraction of lr. Weights that took "the same step" must agree to 5% of that step; a wrong or missing
+# step differs by up to lr.
+STEP_ATOL = 0.05 * FAST["pred_lr"]
 
 
 @pytest.fixture(scope="module")
@@ -386,4 +391,4 @@ def test_gated_rows_match_whether_masked_or_split_off(setup):
             else:
                 assert r["updated"]
                 for k, v in alone.episode_parameters(0).items():
-                    torch.testing.assert_close(ad.episode_parameters(e)[k], v, rtol=1e-5, atol=1e-6)
+                    torch.testing.assert_close(ad.episode_parameters(e)[k], v, rtol=0, atol=STEP_ATOL)
