@@ -24,6 +24,11 @@ def _one_thread():
     torch.set_num_threads(n)
 
 
+def assert_same_up_to_rounding(got: torch.Tensor, ref: torch.Tensor) -> None:
+    """One value computed two ways (other batch shapes or kernels): float32 rounding, relative to its scale."""
+    torch.testing.assert_close(got, ref, rtol=1e-5, atol=1e-5 * ref.abs().max().item())
+
+
 def make(cfg: ModelConfig = TINY, seed: int = 0) -> WorldModel:
     torch.manual_seed(seed)
     return WorldModel(cfg).eval()
@@ -115,11 +120,11 @@ def test_predict_shape_and_frame_causal_mask():
     a3[:, 1] += 1.0
     out3 = model.predict(z, a3)
     assert torch.equal(out[:, 0], out3[:, 0]) and not torch.allclose(out[:, 1], out3[:, 1])
-    torch.testing.assert_close(model.predict(z, a, last_only=True), out[:, -1:], rtol=1e-5, atol=1e-6)
+    assert_same_up_to_rounding(model.predict(z, a, last_only=True), out[:, -1:])
     # positions count from the window start: a short window predicts like the prefix of a full one,
     # so the rollout's h < history windows see what training's 3-frame windows taught
     for t in (1, 2):
-        torch.testing.assert_close(model.predict(z[:, :t], a[:, :t]), out[:, :t], rtol=1e-5, atol=1e-6)
+        assert_same_up_to_rounding(model.predict(z[:, :t], a[:, :t]), out[:, :t])
     with pytest.raises(ValueError):
         model.predict(rand_z(model, 1, 4), rand_a(1, 4))
 
@@ -148,7 +153,7 @@ def test_rollout_broadcast_and_matches_manual(h):
     assert out.shape == (B, H + 1, model.obs_dim)
     assert torch.equal(out[:, 0], z_hist[:, -1].expand(B, -1))
     ref = manual_rollout(model, z_hist.expand(B, -1, -1), a_hist.expand(B, -1, -1), actions)
-    torch.testing.assert_close(out, ref, rtol=1e-5, atol=1e-6)
+    assert_same_up_to_rounding(out, ref)
     # a batch-1 history broadcast equals an explicitly repeated one; rows differ with their actions
     torch.testing.assert_close(out, model.rollout(z_hist.repeat(B, 1, 1), a_hist.repeat(B, 1, 1), actions))
     assert not torch.allclose(out[0, 1:], out[1, 1:])
