@@ -1,0 +1,127 @@
+"""Result files on disk: a small summary JSON plus a gzip sidecar of per-episode records.
+
+An ``evaluate`` or ``compare`` result is a summary (rates, intervals, paired counts, curves, config,
+command) and per-episode records. Committed results keep them apart:
+
+- ``NAME.json``: the summary: every key of the result except the per-episode lists, plus
+  ``"episodes_file": "NAME.episodes.json.gz"``;
+- ``NAME.episodes.json.gz``: ``{method label: [episode record, ...]}`` (gzip level 9, no timestamp, so
+  the same records give the same bytes); each record keeps seed, index, shape, start and goal state,
+  success, MPC steps and the distances, without the per-MPC-step trace (``steps``).
+
+Per-step traces are not kept: rerun the result's command (:func:`rerun_command`) to get them; episodes
+are deterministic, so the records and summary come back the same (timings aside). A file in the older
+single-JSON layout (everything in one file) reads the same way, and :func:`slim` turns it into the
+summary + sidecar layout.
+"""
+from __future__ import annotations
+
+import gzip
+import json
+from pathlib import Path
+from typing import Any
+
+from .storage import atomic_write_bytes, atomic_write_json, round_floats
+
+EPISODES_SUFFIX = ".episodes.json.gz"
+DIGITS = 6
+"""significant digits of the floats in result files"""
+
+
+def episodes_path(path: str | Path) -> Path:
+    """The sidecar of per-episode records beside the summary ``path`` (``NAME.episodes.json.gz``)."""
+    path = Path(path)
+    return path.with_name(path.stem + EPISODES_SUFFIX)
+
+
+def is_compare(result: dict) -> bool:
+    """A ``compare`` result (frozen and adapted methods) rather than one ``evaluate`` run."""
+    return "methods" in result
+
+
+def episode_record(episode: dict) -> dict:
+    """One episode's record without its per-MPC-step trace."""
+    return {k: v for k, v in episode.items() if k != "steps"}
+
+
+def split_result(result: dict) -> tuple[dict, dict[str, list] | None]:
+    """(summary, {method label: episode records} or None when the result holds no episodes)."""
+    if is_compare(result):
+        summary = {k: v for k, v in result.items() if k != "results"}
+        runs = result.get("results")
+        episodes = {name: r["episodes"] for name, r in runs.items()} if runs else None
+    else:
+        summary = {k: v for k, v in result.items() if k != "episodes"}
+        episodes = {result["label"]: result["episodes"]} if isinstance(result.get("episodes"), list) else None
+    if episodes is not None:
+        episodes = {name: [episode_record(e) for e in eps] for name, eps in episodes.items()}
+    return summary, episodes
+
+
+def write_result(path: str | Path, result: dict) -> None:
+    """Write ``result`` as summary ``path`` + episode sidecar beside it (each atomically; sidecar first)."""
+    path = Path(path)
+    summary, episodes = split_result(result)
+    if episodes is not None:
+        data = json.dumps(round_floats(episodes, DIGITS), separators=(",", ":")).encode()
+        atomic_write_bytes(episodes_path(path), gzip.compress(data, compresslevel=9, mtime=0))
+        summary["episodes_file"] = episodes_path(path).name
+    atomic_write_json(path, summary, digits=DIGITS, indent=1)
+
+
+def read_episodes(path: str | Path) -> dict[str, list]:
+    """{method label: episode records} of the result ``path`` (from its sidecar, or from an old-layout file)."""
+    path = Path(path)
+    whole = json.loads(path.read_text())
+    _, episodes = split_result(whole)
+    if episodes is not None:
+        return episodes
+    side = path.with_name(whole["episodes_file"]) if "episodes_file" in whole else episodes_path(path)
+    if not side.is_file():
+        raise FileNotFoundError(f"{path} has no episode records ({side.name} is missing); regenerate them with "
+                                f"`{rerun_command(whole, path)}`")
+    return json.loads(gzip.decompress(side.read_bytes()))
+
+
+def read_result(path: str | Path, episodes: bool = False) -> dict[str, Any]:
+    """The result at ``path``: its summary, or with ``episodes`` the layout ``evaluate`` / ``compare``
+    return (``results[method]["episodes"]`` for a compare, ``episodes`` for one run), per-step traces aside."""
+    path = Path(path)
+    summary, _ = split_result(json.loads(path.read_text()))
+    if not episodes:
+        return summary
+    eps = read_episodes(path)
+    if is_compare(summary):
+        return {**summary, "results": {name: {**m, "episodes": eps[name]} for name, m in summary["methods"].items()}}
+    return {**summary, "episodes": eps[summary["label"]]}
+
+
+def command_of(config: dict) -> str:
+    """The ``evaluate`` command that makes a result of this config (its ``--out`` aside)."""
+    parts = ["python -m adajepa_mini evaluate"]
+    for key in ("checkpoint", "data", "env", "shape", "shift", "shift_level", "planner", "episodes", "max_steps"):
+        if config.get(key) is not None:
+            parts.append(f"--{key.replace('_', '-')} {config[key]}")
+    parts.append("--seeds " + ",".join(str(s) for s in config["seeds"]))
+    adapt = config.get("adapt") or {}
+    if adapt.get("preset", "frozen") != "frozen":
+        parts.append(f"--adapt {adapt['preset']}")
+    return " ".join(parts)
+
+
+def rerun_command(summary: dict, path: str | Path) -> str:
+    """The command that made the result at ``path``: a compare records its own, an evaluate run's is
+    rebuilt from its config. Rerunning it writes the full result, per-step traces included."""
+    return summary.get("command") or f"{command_of(summary['config'])} --out {path}"
+
+
+def slim(path: str | Path) -> tuple[int, int]:
+    """Rewrite an old single-file result as summary + episode sidecar; returns (bytes before, after).
+    A file already in the summary layout is left as it is."""
+    path = Path(path)
+    before = path.stat().st_size
+    result = json.loads(path.read_text())
+    if split_result(result)[1] is not None:
+        write_result(path, result)
+    after = path.stat().st_size + (episodes_path(path).stat().st_size if episodes_path(path).exists() else 0)
+    return before, after

@@ -1,0 +1,215 @@
+"""Markdown tables (and the bar chart) of result files: the tables under ``results/`` come from here.
+
+``python -m adajepa_mini.tables evaluations OUT.md RESULT.json[:METHOD] ...``: one row per result (method,
+planner, success with 95% Wilson interval, per-seed rates, no-op rate, median plan ms, median final
+errors); then the start-to-goal statistics of the first result's episodes and each result's command.
+``RESULT.json:METHOD`` is one method of a ``compare`` result.
+
+``python -m adajepa_mini.tables adaptation OUT.md [--clean CLEAN.json] COMPARE.json ...``: one row per
+(file, adapted method): setting, planner, frozen and adapted success, the delta, the paired counts with
+McNemar's p, the mean latent prediction error of the executed chunk at the first and last MPC step, the
+frozen drop against ``--clean``, the share of steps that updated, and the adaptation issue's target for
+the row; then each file's command. A bar chart (frozen vs adapted, 95% intervals) is written beside OUT.
+
+``python -m adajepa_mini.tables slim RESULT.json ...``: rewrite old single-file results as summary +
+episode sidecar (:mod:`adajepa_mini.result_files`). ``python -m adajepa_mini.tables command RESULT.json``:
+print the command that regenerates a result with its per-step traces.
+
+Tables read only the summaries; each ends with the command that made it.
+"""
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from .envs import UNSEEN_SHAPES
+from .evaluation import ADAPTED_COLOUR, FROZEN_COLOUR, EvalConfig, goal_statistics, make_problems
+from .result_files import read_result, rerun_command, slim
+from .storage import atomic_write_bytes, atomic_write_figure
+
+STRONG_SHIFTS = ("blur", "snp1", "snp5", "dark")
+"""shifts where the adaptation issue asks for +10 points"""
+MADE_BY = "Table made by: "
+
+
+def made_by(argv: Sequence[str]) -> str:
+    """The closing line of a table: the command that made it."""
+    return f"{MADE_BY}`python -m adajepa_mini.tables {shlex.join(argv)}`"
+
+
+def pct(r: dict) -> str:
+    """Success % with its 95% Wilson interval."""
+    lo, hi = r["success_ci95"]
+    return f"{100 * r['success_rate']:.1f} ({100 * lo:.0f}-{100 * hi:.0f})"
+
+
+# -------------------------------------------------------------------------------- evaluations
+def load_spec(spec: str) -> tuple[str, dict, str]:
+    """``PATH`` or ``PATH:METHOD`` -> (file stem, the method's summary, the command that made it)."""
+    path, _, method = spec.partition(":")
+    whole = read_result(path)
+    if method and method not in whole.get("methods", {}):
+        raise ValueError(f"{spec}: no method {method!r}; methods there: {', '.join(whole.get('methods', {})) or 'none'}")
+    return Path(path).stem, whole["methods"][method] if method else whole, rerun_command(whole, path)
+
+
+def start_goal_line(r: dict) -> list[str]:
+    """The start-to-goal statistics of a result's episodes (stored, or recomputed from its goal data)."""
+    c = r["config"]
+    stats = r.get("goal_stats")
+    if stats is None and c.get("data") and Path(c["data"]).exists():
+        cfg = EvalConfig(checkpoint=None, data=c["data"], shape=c["shape"], episodes=c["episodes"],
+                         seeds=tuple(c["seeds"]), planner="oracle", goal_offset=c.get("goal_offset", EvalConfig.goal_offset))
+        stats = goal_statistics(make_problems(cfg, c["data"]))
+    if stats is None:
+        return []
+    return ["", "Start-to-goal distribution of these episodes: " + ", ".join(f"{k} {v}" for k, v in stats.items())]
+
+
+def evaluations_table(specs: Sequence[str]) -> list[str]:
+    """Lines of the one-row-per-result table of ``specs`` (``PATH`` or ``PATH:METHOD``)."""
+    loaded = [load_spec(s) for s in specs]
+    lines = ["| method | planner | success % (95% CI) | per seed % | no-op % | plan ms (median) | final pos err px | "
+             "final angle err rad |", "|---|---|---|---|---|---|---|---|"]
+    for stem, r, _ in loaded:
+        seeds = ", ".join(f"{100 * v:.0f}" for v in r["per_seed"].values())
+        lines.append(f"| {r['label']} ({stem}) | {r['config']['planner']} | {pct(r)} | {seeds} | "
+                     f"{100 * r['noop_success_rate']:.0f} | {r['plan_ms_median']:.0f} | {r['final_pos_err_median']:.1f} | "
+                     f"{r['final_angle_err_median']:.3f} |")
+    lines += start_goal_line(loaded[0][1])
+    lines += ["", "Commands (each `compare` runs the frozen and the adapted method on the same problems):", ""]
+    return lines + list(dict.fromkeys(f"- `{cmd}`" for _, _, cmd in loaded))
+
+
+# --------------------------------------------------------------------------------- adaptation
+def target(cfg: dict, frozen: float, adapted: float) -> str:
+    """The adaptation issue's target for this row and whether it is met."""
+    shift, shape, delta = cfg.get("shift"), cfg["shape"], adapted - frozen
+    if shift in STRONG_SHIFTS:
+        goal, ok = ">= +10", delta >= 0.10 - 1e-9
+    elif shift is None and shape in UNSEEN_SHAPES:
+        goal, ok = ">= 1.3x", adapted >= 1.3 * frozen and delta >= 0
+    else:
+        goal, ok = ">= frozen", delta >= -1e-9
+    return f"{goal}: {'met' if ok else '**MISSED**'}"
+
+
+def err_span(curve: list) -> str:
+    """Mean prediction error at the first and at the last MPC step that still has running episodes."""
+    v = [c for c in curve if c is not None]
+    return f"{v[0]:.3f} -> {v[-1]:.3f}" if v else ""
+
+
+def setting_of(cfg: dict) -> str:
+    """``T (clean)``, ``T / blur 7``, ..."""
+    level = f" {cfg['shift_level']:g}" if cfg.get("shift_level") is not None else ""
+    return cfg["shape"] + (f" / {cfg['shift']}{level}" if cfg.get("shift") else " (clean)")
+
+
+def adaptation_rows(s: dict, clean: dict | None) -> list[str]:
+    """Table rows of one compare summary."""
+    cfg, methods, curves = s["config"], s["methods"], s["pred_error_curves"]
+    f = methods["frozen"]
+    same = (clean is not None and clean["config"]["planner"] == cfg["planner"]
+            and (cfg.get("shift") or cfg["shape"] != clean["config"]["shape"]))
+    drop = f"{100 * (f['success_rate'] - clean['methods']['frozen']['success_rate']):+.1f}" if same else ""
+    out = []
+    for name, a in methods.items():
+        if name == "frozen":
+            continue
+        pr = s["paired"][name]
+        out.append(f"| {setting_of(cfg)} | {cfg['planner']} | {name} | {pct(f)} | {pct(a)} | "
+                   f"{100 * (a['success_rate'] - f['success_rate']):+.1f} | {pr['only_adapted']} / {pr['only_frozen']} "
+                   f"(p={pr['mcnemar_p']:.2f}) | {err_span(curves['frozen'])} | {err_span(curves[name])} | {drop} | "
+                   f"{100 * a.get('adapt_update_fraction', 1.0):.1f}% | {target(cfg, f['success_rate'], a['success_rate'])} |")
+    return out
+
+
+def adaptation_table(summaries: Sequence[dict], clean: dict | None) -> list[str]:
+    """Lines of the frozen-vs-adapted table of compare summaries (``clean``: the unshifted reference)."""
+    lines = ["| setting | planner | adapted | frozen % (95% CI) | adapted % (95% CI) | delta | only adapted / only "
+             "frozen (McNemar p) | frozen pred err step 1 -> last | adapted pred err step 1 -> last | frozen drop vs clean "
+             "| steps that updated | target |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    means: dict[str, list[float]] = {}
+    for s in summaries:
+        lines += adaptation_rows(s, clean)
+        for name, m in s["methods"].items():
+            means.setdefault(name, []).append(m["success_rate"])
+    lines += ["", "Mean over these rows: " + ", ".join(f"{k} {100 * np.mean(v):.1f}%" for k, v in means.items()),
+              "", "Commands:", ""]
+    return lines + [f"- `{s['command']}`" for s in summaries]
+
+
+def plot_adaptation(summaries: Sequence[dict], path: Path) -> None:
+    """Grouped bars: frozen vs the first adapted method per compare summary, with Wilson 95% intervals."""
+    from matplotlib.figure import Figure  # no pyplot: never changes a notebook's backend
+
+    fig = Figure(figsize=(max(6.0, 0.9 * len(summaries) + 2), 3.8))
+    ax = fig.subplots()
+    x = np.arange(len(summaries))
+    for j, (label, colour, pick) in enumerate((("frozen", FROZEN_COLOUR, lambda m: m["frozen"]),
+                                               ("adapted", ADAPTED_COLOUR,
+                                                lambda m: next(v for k, v in m.items() if k != "frozen")))):
+        rates = np.array([100 * pick(d["methods"])["success_rate"] for d in summaries])
+        ci = np.array([[100 * c for c in pick(d["methods"])["success_ci95"]] for d in summaries])
+        ax.bar(x + (j - 0.5) * 0.38, rates, 0.38, color=colour, label=label,
+               yerr=np.abs(ci.T - rates), capsize=3, error_kw={"lw": 0.8})
+    ax.set_xticks(x, [f"{setting_of(d['config'])}\n{d['config']['planner']}" for d in summaries], fontsize=8)
+    ax.set_ylabel("success % (3 seeds x 50, 95% CI)")
+    ax.set_title("Frozen vs adapted on the same episodes")
+    ax.legend()
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()  # twice with the one in atomic_write_figure: the committed charts were laid out so
+    atomic_write_figure(fig, path)
+
+
+# ------------------------------------------------------------------------------------------ CLI
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m adajepa_mini.tables", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="what", required=True)
+    e = sub.add_parser("evaluations", help="one row per evaluate result (or compare method)")
+    e.add_argument("out", help="markdown file to write")
+    e.add_argument("results", nargs="+", help="RESULT.json, or COMPARE.json:METHOD for one method of a compare")
+    a = sub.add_parser("adaptation", help="frozen vs adapted, one row per compare result (+ a bar chart PNG)")
+    a.add_argument("out", help="markdown file to write (the PNG goes beside it)")
+    a.add_argument("results", nargs="+", help="compare JSONs")
+    a.add_argument("--clean", default=None, help="compare JSON of the clean (unshifted) setting, or of the "
+                   "training shape for shape rows: the frozen drop is measured against it")
+    s = sub.add_parser("slim", help="rewrite single-file results as summary + gzip episode sidecar")
+    s.add_argument("results", nargs="+")
+    c = sub.add_parser("command", help="print the command that regenerates a result with its per-step traces")
+    c.add_argument("result")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser().parse_args(argv)
+    if args.what == "slim":
+        for f in args.results:
+            before, after = slim(f)
+            print(f"{f}: {before / 1e6:.2f} MB -> {after / 1e6:.2f} MB")
+        return 0
+    if args.what == "command":
+        print(rerun_command(read_result(args.result), args.result))
+        return 0
+    if args.what == "evaluations":
+        lines = evaluations_table(args.results)
+    else:
+        summaries = [read_result(f) for f in args.results]
+        lines = adaptation_table(summaries, read_result(args.clean) if args.clean else None)
+        plot_adaptation(summaries, Path(args.out).with_suffix(".png"))
+    text = "\n".join(lines + ["", made_by(argv)]) + "\n"
+    atomic_write_bytes(args.out, text.encode())
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,123 @@
+"""Result files (summary + episode sidecar) and the markdown tables made from them.
+
+The committed tables under results/ are regenerated from the committed summaries and must come back
+byte for byte: the proof that the summaries hold everything the tables show.
+"""
+from __future__ import annotations
+
+import gzip
+import json
+import shlex
+from pathlib import Path
+
+import pytest
+
+from adajepa_mini import tables
+from adajepa_mini.compare import compare, markdown_table
+from adajepa_mini.evaluation import EvalConfig
+from adajepa_mini.result_files import (EPISODES_SUFFIX, episodes_path, read_episodes, read_result, rerun_command,
+                                       slim, write_result)
+from adajepa_mini.storage import atomic_write_json, round_floats
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS = REPO / "results"
+SHIPPED_PUSHT = REPO / "adajepa_mini" / "checkpoints" / "pusht.pt"
+MADE_TABLES = sorted(p for p in RESULTS.glob("*.md") if tables.MADE_BY in p.read_text())
+SUMMARIES = sorted(RESULTS.glob("*.json"))
+
+
+@pytest.fixture(scope="module")
+def small_compare(tmp_path_factory) -> dict:
+    """A real compare result (frozen + one preset, 2 episodes of 2 MPC steps, shipped PushT model)."""
+    cfg = EvalConfig(checkpoint=str(SHIPPED_PUSHT), planner="gd", episodes=2, seeds=(0,), max_steps=2)
+    return compare(cfg, ["predlast+enclast"], progress=False, command="python -m adajepa_mini compare (test)")
+
+
+def test_committed_results_are_summaries_with_their_episode_records():
+    assert SUMMARIES, "no result summaries under results/"
+    for path in SUMMARIES:
+        s = json.loads(path.read_text())
+        assert "results" not in s and not isinstance(s.get("episodes"), list), f"{path.name} holds episode traces"
+        assert path.stat().st_size < 100_000, f"{path.name} is {path.stat().st_size} bytes: not a summary"
+        assert s["episodes_file"] == path.stem + EPISODES_SUFFIX and episodes_path(path).is_file()
+    sidecars = {p.name for p in RESULTS.glob("*" + EPISODES_SUFFIX)}
+    assert sidecars == {episodes_path(p).name for p in SUMMARIES}, "a sidecar without its summary"
+
+
+@pytest.mark.parametrize("path", MADE_TABLES, ids=lambda p: p.name)
+def test_committed_tables_regenerate_byte_for_byte(path, tmp_path, monkeypatch):
+    text = path.read_text()
+    argv = shlex.split(text.rsplit(tables.MADE_BY, 1)[1].strip().strip("`"))[3:]  # after python -m adajepa_mini.tables
+    out = tmp_path / path.name
+    assert argv[1] == f"results/{path.name}"
+    argv[1] = str(out)
+    monkeypatch.chdir(REPO)  # the tables name their inputs relative to the repository
+    assert tables.main(argv) == 0
+    assert out.read_text().replace(str(out), f"results/{path.name}") == text
+    if argv[0] == "adaptation":  # the bar chart beside it: a PNG of the committed chart's size
+        png, committed = out.with_suffix(".png").read_bytes(), path.with_suffix(".png").read_bytes()
+        assert png[:8] == b"\x89PNG\r\n\x1a\n" and png[16:24] == committed[16:24]
+
+
+@pytest.mark.parametrize("path", [p for p in SUMMARIES if p.with_suffix(".md").exists()], ids=lambda p: p.name)
+def test_compare_tables_regenerate_from_summaries(path):
+    """Every compare's own table (rows above its command line) comes back from the summary alone."""
+    s = read_result(path)
+    table = markdown_table(s["methods"], s["paired"], s["command"])
+    committed = path.with_suffix(".md").read_text()
+    assert table.split("\n\nCommand:")[0] == committed.split("\n\nCommand:")[0]
+
+
+def test_episode_records_restore_the_run_layout(small_compare, tmp_path):
+    path = tmp_path / "cmp.json"
+    write_result(path, small_compare)
+    summary = json.loads(path.read_text())
+    assert "results" not in summary and summary["episodes_file"] == "cmp.episodes.json.gz"
+    assert summary["methods"] == json.loads(json.dumps(round_floats(small_compare["methods"], 6)))
+    full = read_result(path, episodes=True)
+    for name, run in small_compare["results"].items():
+        got = full["results"][name]["episodes"]
+        assert [(e["seed"], e["index"], e["success"], e["mpc_steps"]) for e in got] == \
+               [(e["seed"], e["index"], e["success"], e["mpc_steps"]) for e in run["episodes"]]
+        assert all("steps" not in e for e in got) and all(len(e["steps"]) >= 1 for e in run["episodes"])
+        assert got[0]["start_state"] == pytest.approx(run["episodes"][0]["start_state"], rel=1e-5)
+    first = episodes_path(path).read_bytes()
+    write_result(path, small_compare)
+    assert episodes_path(path).read_bytes() == first, "same records, different sidecar bytes"
+    assert set(json.loads(gzip.decompress(first))) == {"frozen", "predlast+enclast"}
+
+
+def test_slim_turns_a_single_file_result_into_summary_and_sidecar(small_compare, tmp_path):
+    fat = tmp_path / "fat.json"
+    atomic_write_json(fat, small_compare, digits=6, indent=1)  # the layout compare --out writes
+    as_written = read_result(fat, episodes=True)
+    before, after = slim(fat)
+    assert after < before and episodes_path(fat).is_file()
+    restored = read_result(fat, episodes=True)
+    assert restored.pop("episodes_file") == "fat.episodes.json.gz"
+    assert restored == as_written
+    assert slim(fat)[0] == fat.stat().st_size  # a summary stays as it is
+    episodes_path(fat).unlink()
+    with pytest.raises(FileNotFoundError, match=r"regenerate them with `python -m adajepa_mini compare \(test\)`"):
+        read_episodes(fat)
+
+
+def test_evaluation_rows_and_commands(small_compare, tmp_path, capsys):
+    path = tmp_path / "cmp.json"
+    write_result(path, small_compare)
+    one = tmp_path / "frozen.json"
+    write_result(one, small_compare["results"]["frozen"])
+    assert read_result(one, episodes=True)["episodes"][0]["index"] == 0
+    command = rerun_command(read_result(one), one)
+    assert command.startswith(f"python -m adajepa_mini evaluate --checkpoint {SHIPPED_PUSHT} --data ")
+    assert command.endswith(f"--planner gd --episodes 2 --max-steps 2 --seeds 0 --out {one}")
+    out = tmp_path / "t.md"
+    assert tables.main(["evaluations", str(out), str(one), f"{path}:predlast+enclast"]) == 0
+    text = out.read_text()
+    assert "| frozen (frozen) | gd |" in text and "| predlast+enclast (cmp) | gd |" in text
+    assert "Start-to-goal distribution" in text and "- `python -m adajepa_mini compare (test)`" in text
+    assert text.rstrip().endswith(f"`python -m adajepa_mini.tables evaluations {out} {one} {path}:predlast+enclast`")
+    with pytest.raises(ValueError, match="no method 'lora'; methods there: frozen, predlast\\+enclast"):
+        tables.main(["evaluations", str(out), f"{path}:lora"])
+    assert tables.main(["command", str(path)]) == 0
+    assert capsys.readouterr().out.strip().endswith("python -m adajepa_mini compare (test)")
