@@ -1,7 +1,8 @@
 """Environments: PushObj (pymunk) with shapes and shifts."""
-from .pushobj import PushObjEnv, success, wrap_angle
+from .pushobj import (IMAGE_SIZE_RANGE, STATE_FIELDS, STATE_RANGES, PushObjEnv, check_action, check_state,
+                      success, wrap_angle)
 from .shapes import SHAPES, TRAIN_SHAPES, UNSEEN_SHAPES, get_shape
-from .shifts import SHIFTS
+from .shifts import SHIFT_LEVEL_RANGES, SHIFTS
 
 ENV_IDS = {"pushobj": "adajepa_mini/PushObj-v0"}
 
@@ -14,5 +15,6 @@ def register_envs() -> None:
         gym.register(ENV_IDS["pushobj"], entry_point="adajepa_mini.envs.pushobj:PushObjEnv")
 
 
-__all__ = ["PushObjEnv", "success", "wrap_angle", "SHAPES", "TRAIN_SHAPES", "UNSEEN_SHAPES",
-           "get_shape", "SHIFTS", "ENV_IDS", "register_envs"]
+__all__ = ["PushObjEnv", "success", "wrap_angle", "check_state", "check_action", "SHAPES", "TRAIN_SHAPES",
+           "UNSEEN_SHAPES", "get_shape", "SHIFTS", "SHIFT_LEVEL_RANGES", "IMAGE_SIZE_RANGE", "STATE_FIELDS",
+           "STATE_RANGES", "ENV_IDS", "register_envs"]

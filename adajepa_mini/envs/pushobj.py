@@ -10,6 +10,10 @@ centre of gravity and moment of inertia for its composite shape (see :meth:`Shap
 
 State (7-D): agent x, y, block x, y, block angle, agent vx, vy. The block position is its local
 origin (for T: the middle of the bar's top edge), not its centre of gravity.
+
+Inputs are checked at the boundary (see ``docs/validation.md``): constructor kwargs against
+:data:`IMAGE_SIZE_RANGE` and :data:`~adajepa_mini.envs.shifts.SHIFT_LEVEL_RANGES`, reset and goal
+states against :data:`STATE_RANGES`, actions for finiteness (see :meth:`PushObjEnv.simulate`).
 """
 from __future__ import annotations
 
@@ -21,6 +25,7 @@ import numpy as np
 import pymunk
 from PIL import Image, ImageDraw
 
+from ..validation import check_number
 from .shapes import Shape, get_shape
 from .shifts import COLOUR_SHIFTS, apply_pixel_shift, check_shift
 
@@ -34,6 +39,19 @@ MAX_SPEED = 1.0e4  # a loose bound on the agent's speed (px/s) for the observati
 ANCHOR_POSE = (256.0, 256.0, math.pi / 4)
 SUCCESS_POS_TOL = 20.0
 SUCCESS_ANGLE_TOL = math.pi / 9
+IMAGE_SIZE_RANGE = (8, 1024)
+"""valid ``image_size`` (pixels per side; the world is 512 px, so 1024 is already 2 px per unit)"""
+STATE_FIELDS = ("agent_x", "agent_y", "block_x", "block_y", "block_angle", "agent_vx", "agent_vy")
+STATE_RANGES = {
+    "agent_x": (0.0, WORLD), "agent_y": (0.0, WORLD),                  # the proprio observation space
+    "block_x": (-WORLD / 2, 1.5 * WORLD), "block_y": (-WORLD / 2, 1.5 * WORLD),
+    "block_angle": (-1000.0, 1000.0),                                 # radians, wrapped on output
+    "agent_vx": (-MAX_SPEED, MAX_SPEED), "agent_vy": (-MAX_SPEED, MAX_SPEED),
+}
+"""closed range of each 7-D state field accepted by ``reset`` / ``set_state`` and for goal states. The
+block's reference point may leave the world by part of a block (recorded data reaches -51 and 548 px:
+the kinematic pusher can press a block into a wall), so it gets half a world of margin."""
+_STATE_BOUNDS = tuple(STATE_RANGES[f] for f in STATE_FIELDS)
 
 WHITE = (255, 255, 255)
 BLOCK_COLOUR = (119, 136, 153)   # LightSlateGray
@@ -41,12 +59,43 @@ AGENT_COLOUR = (65, 105, 225)    # RoyalBlue
 ANCHOR_COLOUR = (144, 238, 144)  # LightGreen
 RED = (255, 0, 0)
 
+RESET_OPTIONS = ("state", "goal_state")
+
 _AGENT_CT, _BLOCK_CT, _WALL_CT = 1, 2, 3
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
     """Wrap angles to [-pi, pi)."""
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def check_state(state: object, option: str = "state") -> np.ndarray:
+    """A float64 (7,) copy of ``state`` if it is 7 finite numbers inside :data:`STATE_RANGES`, else a
+    ValueError naming ``option``, the field, its value and its range."""
+    try:
+        arr = np.array(state, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{option} must be 7 numbers ({', '.join(STATE_FIELDS)}), got {state!r}") from None
+    if arr.shape != (7,):
+        raise ValueError(f"{option} must have shape (7,) ({', '.join(STATE_FIELDS)}), got shape {arr.shape}")
+    for name, v, (lo, hi) in zip(STATE_FIELDS, arr.tolist(), _STATE_BOUNDS):
+        if not lo <= v <= hi:  # NaN fails too
+            raise ValueError(f"{option}: {name} must be a finite number in [{lo:g}, {hi:g}], got {v!r}")
+    return arr
+
+
+def check_action(action: object) -> tuple[float, float]:
+    """``action`` as (dx, dy) clipped to [-1, 1]; a ValueError for a size other than 2, NaN or +-inf."""
+    try:
+        arr = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"action must be 2 finite numbers (dx, dy in [-1, 1]), got {action!r}") from None
+    if arr.size != 2:
+        raise ValueError(f"action must be 2 numbers (dx, dy in [-1, 1]), got shape {arr.shape}")
+    x, y = arr.ravel().tolist()
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise ValueError(f"action must be finite (dx, dy in [-1, 1]; larger values are clipped), got {[x, y]}")
+    return min(max(x, -1.0), 1.0), min(max(y, -1.0), 1.0)
 
 
 def success(state: np.ndarray, goal: np.ndarray) -> np.ndarray | bool:
@@ -67,9 +116,13 @@ class PushObjEnv(gym.Env):
     Args:
         shape: one of ``T, L, Z, +, I, smallT, square``.
         shift: None or one of ``blur, snp1, snp5, dark, red_block, red_anchor, red_agent``.
-        shift_level: strength of a pixel shift (see :mod:`adajepa_mini.envs.shifts`); None = paper level.
-        image_size: side of the rendered observation in pixels (drawn directly at that size).
+        shift_level: strength of a pixel shift in :data:`~adajepa_mini.envs.shifts.SHIFT_LEVEL_RANGES`
+            (see :mod:`adajepa_mini.envs.shifts`); None = paper level; refused for other shifts.
+        image_size: side of the rendered observation in pixels, in :data:`IMAGE_SIZE_RANGE`.
         render_mode: None or ``"rgb_array"`` (``render()`` returns the current observation image).
+
+    Every argument is checked before any work; a bad one raises a ValueError naming it, its value and
+    the valid choices or range.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
@@ -77,10 +130,9 @@ class PushObjEnv(gym.Env):
     def __init__(self, shape: str = "T", shift: str | None = None, shift_level: float | None = None,
                  image_size: int = 64, render_mode: str | None = None):
         self.shape: Shape = get_shape(shape)
-        self.shift = shift
         self.shift_level = check_shift(shift, shift_level)
-        if not isinstance(image_size, int) or image_size < 8:
-            raise ValueError(f"image_size must be an int >= 8, got {image_size!r}")
+        self.shift = shift
+        image_size = check_number("image_size", image_size, *IMAGE_SIZE_RANGE, integer=True)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"unknown render_mode {render_mode!r}; valid: None, 'rgb_array'")
         self.image_size = image_size
@@ -138,10 +190,11 @@ class PushObjEnv(gym.Env):
         return np.array([ax, ay, bx, by, angle, vx, vy], dtype=np.float64)
 
     def set_state(self, state: np.ndarray) -> None:
-        """Place agent and block exactly (pymunk's contact caches are lost, as in the reference)."""
-        state = np.asarray(state, dtype=np.float64)
-        if state.shape != (7,) or not np.all(np.isfinite(state)):
-            raise ValueError(f"state must be 7 finite numbers, got shape {state.shape}")
+        """Place agent and block exactly (pymunk's contact caches are lost, as in the reference).
+
+        The state is checked first (:func:`check_state`: 7 finite numbers inside :data:`STATE_RANGES`).
+        """
+        state = check_state(state)
         self.agent.position = (state[0], state[1])
         self.agent.velocity = (state[5], state[6])
         self.block.angle = state[4]          # the angle first: it rotates about the centre of gravity
@@ -212,26 +265,44 @@ class PushObjEnv(gym.Env):
         return info
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """Reset to a random state, or to ``options["state"]``; ``options["goal_state"]`` sets a goal."""
+        """Reset to a random state, or to ``options["state"]``; ``options["goal_state"]`` sets a goal.
+
+        Both states are checked (:func:`check_state`) before anything changes; other option keys are refused.
+        """
+        options = {} if options is None else options
+        if not isinstance(options, dict):
+            raise ValueError(f"reset options must be a dict (keys {', '.join(RESET_OPTIONS)}), got {options!r}")
+        unknown = sorted(set(options) - set(RESET_OPTIONS), key=str)
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {', '.join(map(repr, unknown))}; "
+                             f"valid: {', '.join(RESET_OPTIONS)}")
+        start, goal = options.get("state"), options.get("goal_state")
+        start = None if start is None else check_state(start, "reset option 'state'")
+        goal = None if goal is None else check_state(goal, "reset option 'goal_state'")
         super().reset(seed=seed)
-        options = options or {}
-        if options.get("state") is not None:
-            self.set_state(options["state"])
+        if start is not None:
+            self.set_state(start)
         else:
             self._random_state()
-        goal = options.get("goal_state")
-        self.goal_state = None if goal is None else np.asarray(goal, dtype=np.float64).copy()
+        self.goal_state = goal
         state = self.get_state()
         return self._obs(state), self._info(state, 0)
 
     def simulate(self, action) -> int:
-        """Advance the physics by one env step (10 substeps) without rendering; returns contact substeps."""
-        action = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1.0, 1.0)
+        """Advance the physics by one env step (10 substeps) without rendering; returns contact substeps.
+
+        ``action`` must be 2 finite numbers. Finite values outside the action space [-1, 1]^2 are clipped
+        to it (as always: planners rely on it, and clipping a finite number is well defined). NaN and
+        +-inf are refused with a ValueError instead: ``np.clip`` passes NaN through, which would make the
+        pymunk state NaN for good, and a non-finite action means a bug upstream (a diverged planner or
+        model) that a silent clip would hide. Nothing changes when an action is refused.
+        """
+        dx, dy = check_action(action)
         lo, hi = WALL_LO + AGENT_RADIUS, WALL_HI - AGENT_RADIUS
         px, py = self.agent.position
         vx, vy = self.agent.velocity
-        tx = min(max(px + ACTION_SCALE * float(action[0]), lo), hi)
-        ty = min(max(py + ACTION_SCALE * float(action[1]), lo), hi)
+        tx = min(max(px + ACTION_SCALE * dx, lo), hi)
+        ty = min(max(py + ACTION_SCALE * dy, lo), hi)
         dt = 1.0 / SIM_HZ
         contacts = 0
         agent, space = self.agent, self.space

@@ -101,6 +101,6 @@ UNSEEN_SHAPES = ("I", "smallT", "square")
 
 def get_shape(name: str) -> Shape:
     """Look up a shape by name; unknown names raise a ValueError listing the valid ones."""
-    if name not in SHAPES:
+    if not isinstance(name, str) or name not in SHAPES:
         raise ValueError(f"unknown shape {name!r}; valid shapes: {', '.join(SHAPES)}")
     return SHAPES[name]

@@ -8,8 +8,13 @@ Pixel corruptions (applied to every returned frame, fresh noise per frame from t
   0.05), with as many black pixels again.
 - ``dark``: brightness times ``shift_level`` (default 0.5).
 
-Colour shifts (the object is drawn red; ``shift_level`` is ignored): ``red_block``, ``red_anchor``,
+Colour shifts (the object is drawn red; they take no ``shift_level``): ``red_block``, ``red_anchor``,
 ``red_agent``.
+
+Valid levels are in :data:`SHIFT_LEVEL_RANGES` (closed intervals), checked before any work: the blur
+sigma is bounded so the kernel stays small (at most 8 at 224 px, i.e. 3.6% of the image side: a
+kernel of 2 * ceil(3 * 8 * size / 224) + 1 taps, 17 at 64 px), a salt-and-pepper density is at most
+0.5 (as many black pixels again), and ``dark`` multiplies the brightness by a factor in [0, 1].
 """
 from __future__ import annotations
 
@@ -17,26 +22,32 @@ import math
 
 import numpy as np
 
+from ..validation import check_number
+
 PIXEL_SHIFTS = ("blur", "snp1", "snp5", "dark")
 COLOUR_SHIFTS = ("red_block", "red_anchor", "red_agent")
 SHIFTS = PIXEL_SHIFTS + COLOUR_SHIFTS
 DEFAULT_LEVELS = {"blur": 2.0, "snp1": 0.01, "snp5": 0.05, "dark": 0.5}
+SHIFT_LEVEL_RANGES = {"blur": (0.0, 8.0), "snp1": (0.0, 0.5), "snp5": (0.0, 0.5), "dark": (0.0, 1.0)}
+"""closed range of ``shift_level`` per pixel shift (blur: sigma at 224 px; snp: density; dark: factor)"""
 PAPER_RESOLUTION = 224
 
 
 def check_shift(shift: str | None, level: float | None = None) -> float | None:
-    """Validate a shift name and level; return the effective level (None for no shift / colour)."""
-    if shift is None:
+    """Validate a shift name and level; return the effective level (None for no shift / colour).
+
+    A level given without a pixel shift (no shift, or a colour shift) is refused rather than ignored.
+    """
+    if shift is None or shift in COLOUR_SHIFTS:
+        if level is not None:
+            raise ValueError(f"shift_level {level!r} needs a pixel shift ({', '.join(PIXEL_SHIFTS)}); "
+                             f"shift {shift!r} takes no level")
         return None
-    if shift not in SHIFTS:
+    if not isinstance(shift, str) or shift not in SHIFTS:
         raise ValueError(f"unknown shift {shift!r}; valid shifts: None, {', '.join(SHIFTS)}")
-    if shift in COLOUR_SHIFTS:
-        return None
-    level = DEFAULT_LEVELS[shift] if level is None else float(level)
-    if not math.isfinite(level) or level < 0 or (shift.startswith("snp") and level > 0.5):
-        raise ValueError(f"bad shift_level {level!r} for {shift!r}: need a finite value >= 0"
-                         + (" and <= 0.5" if shift.startswith("snp") else ""))
-    return level
+    if level is None:
+        return DEFAULT_LEVELS[shift]
+    return check_number(f"shift_level for {shift!r}", level, *SHIFT_LEVEL_RANGES[shift])
 
 
 def gaussian_kernel(sigma: float) -> np.ndarray:
@@ -77,9 +88,10 @@ def salt_and_pepper(img: np.ndarray, density: float, rng: np.random.Generator) -
 
 def apply_pixel_shift(img: np.ndarray, shift: str | None, level: float | None,
                       rng: np.random.Generator) -> np.ndarray:
-    """Apply a pixel corruption (no-op for None or colour shifts)."""
+    """Apply a pixel corruption (no-op for None or colour shifts); the level is checked first."""
     if shift is None or shift in COLOUR_SHIFTS:
         return img
+    level = check_shift(shift, level)
     if shift == "blur":
         return blur(img, level * img.shape[0] / PAPER_RESOLUTION)
     if shift in ("snp1", "snp5"):

@@ -1,0 +1,69 @@
+"""Checks for values at the library's boundary: numbers in ranges and names from lists.
+
+Each check raises one ``ValueError`` naming the option, the value and what is allowed (the CLI turns it
+into ``error: ...`` and exit code 2), and returns the value in its canonical type. The module imports
+nothing from the project, so every layer (envs, data, CLI, viewer) can use it.
+"""
+from __future__ import annotations
+
+import math
+import numbers
+from typing import Iterable, Sequence
+
+
+def range_text(lo: float | None, hi: float | None, lo_open: bool = False, hi_open: bool = False) -> str:
+    """A range in interval notation, e.g. ``[8, 1024]`` or ``(0, 1]``; None ends are unbounded."""
+    if lo is None and hi is None:
+        return "any finite value"
+    if hi is None:
+        return f"{'>' if lo_open else '>='} {lo:g}"
+    if lo is None:
+        return f"{'<' if hi_open else '<='} {hi:g}"
+    return f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+
+
+def check_number(option: str, value: object, lo: float | None = None, hi: float | None = None, *,
+                 integer: bool = False, lo_open: bool = False, hi_open: bool = False) -> int | float:
+    """``value`` as an int (``integer``) or float if it is a finite number inside the range, else ValueError.
+
+    Booleans and strings are refused (``True`` is not a count); NumPy scalars are accepted.
+    """
+    what = "an integer" if integer else "a finite number"
+    where = range_text(lo, hi, lo_open, hi_open)
+    bad = ValueError(f"{option} must be {what}" + ("" if lo is None and hi is None else f" in {where}")
+                     + f", got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise bad
+    if integer:
+        if not isinstance(value, numbers.Integral):
+            raise bad
+        value = int(value)
+    else:
+        value = float(value)
+        if not math.isfinite(value):
+            raise bad
+    if lo is not None and (value < lo or (lo_open and value == lo)):
+        raise bad
+    if hi is not None and (value > hi or (hi_open and value == hi)):
+        raise bad
+    return value
+
+
+def check_names(option: str, values: object, valid: Iterable[str], *, kind: str = "name",
+                allow_empty: bool = False, allow_duplicates: bool = False) -> tuple[str, ...]:
+    """A list of names as a tuple, refusing a bare string, an empty list, non-strings, unknown names
+    (listing the valid ones) and duplicates."""
+    valid = tuple(valid)
+    choices = f"valid {kind}s: {', '.join(valid)}"
+    if isinstance(values, str) or not isinstance(values, Sequence):
+        raise ValueError(f"{option} must be a list of {kind}s ({choices}), got {values!r}")
+    values = tuple(values)
+    if not values and not allow_empty:
+        raise ValueError(f"{option} must name at least one {kind} ({choices}), got an empty list")
+    for v in values:
+        if not isinstance(v, str) or v not in valid:
+            raise ValueError(f"{option}: unknown {kind} {v!r}; {choices}")
+    dup = sorted({v for v in values if values.count(v) > 1})
+    if dup and not allow_duplicates:
+        raise ValueError(f"{option} lists {', '.join(map(repr, dup))} more than once: {list(values)}")
+    return values
