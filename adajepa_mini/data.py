@@ -4,14 +4,19 @@ A dataset directory holds, per split (``train``, ``test``), NumPy arrays
 ``{split}_states.npy`` (N, T+1, 7) float64, ``{split}_actions.npy`` (N, T, 2) float32,
 ``{split}_frames.npy`` (N, T+1, H, W, 3) uint8 (clean renders) and ``{split}_contacts.npy`` (N, T)
 uint8 (physics substeps with pusher-block contact per env step), plus ``meta.json`` (env config,
-per-trajectory shapes, policy, normalisation statistics from the training split, summary). The
-directory is written atomically: a missing or partial ``meta.json`` means "not a dataset".
+per-trajectory shapes, policy, normalisation statistics from the training split, summary, and per file
+its shape, dtype and the CRC-32 of its array bytes). The directory is written atomically: a missing or
+partial ``meta.json`` means "not a dataset"; ``meta.json`` also marks the directory as ours, so
+``overwrite`` replaces a dataset and nothing else. Loading verifies every file against ``meta.json``
+(datasets written before the checksums still load, checked by shape and dtype) and refuses NaN / inf.
 """
 from __future__ import annotations
 
 import json
 import math
 import time
+import zipfile
+import zlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -19,8 +24,9 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from .envs import SHAPES, PushObjEnv, get_shape, wrap_angle
-from .storage import atomic_directory, atomic_write_json
+from .envs import IMAGE_SIZE_RANGE, SHAPES, PushObjEnv, wrap_angle
+from .storage import atomic_directory, atomic_write_json, check_writable_output
+from .validation import check_names, check_number
 
 FORMAT = "adajepa_mini.dataset"
 VERSION = 1
@@ -31,8 +37,29 @@ FRAMESKIP = 5
 HISTORY = 3
 
 
+COLLECT_RANGES = {"trajectories": (1, 100_000), "steps": (HISTORY * FRAMESKIP, 10_000),
+                  "seed": (0, 2**63 - 1), "image_size": IMAGE_SIZE_RANGE}
+"""closed ranges of the integer collect options (``test_fraction`` is in [0, 1) and leaves a training
+trajectory; the frames must also fit in :data:`MAX_FRAME_BYTES`)"""
+MAX_FRAME_BYTES = 8 * 2**30
+"""largest trajectories x (steps + 1) x image_size^2 x 3 bytes of frames a collection may hold (collect keeps
+them in memory, about twice over while writing; the largest recipe needs 2.5 GB)"""
+POLICY_RANGES = {"push_prob": (0.0, 1.0), "push_speed": (0.0, 1.0), "wander_std": (0.0, 1.0),
+                 "noise": (0.0, 1.0), "segment": (1, 10_000)}
+"""closed ranges of the exploration policy's knobs (``push_speed``, ``segment``: both ends of a (lo, hi) pair)"""
+
+
 class DatasetError(ValueError):
     """A dataset directory that is missing, incomplete, corrupt or from another format."""
+
+
+def is_dataset_dir(path: str | Path) -> bool:
+    """Whether ``path`` is a directory that collect wrote (its ``meta.json`` names this dataset format)."""
+    try:
+        meta = json.loads((Path(path) / "meta.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(meta, dict) and meta.get("format") == FORMAT
 
 
 # ------------------------------------------------------------------------------- exploration
@@ -50,6 +77,19 @@ class PolicyConfig:
     """std of the Gaussian noise added to push actions"""
     segment: tuple[int, int] = (5, 20)
     """range of segment lengths in env steps (a new mode is drawn after each)"""
+
+    def validate(self) -> None:
+        """Check every knob against :data:`POLICY_RANGES` (one ValueError naming it)."""
+        for name in ("push_prob", "wander_std", "noise"):
+            check_number(f"policy.{name}", getattr(self, name), *POLICY_RANGES[name])
+        for name in ("push_speed", "segment"):
+            pair = getattr(self, name)
+            if isinstance(pair, (str, bytes)) or not hasattr(pair, "__len__") or len(pair) != 2:
+                raise ValueError(f"policy.{name} must be a (low, high) pair, got {pair!r}")
+            lo, hi = (check_number(f"policy.{name}", v, *POLICY_RANGES[name], integer=name == "segment")
+                      for v in pair)
+            if lo > hi:
+                raise ValueError(f"policy.{name} must be a (low, high) pair with low <= high, got {tuple(pair)!r}")
 
 
 class ExplorationPolicy:
@@ -113,14 +153,25 @@ class CollectConfig:
     """exploration policy"""
 
     def validate(self) -> None:
+        """Check every option before any work: one ValueError naming the option, the value and the range."""
+        if not isinstance(self.out, (str, Path)) or not str(self.out).strip():
+            raise ValueError(f"out must be a directory path, got {self.out!r}")
         if self.env not in ENVS:
             raise ValueError(f"unknown env {self.env!r}; valid envs: {', '.join(ENVS)}")
-        for s in self.shapes:
-            get_shape(s)
-        if self.trajectories < 1 or self.steps < HISTORY * FRAMESKIP:
-            raise ValueError(f"need trajectories >= 1 and steps >= {HISTORY * FRAMESKIP}")
-        if not 0.0 <= self.test_fraction < 1.0:
-            raise ValueError(f"test_fraction must be in [0, 1), got {self.test_fraction}")
+        check_names("shapes", self.shapes, SHAPES, kind="shape")
+        for name, (lo, hi) in COLLECT_RANGES.items():
+            check_number(name, getattr(self, name), lo, hi, integer=True)
+        check_number("test_fraction", self.test_fraction, 0.0, 1.0, hi_open=True)
+        if int(round(self.test_fraction * self.trajectories)) >= self.trajectories:
+            raise ValueError(f"test_fraction {self.test_fraction} holds out all {self.trajectories} trajectories; "
+                             "lower it or collect more (at least one must remain for training)")
+        frame_bytes = self.trajectories * (self.steps + 1) * self.image_size ** 2 * 3
+        if frame_bytes > MAX_FRAME_BYTES:
+            raise ValueError(f"trajectories x (steps + 1) x image_size^2 x 3 = {frame_bytes / 2**30:.1f} GiB of "
+                             f"frames exceeds the {MAX_FRAME_BYTES / 2**30:g} GiB limit; collect fewer or smaller")
+        if not isinstance(self.policy, PolicyConfig):
+            raise ValueError(f"policy must be a PolicyConfig, got {self.policy!r}")
+        self.policy.validate()
 
 
 def _rollout(env: PushObjEnv, policy: ExplorationPolicy, steps: int, seed: int):
@@ -144,8 +195,13 @@ def _trajectory_seed(seed: int, i: int) -> int:
 
 
 def collect(cfg: CollectConfig, progress: bool = True) -> Path:
-    """Collect a dataset with the exploration policy and write it atomically; returns its path."""
+    """Collect a dataset with the exploration policy and write it atomically; returns its path.
+
+    The config and the output are checked first: an existing ``out`` is replaced only with ``overwrite``
+    and only if it is a dataset (:func:`is_dataset_dir`), refused before any trajectory is collected.
+    """
     cfg.validate()
+    check_writable_output(cfg.out, "directory", cfg.overwrite, is_ours=is_dataset_dir, what="dataset")
     t0 = time.perf_counter()
     envs = {s: PushObjEnv(shape=s, image_size=cfg.image_size) for s in cfg.shapes}
     runs, shapes = [], []
@@ -164,14 +220,15 @@ def collect(cfg: CollectConfig, progress: bool = True) -> Path:
     meta = {"format": FORMAT, "version": VERSION, "env": cfg.env,
             "env_config": {"image_size": cfg.image_size, "shapes": list(cfg.shapes)},
             "config": asdict(cfg), "splits": {}, "files": {}}
-    with atomic_directory(cfg.out, overwrite=cfg.overwrite) as tmp:
+    with atomic_directory(cfg.out, overwrite=cfg.overwrite, is_ours=is_dataset_dir, what="dataset") as tmp:
         for split, idx in split_idx.items():
             arrays = {name: np.stack([runs[i][k] for i in idx]) if len(idx) else
                       np.zeros((0,) + runs[0][k].shape, runs[0][k].dtype)
                       for k, name in enumerate(ARRAYS)}
             for name, arr in arrays.items():
                 np.save(tmp / f"{split}_{name}.npy", arr)
-                meta["files"][f"{split}_{name}.npy"] = {"shape": list(arr.shape), "dtype": str(arr.dtype)}
+                meta["files"][f"{split}_{name}.npy"] = {"shape": list(arr.shape), "dtype": str(arr.dtype),
+                                                        "crc32": array_crc32(arr)}
             meta["splits"][split] = {"trajectories": len(idx), "shapes": [shapes[i] for i in idx],
                                      "source_index": idx.tolist()}
         train = [runs[i] for i in split_idx["train"]]
@@ -179,6 +236,11 @@ def collect(cfg: CollectConfig, progress: bool = True) -> Path:
         meta["summary"] = summarise(runs, touched, split_idx, time.perf_counter() - t0)
         atomic_write_json(tmp / "meta.json", meta)  # written last: its presence marks completeness
     return Path(cfg.out)
+
+
+def array_crc32(arr: np.ndarray) -> int:
+    """CRC-32 of an array's bytes in C order (about 1.3 GB/s: 2 s for the largest recipe's frames)."""
+    return zlib.crc32(np.ascontiguousarray(arr).reshape(-1).view(np.uint8))
 
 
 def proprio_from_states(states: np.ndarray) -> np.ndarray:
@@ -260,7 +322,14 @@ class OfflineDataset:
 
 
 def load_dataset(path: str | Path, mmap: bool = False) -> OfflineDataset:
-    """Load a dataset directory; raises :class:`DatasetError` if it is missing, partial or corrupt."""
+    """Load a dataset directory, verified; raises :class:`DatasetError` naming the file at fault.
+
+    Refused: a missing directory or ``meta.json`` (an interrupted collection never writes it), a corrupt
+    or foreign ``meta.json``, a missing, truncated or unreadable array, one whose shape, dtype or CRC-32
+    differs from ``meta.json`` (datasets from before the checksums are checked without it), non-finite
+    states or actions, and per-split shape lists or statistics that do not fit the arrays. With ``mmap``
+    the frames are mapped, not read, so their checksum is skipped (their size is still checked).
+    """
     path = Path(path)
     meta_path = path / "meta.json"
     if not path.is_dir():
@@ -272,25 +341,66 @@ def load_dataset(path: str | Path, mmap: bool = False) -> OfflineDataset:
         meta = json.loads(meta_path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise DatasetError(f"{meta_path} is corrupt: {e}") from e
-    if meta.get("format") != FORMAT or meta.get("version") != VERSION:
-        raise DatasetError(f"{path} is not a {FORMAT} v{VERSION} dataset "
-                           f"(found {meta.get('format')!r} v{meta.get('version')!r})")
-    splits = {}
-    for split in SPLITS:
-        arrays = {}
-        for name in ARRAYS:
-            fname = f"{split}_{name}.npy"
-            expect = meta["files"].get(fname)
-            try:
-                arr = np.load(path / fname, mmap_mode="r" if mmap else None, allow_pickle=False)
-            except (OSError, ValueError, EOFError) as e:
-                raise DatasetError(f"{path / fname} is missing or corrupt: {e}") from e
-            if expect is None or list(arr.shape) != expect["shape"] or str(arr.dtype) != expect["dtype"]:
-                raise DatasetError(f"{path / fname} has shape {arr.shape} {arr.dtype}, "
-                                   f"meta.json says {expect}")
-            arrays[name] = arr
-        splits[split] = Split(**arrays, shapes=list(meta["splits"][split]["shapes"]))
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("version") != VERSION:
+        found = (meta.get("format"), meta.get("version")) if isinstance(meta, dict) else (None, None)
+        raise DatasetError(f"{path} is not a {FORMAT} v{VERSION} dataset (found {found[0]!r} v{found[1]!r})")
+    try:
+        files, split_meta, stats = meta["files"], meta["splits"], meta["stats"]
+        splits = {split: _load_split(path, split, files, split_meta[split], mmap) for split in SPLITS}
+    except (KeyError, TypeError) as e:
+        raise DatasetError(f"{meta_path} is corrupt: it lacks or mangles the entry {e}") from e
+    _check_stats(meta_path, stats)
     return OfflineDataset(path=path, meta=meta, splits=splits)
+
+
+def _load_split(path: Path, split: str, files: dict, split_meta: dict, mmap: bool) -> Split:
+    arrays = {}
+    for name in ARRAYS:
+        fname = f"{split}_{name}.npy"
+        expect = files.get(fname)
+        try:
+            arr = np.load(path / fname, mmap_mode="r" if mmap else None, allow_pickle=False)
+        except (OSError, ValueError, EOFError) as e:
+            raise DatasetError(f"{path / fname} is missing or corrupt: {e}") from e
+        if expect is None or list(arr.shape) != expect["shape"] or str(arr.dtype) != expect["dtype"]:
+            raise DatasetError(f"{path / fname} has shape {arr.shape} {arr.dtype}, meta.json says {expect}")
+        if "crc32" in expect and not (mmap and name == "frames") and array_crc32(arr) != expect["crc32"]:
+            raise DatasetError(f"{path / fname} is corrupt: its CRC-32 differs from the one meta.json recorded "
+                               "when it was written; re-collect the dataset")
+        if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+            traj = int(np.argwhere(~np.isfinite(arr))[0, 0])
+            raise DatasetError(f"{path / fname} holds NaN or inf (first in trajectory {traj}); re-collect the dataset")
+        arrays[name] = arr
+    _check_split(path, split, arrays, list(split_meta["shapes"]))
+    return Split(**arrays, shapes=list(split_meta["shapes"]))
+
+
+def _check_split(source: Path, split: str, arrays: dict[str, np.ndarray], shapes: list) -> None:
+    """Refuse arrays of one split whose trajectory counts, lengths or shape names do not fit together."""
+    s, a, c = arrays["states"].shape, arrays["actions"].shape, arrays["contacts"].shape
+    f = arrays["frames"].shape if arrays.get("frames") is not None else None
+    ok = (len(s) == 3 and s[2] == 7 and a == (s[0], s[1] - 1, 2) and c == (s[0], s[1] - 1)
+          and (f is None or f[:2] == s[:2]) and len(shapes) == s[0])
+    if not ok:
+        raise DatasetError(f"{source} ({split} split) does not fit together: states {s}, actions {a}, contacts {c}"
+                           + (f", frames {f}" if f else "") + f", {len(shapes)} shape names")
+    unknown = sorted({str(x) for x in shapes} - set(SHAPES))
+    if unknown:
+        raise DatasetError(f"{source} ({split} split) names unknown shapes {unknown}; valid shapes: {', '.join(SHAPES)}")
+
+
+def _check_stats(meta_path: Path, stats: dict) -> None:
+    """Refuse normalisation statistics that are missing, of mismatched length, non-finite or with std <= 0."""
+    try:
+        for kind in ("proprio", "action"):
+            mean, std = np.asarray(stats[f"{kind}_mean"], float), np.asarray(stats[f"{kind}_std"], float)
+            if mean.ndim != 1 or mean.shape != std.shape or not (np.isfinite(mean).all() and np.isfinite(std).all()
+                                                                  and (std > 0).all()):
+                raise DatasetError(f"{meta_path} has bad {kind} statistics (mean {mean.tolist()}, std {std.tolist()})")
+    except (KeyError, TypeError, ValueError) as e:
+        if isinstance(e, DatasetError):
+            raise
+        raise DatasetError(f"{meta_path} is corrupt: its normalisation statistics are missing or malformed ({e})") from e
 
 
 # ----------------------------------------------------------------------------------- windows
@@ -378,11 +488,16 @@ def load_goal_split(source: str | Path, split: str = "test") -> Split:
     source = Path(source)
     if source.suffix == ".npz":
         try:
-            with np.load(source, allow_pickle=False) as z:
-                return Split(states=z["states"], actions=z["actions"], frames=None, contacts=z["contacts"],
-                             shapes=[str(s) for s in z["shapes"]])
-        except (OSError, ValueError, KeyError, EOFError) as e:
-            raise DatasetError(f"{source} is missing or not a states split: {e}") from e
+            with np.load(source, allow_pickle=False) as z:  # members are zip entries: reading checks their CRC-32
+                arrays = {k: z[k] for k in ("states", "actions", "contacts")}
+                shapes = [str(s) for s in z["shapes"]]
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as e:
+            raise DatasetError(f"{source} is missing, corrupt or not a states split: {e}") from e
+        for name in ("states", "actions"):
+            if not np.issubdtype(arrays[name].dtype, np.floating) or not np.isfinite(arrays[name]).all():
+                raise DatasetError(f"{source}: {name} must be finite floating-point numbers")
+        _check_split(source, "states-only", arrays, shapes)
+        return Split(**arrays, frames=None, shapes=shapes)
     return load_dataset(source, mmap=True)[split]
 
 
