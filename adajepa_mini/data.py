@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 import zipfile
 import zlib
@@ -357,13 +358,12 @@ def _load_split(path: Path, split: str, files: dict, split_meta: dict, mmap: boo
     arrays = {}
     for name in ARRAYS:
         fname = f"{split}_{name}.npy"
-        expect = files.get(fname)
+        _check_npy_header(path / fname, files.get(fname))
         try:
             arr = np.load(path / fname, mmap_mode="r" if mmap else None, allow_pickle=False)
         except (OSError, ValueError, EOFError) as e:
             raise DatasetError(f"{path / fname} is missing or corrupt: {e}") from e
-        if expect is None or list(arr.shape) != expect["shape"] or str(arr.dtype) != expect["dtype"]:
-            raise DatasetError(f"{path / fname} has shape {arr.shape} {arr.dtype}, meta.json says {expect}")
+        expect = files[fname]
         if "crc32" in expect and not (mmap and name == "frames") and array_crc32(arr) != expect["crc32"]:
             raise DatasetError(f"{path / fname} is corrupt: its CRC-32 differs from the one meta.json recorded "
                                "when it was written; re-collect the dataset")
@@ -373,6 +373,25 @@ def _load_split(path: Path, split: str, files: dict, split_meta: dict, mmap: boo
         arrays[name] = arr
     _check_split(path, split, arrays, list(split_meta["shapes"]))
     return Split(**arrays, shapes=list(split_meta["shapes"]))
+
+
+def _check_npy_header(f: Path, expect: dict | None) -> None:
+    """Refuse an .npy file whose header is unreadable, disagrees with meta.json's shape and dtype, or whose size
+    is not header + data (truncated or extended), before any array memory is allocated."""
+    try:
+        with open(f, "rb") as fh:
+            version = np.lib.format.read_magic(fh)
+            read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+            shape, _, dtype = read(fh)
+            offset, size = fh.tell(), os.fstat(fh.fileno()).st_size
+    except Exception as e:  # a damaged header raises OSError, ValueError, SyntaxError, tokenize.TokenError...
+        raise DatasetError(f"{f} is missing or corrupt: {type(e).__name__}: {e}") from e
+    if expect is None or list(shape) != expect.get("shape") or str(dtype) != expect.get("dtype"):
+        raise DatasetError(f"{f} has shape {shape} {dtype}, meta.json says {expect}")
+    want = offset + math.prod(shape) * dtype.itemsize
+    if size != want:
+        raise DatasetError(f"{f} is corrupt: {size} bytes where its header needs {want} "
+                           f"({'truncated' if size < want else 'extra bytes'})")
 
 
 def _check_split(source: Path, split: str, arrays: dict[str, np.ndarray], shapes: list) -> None:
