@@ -13,7 +13,7 @@ Colour shifts (the object is drawn red; they take no ``shift_level``): ``red_blo
 
 Valid levels are in :data:`SHIFT_LEVEL_RANGES` (closed intervals), checked before any work: the blur
 sigma is bounded so the kernel stays small (at most 8 at 224 px, i.e. 3.6% of the image side: a
-kernel of 2 * ceil(3 * 8 * size / 224) + 1 taps, 17 at 64 px), a salt-and-pepper density is at most
+kernel of 2 * ceil(3 * 8 * size / 224) + 1 taps, 15 at 64 px), a salt-and-pepper density is at most
 0.5 (as many black pixels again), and ``dark`` multiplies the brightness by a factor in [0, 1].
 """
 from __future__ import annotations
