@@ -1,23 +1,16 @@
-"""Offline data: reward-free exploration trajectories, their storage, training windows and goals.
+"""Offline data: reward-free exploration trajectories, their collection, training windows and goals.
 
-A dataset directory holds, per split (``train``, ``test``), NumPy arrays
-``{split}_states.npy`` (N, T+1, 7) float64, ``{split}_actions.npy`` (N, T, 2) float32,
-``{split}_frames.npy`` (N, T+1, H, W, 3) uint8 (clean renders) and ``{split}_contacts.npy`` (N, T)
-uint8 (physics substeps with pusher-block contact per env step), plus ``meta.json`` (env config,
-per-trajectory shapes, policy, normalisation statistics from the training split, summary, and per file
-its shape, dtype and the CRC-32 of its array bytes). The directory is written atomically: a missing or
-partial ``meta.json`` means "not a dataset"; ``meta.json`` also marks the directory as ours, so
-``overwrite`` replaces a dataset and nothing else. Loading verifies every file against ``meta.json``
-(datasets written before the checksums still load, checked by shape and dtype) and refuses NaN / inf.
+``collect`` writes a dataset directory (format and verified loading: :mod:`adajepa_mini.dataset_files`,
+whose names are re-exported here): per split, states, actions, clean frames and contacts, plus
+``meta.json`` (env config, per-trajectory shapes, policy, normalisation statistics from the training
+split, summary, and per file its shape, dtype and CRC-32). The directory is written atomically and
+``meta.json`` marks it as a dataset, so ``overwrite`` replaces a dataset and nothing else. Every
+option is checked before any work (see ``docs/validation.md``).
 """
 from __future__ import annotations
 
-import json
 import math
-import os
 import time
-import zipfile
-import zlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -25,15 +18,14 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from .dataset_files import (ARRAYS, FORMAT, SPLITS, VERSION, DatasetError, OfflineDataset, Split,  # noqa: F401
+                            array_crc32, concat_splits, is_dataset_dir, load_dataset, load_goal_split,
+                            save_states_split)
 from .envs import IMAGE_SIZE_RANGE, SHAPES, PushObjEnv, wrap_angle
 from .storage import atomic_directory, atomic_write_json, check_writable_output
 from .validation import check_names, check_number
 
-FORMAT = "adajepa_mini.dataset"
-VERSION = 1
 ENVS = ("pushobj",)
-SPLITS = ("train", "test")
-ARRAYS = ("states", "actions", "frames", "contacts")
 FRAMESKIP = 5
 HISTORY = 3
 
@@ -48,19 +40,6 @@ them in memory, about twice over while writing; the largest recipe needs 2.5 GB)
 POLICY_RANGES = {"push_prob": (0.0, 1.0), "push_speed": (0.0, 1.0), "wander_std": (0.0, 1.0),
                  "noise": (0.0, 1.0), "segment": (1, 10_000)}
 """closed ranges of the exploration policy's knobs (``push_speed``, ``segment``: both ends of a (lo, hi) pair)"""
-
-
-class DatasetError(ValueError):
-    """A dataset directory that is missing, incomplete, corrupt or from another format."""
-
-
-def is_dataset_dir(path: str | Path) -> bool:
-    """Whether ``path`` is a directory that collect wrote (its ``meta.json`` names this dataset format)."""
-    try:
-        meta = json.loads((Path(path) / "meta.json").read_text())
-    except (OSError, ValueError):
-        return False
-    return isinstance(meta, dict) and meta.get("format") == FORMAT
 
 
 # ------------------------------------------------------------------------------- exploration
@@ -239,11 +218,6 @@ def collect(cfg: CollectConfig, progress: bool = True) -> Path:
     return Path(cfg.out)
 
 
-def array_crc32(arr: np.ndarray) -> int:
-    """CRC-32 of an array's bytes in C order (about 1.3 GB/s: 2 s for the largest recipe's frames)."""
-    return zlib.crc32(np.ascontiguousarray(arr).reshape(-1).view(np.uint8))
-
-
 def proprio_from_states(states: np.ndarray) -> np.ndarray:
     """Agent x, y, vx, vy (float32) from 7-D states."""
     return states[..., [0, 1, 5, 6]].astype(np.float32)
@@ -283,143 +257,6 @@ def summarise(runs, touched, split_idx, seconds: float) -> dict:
             "block_move_25_p90_px": float(np.percentile(d, 90)),
             "block_turn_25_median_rad": float(np.median(a)),
             "seconds": round(seconds, 2)}
-
-
-# ----------------------------------------------------------------------------------- loading
-@dataclass
-class Split:
-    """One split of a dataset (arrays indexed by trajectory; ``frames`` is None for a states-only split)."""
-
-    states: np.ndarray
-    actions: np.ndarray
-    frames: np.ndarray | None
-    contacts: np.ndarray
-    shapes: list[str]
-
-    def __len__(self) -> int:
-        return len(self.states)
-
-
-@dataclass
-class OfflineDataset:
-    """A loaded dataset: its metadata and splits."""
-
-    path: Path
-    meta: dict
-    splits: dict[str, Split]
-
-    @property
-    def stats(self) -> dict[str, list[float]]:
-        return self.meta["stats"]
-
-    @property
-    def image_size(self) -> int:
-        return int(self.meta["env_config"]["image_size"])
-
-    def __getitem__(self, split: str) -> Split:
-        if split not in self.splits:
-            raise KeyError(f"unknown split {split!r}; valid: {', '.join(self.splits)}")
-        return self.splits[split]
-
-
-def load_dataset(path: str | Path, mmap: bool = False) -> OfflineDataset:
-    """Load a dataset directory, verified; raises :class:`DatasetError` naming the file at fault.
-
-    Refused: a missing directory or ``meta.json`` (an interrupted collection never writes it), a corrupt
-    or foreign ``meta.json``, a missing, truncated or unreadable array, one whose shape, dtype or CRC-32
-    differs from ``meta.json`` (datasets from before the checksums are checked without it), non-finite
-    states or actions, and per-split shape lists or statistics that do not fit the arrays. With ``mmap``
-    the frames are mapped, not read, so their checksum is skipped (their size is still checked).
-    """
-    path = Path(path)
-    meta_path = path / "meta.json"
-    if not path.is_dir():
-        raise DatasetError(f"{path} is not a directory; create a dataset with `python -m adajepa_mini collect`")
-    if not meta_path.exists():
-        raise DatasetError(f"{path} has no meta.json: not a complete adajepa-mini dataset "
-                           "(an interrupted collection never writes it)")
-    try:
-        meta = json.loads(meta_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise DatasetError(f"{meta_path} is corrupt: {e}") from e
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("version") != VERSION:
-        found = (meta.get("format"), meta.get("version")) if isinstance(meta, dict) else (None, None)
-        raise DatasetError(f"{path} is not a {FORMAT} v{VERSION} dataset (found {found[0]!r} v{found[1]!r})")
-    try:
-        files, split_meta, stats = meta["files"], meta["splits"], meta["stats"]
-        splits = {split: _load_split(path, split, files, split_meta[split], mmap) for split in SPLITS}
-    except (KeyError, TypeError) as e:
-        raise DatasetError(f"{meta_path} is corrupt: it lacks or mangles the entry {e}") from e
-    _check_stats(meta_path, stats)
-    return OfflineDataset(path=path, meta=meta, splits=splits)
-
-
-def _load_split(path: Path, split: str, files: dict, split_meta: dict, mmap: bool) -> Split:
-    arrays = {}
-    for name in ARRAYS:
-        fname = f"{split}_{name}.npy"
-        _check_npy_header(path / fname, files.get(fname))
-        try:
-            arr = np.load(path / fname, mmap_mode="r" if mmap else None, allow_pickle=False)
-        except (OSError, ValueError, EOFError) as e:
-            raise DatasetError(f"{path / fname} is missing or corrupt: {e}") from e
-        expect = files[fname]
-        if "crc32" in expect and not (mmap and name == "frames") and array_crc32(arr) != expect["crc32"]:
-            raise DatasetError(f"{path / fname} is corrupt: its CRC-32 differs from the one meta.json recorded "
-                               "when it was written; re-collect the dataset")
-        if arr.dtype.kind == "f" and not np.isfinite(arr).all():
-            traj = int(np.argwhere(~np.isfinite(arr))[0, 0])
-            raise DatasetError(f"{path / fname} holds NaN or inf (first in trajectory {traj}); re-collect the dataset")
-        arrays[name] = arr
-    _check_split(path, split, arrays, list(split_meta["shapes"]))
-    return Split(**arrays, shapes=list(split_meta["shapes"]))
-
-
-def _check_npy_header(f: Path, expect: dict | None) -> None:
-    """Refuse an .npy file whose header is unreadable, disagrees with meta.json's shape and dtype, or whose size
-    is not header + data (truncated or extended), before any array memory is allocated."""
-    try:
-        with open(f, "rb") as fh:
-            version = np.lib.format.read_magic(fh)
-            read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
-            shape, _, dtype = read(fh)
-            offset, size = fh.tell(), os.fstat(fh.fileno()).st_size
-    except Exception as e:  # a damaged header raises OSError, ValueError, SyntaxError, tokenize.TokenError...
-        raise DatasetError(f"{f} is missing or corrupt: {type(e).__name__}: {e}") from e
-    if expect is None or list(shape) != expect.get("shape") or str(dtype) != expect.get("dtype"):
-        raise DatasetError(f"{f} has shape {shape} {dtype}, meta.json says {expect}")
-    want = offset + math.prod(shape) * dtype.itemsize
-    if size != want:
-        raise DatasetError(f"{f} is corrupt: {size} bytes where its header needs {want} "
-                           f"({'truncated' if size < want else 'extra bytes'})")
-
-
-def _check_split(source: Path, split: str, arrays: dict[str, np.ndarray], shapes: list) -> None:
-    """Refuse arrays of one split whose trajectory counts, lengths or shape names do not fit together."""
-    s, a, c = arrays["states"].shape, arrays["actions"].shape, arrays["contacts"].shape
-    f = arrays["frames"].shape if arrays.get("frames") is not None else None
-    ok = (len(s) == 3 and s[2] == 7 and a == (s[0], s[1] - 1, 2) and c == (s[0], s[1] - 1)
-          and (f is None or f[:2] == s[:2]) and len(shapes) == s[0])
-    if not ok:
-        raise DatasetError(f"{source} ({split} split) does not fit together: states {s}, actions {a}, contacts {c}"
-                           + (f", frames {f}" if f else "") + f", {len(shapes)} shape names")
-    unknown = sorted({str(x) for x in shapes} - set(SHAPES))
-    if unknown:
-        raise DatasetError(f"{source} ({split} split) names unknown shapes {unknown}; valid shapes: {', '.join(SHAPES)}")
-
-
-def _check_stats(meta_path: Path, stats: dict) -> None:
-    """Refuse normalisation statistics that are missing, of mismatched length, non-finite or with std <= 0."""
-    try:
-        for kind in ("proprio", "action"):
-            mean, std = np.asarray(stats[f"{kind}_mean"], float), np.asarray(stats[f"{kind}_std"], float)
-            if mean.ndim != 1 or mean.shape != std.shape or not (np.isfinite(mean).all() and np.isfinite(std).all()
-                                                                  and (std > 0).all()):
-                raise DatasetError(f"{meta_path} has bad {kind} statistics (mean {mean.tolist()}, std {std.tolist()})")
-    except (KeyError, TypeError, ValueError) as e:
-        if isinstance(e, DatasetError):
-            raise
-        raise DatasetError(f"{meta_path} is corrupt: its normalisation statistics are missing or malformed ({e})") from e
 
 
 # ----------------------------------------------------------------------------------- windows
@@ -475,49 +312,6 @@ class WindowDataset(torch.utils.data.Dataset):
         order = rng.permutation(len(self)) if shuffle else np.arange(len(self))
         for i in range(0, len(order), batch_size):
             yield self.batch(order[i:i + batch_size])
-
-
-def save_states_split(split: Split, path: str | Path, meta: dict | None = None) -> None:
-    """Save a split without its frames (states, actions, contacts, shapes) as a small ``.npz``, atomically.
-
-    Frames are clean renders of the states, so goals can be drawn from this file alone (the shipped
-    checkpoints carry their test split this way).
-    """
-    import io
-
-    from .storage import atomic_write_bytes
-    buf = io.BytesIO()
-    np.savez_compressed(buf, states=split.states, actions=split.actions, contacts=split.contacts,
-                        shapes=np.array(split.shapes), meta=np.array(json.dumps(meta or {})))
-    atomic_write_bytes(path, buf.getvalue())
-
-
-def concat_splits(splits: list[Split]) -> Split:
-    """One states-only split holding the trajectories of several (equal-length) splits, in order."""
-    if len({sp.states.shape[1:] for sp in splits}) != 1:
-        raise ValueError("splits to concatenate must have trajectories of equal length")
-    return Split(states=np.concatenate([np.asarray(sp.states) for sp in splits]),
-                 actions=np.concatenate([np.asarray(sp.actions) for sp in splits]), frames=None,
-                 contacts=np.concatenate([np.asarray(sp.contacts) for sp in splits]),
-                 shapes=[s for sp in splits for s in sp.shapes])
-
-
-def load_goal_split(source: str | Path, split: str = "test") -> Split:
-    """The split to draw goals from: a dataset directory, or a states-only ``.npz`` from save_states_split."""
-    source = Path(source)
-    if source.suffix == ".npz":
-        try:
-            with np.load(source, allow_pickle=False) as z:  # members are zip entries: reading checks their CRC-32
-                arrays = {k: z[k] for k in ("states", "actions", "contacts")}
-                shapes = [str(s) for s in z["shapes"]]
-        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as e:
-            raise DatasetError(f"{source} is missing, corrupt or not a states split: {e}") from e
-        for name in ("states", "actions"):
-            if not np.issubdtype(arrays[name].dtype, np.floating) or not np.isfinite(arrays[name]).all():
-                raise DatasetError(f"{source}: {name} must be finite floating-point numbers")
-        _check_split(source, "states-only", arrays, shapes)
-        return Split(**arrays, frames=None, shapes=shapes)
-    return load_dataset(source, mmap=True)[split]
 
 
 # ------------------------------------------------------------------------------------- goals

@@ -13,13 +13,15 @@ from typing import Iterable, Sequence
 
 def range_text(lo: float | None, hi: float | None, lo_open: bool = False, hi_open: bool = False) -> str:
     """A range in interval notation, e.g. ``[8, 1024]`` or ``(0, 1]``; None ends are unbounded."""
+    def show(v: float) -> str:
+        return str(v) if isinstance(v, int) else f"{v:g}"
     if lo is None and hi is None:
         return "any finite value"
     if hi is None:
-        return f"{'>' if lo_open else '>='} {lo:g}"
+        return f"{'>' if lo_open else '>='} {show(lo)}"
     if lo is None:
-        return f"{'<' if hi_open else '<='} {hi:g}"
-    return f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+        return f"{'<' if hi_open else '<='} {show(hi)}"
+    return f"{'(' if lo_open else '['}{show(lo)}, {show(hi)}{')' if hi_open else ']'}"
 
 
 def check_number(option: str, value: object, lo: float | None = None, hi: float | None = None, *,

@@ -4,10 +4,8 @@ import json
 import os
 import re
 import shutil
-import socket
 import subprocess
 import sys
-import zipfile
 from pathlib import Path
 
 import gymnasium as gym
@@ -56,6 +54,7 @@ BAD_KWARGS = [
 ]
 
 
+@pytest.mark.filterwarnings("ignore:.*render_mode")   # gym.make warns before the env refuses
 @pytest.mark.parametrize("entry", ["PushObjEnv", "gym.make"])
 @pytest.mark.parametrize("kwargs,match", BAD_KWARGS, ids=[str(k) for k, _ in BAD_KWARGS])
 def test_bad_env_kwargs_are_refused_at_construction(entry, kwargs, match):
@@ -446,7 +445,7 @@ COLLECT_BAD = [
     ("steps", 10**7, r"steps must be an integer in \[15, 10000\]"),
     ("image_size", 7, r"image_size must be an integer in \[8, 1024\], got 7"),
     ("image_size", 4096, r"image_size must be an integer in \[8, 1024\], got 4096"),
-    ("seed", -1, r"seed must be an integer in \[0, 9.22337e\+18\], got -1"),
+    ("seed", -1, r"seed must be an integer in \[0, 9223372036854775807\], got -1"),
     ("seed", 2**64, r"seed must be an integer in \[0, "),
     ("seed", 1.5, r"seed must be an integer"),
     ("test_fraction", -0.1, r"test_fraction must be a finite number in \[0, 1\), got -0.1"),
