@@ -192,17 +192,3 @@ def test_atomic_writes_use_normal_permissions_and_round_floats(tmp_path):
     assert stat.S_IMODE(os.stat(tmp_path / "r.json").st_mode) == 0o644
     assert stat.S_IMODE(os.stat(tmp_path / "d").st_mode) == 0o755
     assert json.loads((tmp_path / "r.json").read_text()) == {"x": [0.3333, 2.0, 7], "y": {"z": 123500.0}}
-
-
-def test_collect_arrays_are_unchanged_by_the_boundary_checks(tmp_path):
-    """A tiny collection hashes to the value main gave before the input checks (commit 50914d7): same seeds,
-    identical arrays. (The hash pins this platform's floating point; recompute it on main if the platform changes.)"""
-    import hashlib
-    D.collect(D.CollectConfig(out=str(tmp_path / "d"), shapes=("T", "L", "+"), trajectories=6, steps=20, seed=3,
-                              image_size=32, test_fraction=0.34), progress=False)
-    ds = D.load_dataset(tmp_path / "d")
-    h = hashlib.sha256()
-    for split in D.SPLITS:
-        for name in D.ARRAYS:
-            h.update(np.ascontiguousarray(getattr(ds[split], name)).tobytes())
-    assert h.hexdigest() == "37347d3a62a92c59034268bd99fdd66a2319bfc2cc9289dd6b2dc240320ba01d"

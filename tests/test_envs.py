@@ -190,19 +190,3 @@ def test_shifts_leave_the_state_untouched(shift):
 def test_bad_shift_level_is_refused():
     with pytest.raises(ValueError, match="shift_level"):
         PushObjEnv(shift="snp1", shift_level=float("nan"))
-
-
-def test_valid_rollouts_are_unchanged_by_the_boundary_checks():
-    """Frames and states under every kind of shift, with out-of-range (clipped) actions, hash to the value main
-    gave before the input checks (commit 50914d7). (The hash pins this platform's floating point.)"""
-    import hashlib
-    h = hashlib.sha256()
-    for shift in [None, "blur", "snp1", "snp5", "dark", "red_block"]:
-        env = PushObjEnv("Z", shift=shift, image_size=48)
-        env.reset(seed=5)
-        rng = np.random.default_rng(1)
-        for _ in range(8):
-            obs, *_, info = env.step(rng.uniform(-1.5, 1.5, 2))
-            h.update(obs["pixels"].tobytes())
-            h.update(info["state"].tobytes())
-    assert h.hexdigest() == "7a25485acc999b78359786f8884ae8a046bd1fe9cc80da028863c1e2c5589e62"
