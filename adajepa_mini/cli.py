@@ -41,7 +41,7 @@ def cmd_train(args: argparse.Namespace) -> None:
 
 
 def cmd_train_decoder(args: argparse.Namespace) -> None:
-    from .train import train_decoder
+    from .decoder import train_decoder
 
     print(json.dumps(train_decoder(args.checkpoint, data=args.data, out=args.out, epochs=args.epochs,
                                    minutes=args.minutes, seed=args.seed, progress=not args.quiet), indent=2))

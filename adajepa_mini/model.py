@@ -5,6 +5,10 @@ One frame = one token ``[visual (D) | proprio emb (P) | action emb (A)]``. The p
 frame t+1 (the action part of the next token comes from the next action, so it is never predicted).
 Planners work in normalised action space: ``predict``/``rollout`` take normalised actions, and
 ``normalize_actions``/``denormalize_actions`` convert to and from env units.
+
+The file reads top to bottom in model order (config and presets, encoder, proprio/action encoders,
+predictor, world model, decoder), nanoGPT style; that is why it runs a little over 400 lines.
+The training loss and its terms are in :mod:`adajepa_mini.objectives`.
 """
 from __future__ import annotations
 
@@ -58,6 +62,21 @@ class ModelConfig:
         if unknown:
             raise ValueError(f"unknown ModelConfig keys: {sorted(unknown)}")
         return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+MODEL_PRESETS: dict[str, ModelConfig] = {
+    "default": ModelConfig(),
+    "tiny": ModelConfig(channels=(8, 8, 16, 16, 16), proj_hidden=64, visual_dim=32, proprio_emb=8,
+                        action_emb=8, depth=1, heads=2),
+}
+"""named model sizes (``train --preset``); ``tiny`` is for tests and quick mode"""
+
+
+def model_preset(name: str) -> ModelConfig:
+    """A named model size; unknown names raise a ValueError listing the valid ones."""
+    if name not in MODEL_PRESETS:
+        raise ValueError(f"unknown model preset {name!r}; valid presets: {', '.join(MODEL_PRESETS)}")
+    return MODEL_PRESETS[name]
 
 
 # --- encoder
@@ -263,6 +282,11 @@ class WorldModel(nn.Module):
     def visual_dim(self) -> int:
         return self.cfg.visual_dim
 
+    @property
+    def action_dim(self) -> int:
+        """Size of one model-step action (the env actions of a frameskip chunk, concatenated)."""
+        return self.cfg.action_dim_in
+
     def set_normalization(self, proprio_mean, proprio_std, action_mean, action_std) -> None:
         """Copy data statistics (array-likes of size 4, 4, 10, 10) into the buffers."""
         for buf, v in zip((self.proprio_mean, self.proprio_std, self.action_mean, self.action_std),
@@ -357,31 +381,6 @@ class WorldModel(nn.Module):
         zin, ain, tgt = (t.unfold(1, h, 1).transpose(2, 3).reshape(B * (L - h), h, -1)
                          for t in (z[:, :L - 1], actions, target[:, 1:]))
         return F.mse_loss(self.predict(zin, ain), tgt)
-
-
-# --- losses / monitors
-
-def curvature(z_visual: Tensor, eps: float = 1e-6) -> Tensor:
-    """Temporal straightening: mean of 1 - cos(z[t+1]-z[t], z[t+2]-z[t+1]) over (B, L, D) latents.
-
-    Pairs with a step norm < eps are masked out; 0 when no pair is valid (or L < 3).
-    """
-    v = z_visual[:, 1:] - z_visual[:, :-1]
-    n = v.norm(dim=-1)
-    valid = ((n[:, :-1] >= eps) & (n[:, 1:] >= eps)).to(v.dtype)
-    cos = (v[:, :-1] * v[:, 1:]).sum(-1) / (n[:, :-1] * n[:, 1:]).clamp_min(eps * eps)
-    return ((1.0 - cos) * valid).sum() / valid.sum().clamp_min(1.0)
-
-
-def latent_std(z: Tensor) -> Tensor:
-    """Per-dimension std over all leading dims: (..., C) -> (C,). Near 0 means collapse."""
-    return z.reshape(-1, z.shape[-1]).std(dim=0)
-
-
-def variance_hinge(z: Tensor, eps: float = 1e-4) -> Tensor:
-    """Anti-collapse term: mean over dims of relu(1 - std over the batch), z (..., C)."""
-    zf = z.reshape(-1, z.shape[-1])
-    return F.relu(1.0 - torch.sqrt(zf.var(dim=0) + eps)).mean()
 
 
 # --- decoder

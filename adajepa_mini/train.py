@@ -1,12 +1,12 @@
-"""Training: the JEPA world model (stop-gradient latent prediction + curvature + variance hinge) and a
-post-hoc decoder on frozen latents.
+"""Training the JEPA world model: the config, the optimiser and its lr schedule, validation, the loop.
 
 ``python -m adajepa_mini train --data DIR --out RUN --minutes M`` writes to RUN: ``model.pt`` (the
-checkpoint), ``metrics.json`` (per-epoch validation, probes, throughput) and ``loss.png``.
+checkpoint of the best validation epoch), ``last.pt`` (for ``--resume``), ``metrics.json`` (per-epoch
+validation, probes, throughput) and ``loss.png``. The loss is :func:`adajepa_mini.objectives.jepa_loss`;
+the visualisation decoder is trained afterwards (:mod:`adajepa_mini.decoder`).
 """
 from __future__ import annotations
 
-import hashlib
 import math
 import time
 from dataclasses import asdict, dataclass, replace
@@ -18,25 +18,14 @@ import torch.nn.functional as F
 from tqdm.auto import tqdm
 
 from .checkpoint import CheckpointError, config_mismatch, load_checkpoint, read_checkpoint, save_checkpoint
-from .envs.pushobj import BLOCK_COLOUR
 from .data import OfflineDataset, WindowDataset, load_dataset
-from .model import Decoder, ModelConfig, WorldModel, curvature, latent_std, parameter_groups, variance_hinge
+from .decoder import init_decoder_bias
+from .model import Decoder, WorldModel, model_preset, parameter_groups
+from .objectives import LOSS_WEIGHTS, MOMENT_ORDERS, ShapeHead, curvature, jepa_loss, latent_std
 from .probe import linear_probe, shape_probe
+from .reports import save_loss_plot
 from .settings import resolve_device
-from .storage import atomic_write_bytes, atomic_write_figure, atomic_write_json
-
-MODEL_PRESETS: dict[str, ModelConfig] = {
-    "default": ModelConfig(),
-    "tiny": ModelConfig(channels=(8, 8, 16, 16, 16), proj_hidden=64, visual_dim=32, proprio_emb=8,
-                        action_emb=8, depth=1, heads=2),
-}
-
-
-def model_preset(name: str) -> ModelConfig:
-    """A named model size; unknown names raise a ValueError listing the valid ones."""
-    if name not in MODEL_PRESETS:
-        raise ValueError(f"unknown model preset {name!r}; valid presets: {', '.join(MODEL_PRESETS)}")
-    return MODEL_PRESETS[name]
+from .storage import atomic_write_json
 
 
 @dataclass
@@ -101,8 +90,7 @@ class TrainConfig:
 
     def validate(self) -> None:
         model_preset(self.preset)
-        for name in ("curvature_weight", "variance_weight", "covariance_weight", "reconstruction_weight",
-                     "shape_weight"):
+        for name in LOSS_WEIGHTS:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
@@ -122,6 +110,10 @@ class TrainConfig:
             raise ValueError(f"epochs must be >= 1, got {self.epochs}")
         if self.batch_size < 2:
             raise ValueError("batch_size must be >= 2 (the variance hinge needs a batch)")
+
+    def loss_weights(self) -> dict[str, float]:
+        """The weights of :func:`adajepa_mini.objectives.jepa_loss`, as its keyword arguments."""
+        return {name: getattr(self, name) for name in LOSS_WEIGHTS}
 
 
 LR_SCHEDULES = ("cosine", "constant")
@@ -154,105 +146,6 @@ def make_optimizer(model: WorldModel, cfg: TrainConfig, aux: Decoder | None = No
         {"params": g["action_proprio"], "lr": cfg.lr_action_proprio, "weight_decay": cfg.weight_decay,
          "name": "action_proprio"},
     ])
-
-
-def jepa_loss(model: WorldModel, batch: dict[str, torch.Tensor], cfg: TrainConfig,
-              aux: Decoder | None = None, shape: ShapeHead | None = None) -> dict[str, torch.Tensor]:
-    """Prediction MSE to stop-gradient targets + curvature + variance hinge (+ optional covariance,
-    auxiliary reconstruction and shape-moment terms) on one batch of windows."""
-    z = model.encode(batch["pixels"], batch["proprio"])                 # (B, 4, obs_dim)
-    actions = model.normalize_actions(batch["actions"].to(z.device))
-    pred = model.sequence_loss(z, actions, stop_grad=True)
-    zv = z[..., :model.visual_dim]
-    curv = curvature(zv)
-    var = variance_hinge(zv)
-    cov = covariance_penalty(zv) if cfg.covariance_weight > 0 else zv.new_zeros(())
-    loss = pred + cfg.curvature_weight * curv + cfg.variance_weight * var + cfg.covariance_weight * cov
-    out = {"loss": loss, "pred": pred, "curvature": curv, "variance": var, "covariance": cov}
-    if aux is not None:
-        out["reconstruction"] = reconstruction_loss(aux(zv[:, 0]), batch["pixels"][:, 0].to(z.device))
-        out["loss"] = out["loss"] + cfg.reconstruction_weight * out["reconstruction"]
-    if shape is not None:
-        out["shape"] = shape.loss(zv, batch["pixels"].to(z.device))
-        out["loss"] = out["loss"] + cfg.shape_weight * out["shape"]
-    return out
-
-
-MOMENT_ORDERS = (2, 3, 4)
-
-
-def block_moments(pixels: torch.Tensor, order: int = 3, colour: tuple[int, int, int] = BLOCK_COLOUR,
-                  tolerance: int = 20) -> torch.Tensor:
-    """uint8 frames (..., S, S, 3) -> (..., 2 + moments): the centroid (x, y) of the pixels within ``tolerance``
-    of ``colour``, then their central moments ``mu_pq`` (mean of dx^p dy^q) of every order 2 .. ``order``, by
-    order and falling p (mu20, mu11, mu02, mu30, mu21, mu12, mu03, mu40, ...); coordinates in image widths.
-    Pure pixel statistics: no simulator state. Order 3 fixes the pose of a shape without rotational
-    symmetry or with a 2-fold one; a 4-fold one (+, square) has round 2nd and zero 3rd moments, so its
-    angle first shows in order 4."""
-    if order not in MOMENT_ORDERS:
-        raise ValueError(f"moment order must be one of {MOMENT_ORDERS}, got {order!r}")
-    size = pixels.shape[-2]
-    mask = ((pixels.int() - torch.tensor(colour, device=pixels.device)).abs() < tolerance).all(-1).float()
-    coord = (torch.arange(size, device=pixels.device, dtype=torch.float32) + 0.5) / size
-    mass = mask.sum((-2, -1)).clamp_min(1.0)
-    cx = (mask * coord).sum((-2, -1)) / mass
-    cy = (mask * coord[:, None]).sum((-2, -1)) / mass
-    dx, dy = coord - cx[..., None, None], coord[:, None] - cy[..., None, None]
-    orders = [(p, n - p) for n in range(2, order + 1) for p in range(n, -1, -1)]
-    moments = [(mask * dx ** p * dy ** q).sum((-2, -1)) / mass for p, q in orders]
-    return torch.stack([cx, cy, *moments], -1)
-
-
-class ShapeHead(torch.nn.Module):
-    """A linear read-out of the block's silhouette moments (``block_moments``) from a visual latent, with the
-    targets standardised by fixed statistics of the training frames (so batches agree on the scale)."""
-
-    def __init__(self, visual_dim: int, frames: np.ndarray | torch.Tensor, order: int = 3):
-        super().__init__()
-        self.order = order
-        targets = block_moments(torch.as_tensor(np.asarray(frames)), order)
-        self.register_buffer("mean", targets.mean(0))
-        self.register_buffer("std", targets.std(0).clamp_min(1e-8))
-        self.linear = torch.nn.Linear(visual_dim, len(self.mean))
-
-    def loss(self, zv: torch.Tensor, pixels: torch.Tensor) -> torch.Tensor:
-        """MSE of the read-out of latents (..., visual_dim) to the standardised moments of frames (..., S, S, 3)."""
-        return F.mse_loss(self.linear(zv), (block_moments(pixels, self.order) - self.mean) / self.std)
-
-
-FOREGROUND_WEIGHT = 10.0  # non-white pixels (block, pusher, anchor: ~5% of the image) count this much more
-
-
-def reconstruction_target(pixels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """uint8 frames (B, S, S, 3) -> targets (B, 3, S, S) in [-1, 1] and foreground weights (B, 1, S, S)."""
-    target = pixels.permute(0, 3, 1, 2).float() / 127.5 - 1
-    return target, 1 + (FOREGROUND_WEIGHT - 1) * (pixels.amin(-1) < 250).float()[:, None]
-
-
-def weighted_mse(pred: torch.Tensor, target: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-    """Per-pixel weighted MSE of RGB images (B, 3, S, S); ``w`` (B, 1, S, S) weighs every channel alike."""
-    return (w * (pred - target) ** 2).sum() / (w.sum() * 3)
-
-
-def reconstruction_loss(pred: torch.Tensor, pixels: torch.Tensor) -> torch.Tensor:
-    """Pixel MSE of decoded images (B, 3, S, S) in [-1, 1] to uint8 frames (B, S, S, 3), foreground-weighted."""
-    return weighted_mse(pred, *reconstruction_target(pixels))
-
-
-def init_decoder_bias(dec: Decoder, frames: np.ndarray) -> None:
-    """Start a decoder at the mean colour (mostly white) instead of grey: tanh stays off its saturated end."""
-    with torch.no_grad():
-        mean = torch.from_numpy(np.asarray(frames[:: max(1, len(frames) // 512)])).float().mean((0, 1, 2)) / 127.5 - 1
-        dec.out.bias.copy_(torch.atanh(mean.clamp(-0.95, 0.95)))
-
-
-def covariance_penalty(z: torch.Tensor) -> torch.Tensor:
-    """VICReg covariance term: squared off-diagonal covariances of (..., D) latents, divided by D."""
-    x = z.reshape(-1, z.shape[-1])
-    x = x - x.mean(0)
-    cov = (x.T @ x) / (len(x) - 1)
-    off = cov - torch.diag(torch.diag(cov))
-    return (off ** 2).sum() / z.shape[-1]
 
 
 @torch.no_grad()
@@ -290,30 +183,6 @@ def validate(model: WorldModel, windows: WindowDataset, rollouts: WindowDataset,
             "latent_std_mean": float(std.mean()), "latent_std_min": float(std.min())}
 
 
-def plot_losses(metrics: dict, path: Path) -> None:
-    """Training loss (per log interval) and validation losses per epoch."""
-    from matplotlib.figure import Figure  # no pyplot: never changes a notebook's backend
-
-    fig = Figure(figsize=(10, 3.6))
-    ax = fig.subplots(1, 2)
-    tr = metrics["train_log"]
-    if tr:
-        ax[0].plot([r["step"] for r in tr], [r["pred"] for r in tr], label="prediction MSE")
-        ax[0].plot([r["step"] for r in tr], [r["loss"] for r in tr], label="total loss", alpha=0.7)
-        ax[0].legend()
-    else:  # a run shorter than one log interval
-        ax[0].text(0.5, 0.5, "no training log yet", ha="center", va="center", transform=ax[0].transAxes)
-    ax[0].set(title="Training", xlabel="step", ylabel="loss", yscale="log")
-    ep = metrics["epochs"]
-    steps = [r["step"] for r in ep]
-    for key, label in (("val_pred", "teacher-forced"), ("val_copy_last", "copy last latent"),
-                       ("val_rollout5", "5-step open loop")):
-        ax[1].plot(steps, [r[key] for r in ep], marker="o", label=label)
-    ax[1].set(title="Validation (held-out trajectories)", xlabel="step", ylabel="latent MSE", yscale="log")
-    ax[1].legend()
-    atomic_write_figure(fig, path)
-
-
 def train(cfg: TrainConfig, progress: bool = True) -> dict:
     """Train a world model as configured; returns the metrics dict (also written to RUN/metrics.json)."""
     cfg.validate()
@@ -335,6 +204,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
         sample = frames[:: max(1, len(frames) // 256), ::10]
         shape = ShapeHead(mcfg.visual_dim, sample.reshape(-1, *sample.shape[2:]), cfg.shape_order).to(device)
     opt = make_optimizer(model, cfg, aux, shape)
+    weights = cfg.loss_weights()
     for g in opt.param_groups:
         g["base_lr"] = g["lr"]
     step, epoch, metrics = 0, 0, {"epochs": [], "train_log": []}
@@ -392,7 +262,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
             for g in opt.param_groups:
                 g["lr"] = g["base_lr"] * factor
             batch = {k: v.to(device) for k, v in batch.items()}
-            losses = jepa_loss(model, batch, cfg, aux, shape)
+            losses = jepa_loss(model, batch, **weights, aux=aux, shape=shape)
             opt.zero_grad(set_to_none=True)
             losses["loss"].backward()
             opt.step()
@@ -439,84 +309,5 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
     save_checkpoint(out / "model.pt", model, optimizer=None, step=payload["step"], epoch=payload["epoch"],
                     metrics=metrics, **extra)
     atomic_write_json(out / "metrics.json", metrics)
-    plot_losses(metrics, out / "loss.png")
+    save_loss_plot(metrics, out / "loss.png")
     return metrics
-
-
-# ------------------------------------------------------------------------------------ decoder
-def weights_fingerprint(model: torch.nn.Module) -> str:
-    """SHA-256 of a model's state (identifies the world model a decoder was trained on)."""
-    h = hashlib.sha256()
-    for k, v in sorted(model.state_dict().items()):
-        h.update(k.encode())
-        h.update(v.detach().cpu().contiguous().numpy().tobytes())
-    return h.hexdigest()
-
-
-def train_decoder(checkpoint: str, data: str | None = None, out: str | None = None, epochs: int = 1,
-                  minutes: float | None = None, batch_size: int = 64, lr: float = 1e-3, seed: int = 0,
-                  progress: bool = True) -> dict:
-    """Train a decoder from frozen visual latents to 64 px frames; saves ``decoder.pt`` beside the checkpoint."""
-    model, payload = load_checkpoint(checkpoint)
-    ds = load_dataset(data or payload["dataset"]["path"])
-    torch.manual_seed(seed)
-    dec = Decoder(model.cfg)
-    opt = torch.optim.Adam(dec.parameters(), lr=lr)
-    frames = ds["train"].frames.reshape(-1, *ds["train"].frames.shape[2:])
-    test = ds["test"].frames.reshape(-1, *ds["test"].frames.shape[2:])
-    init_decoder_bias(dec, frames[::97])
-    deadline = time.perf_counter() + 60 * minutes if minutes else math.inf
-    rng = np.random.default_rng(seed)
-    bar = tqdm(total=epochs * math.ceil(len(frames) / batch_size), desc="decoder", unit="step", disable=not progress)
-    for _ in range(epochs):
-        order = rng.permutation(len(frames))
-        for i in range(0, len(order), batch_size):
-            pix = torch.from_numpy(frames[np.sort(order[i:i + batch_size])])
-            with torch.no_grad():
-                z = model.encode_visual(pix)
-            target = pix.permute(0, 3, 1, 2).float() / 127.5 - 1
-            loss = F.mse_loss(dec(z), target)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            bar.update(1)
-            bar.set_postfix(mse=f"{loss.item():.4f}")
-            if time.perf_counter() > deadline:
-                break
-        if time.perf_counter() > deadline:
-            break
-    bar.close()
-    metrics = decoder_quality(model, dec, frames, test)
-    path = Path(out) if out else Path(checkpoint).with_name("decoder.pt")
-    buf = __import__("io").BytesIO()
-    torch.save({"format": "adajepa_mini.decoder", "model_config": model.cfg.to_dict(),
-                "world_model": weights_fingerprint(model), "state_dict": dec.state_dict(), "metrics": metrics}, buf)
-    atomic_write_bytes(path, buf.getvalue())
-    return {"decoder": str(path), **metrics}
-
-
-@torch.no_grad()
-def decoder_quality(model: WorldModel, dec: Decoder, train_frames: np.ndarray, test_frames: np.ndarray,
-                    n: int = 512) -> dict[str, float]:
-    """Decoder MSE on held-out frames against the mean-training-image baseline (pixels in [-1, 1])."""
-    rng = np.random.default_rng(0)
-    pick = torch.from_numpy(test_frames[np.sort(rng.choice(len(test_frames), min(n, len(test_frames)), replace=False))])
-    target = pick.permute(0, 3, 1, 2).float() / 127.5 - 1
-    mean_img = torch.from_numpy(train_frames[:: max(1, len(train_frames) // 2000)]).permute(0, 3, 1, 2).float().mean(0) / 127.5 - 1
-    return {"decoder_mse": float(F.mse_loss(dec(model.encode_visual(pick)), target)),
-            "mean_image_mse": float(F.mse_loss(mean_img.expand_as(target), target))}
-
-
-def load_decoder(path: str | Path, model: WorldModel) -> Decoder:
-    """Load a decoder and check it was trained on this world model."""
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:
-        raise CheckpointError(f"decoder {path} is missing or corrupt: {e}") from e
-    if not isinstance(payload, dict) or payload.get("format") != "adajepa_mini.decoder":
-        raise CheckpointError(f"{path} is not an adajepa-mini decoder")
-    if payload["world_model"] != weights_fingerprint(model):
-        raise CheckpointError(f"decoder {path} was trained on a different world model checkpoint")
-    dec = Decoder(ModelConfig.from_dict(payload["model_config"]))
-    dec.load_state_dict(payload["state_dict"])
-    return dec.eval()

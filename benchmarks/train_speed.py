@@ -24,8 +24,9 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from adajepa_mini.model import (  # noqa: E402
-    Decoder, ModelConfig, WorldModel, count_parameters, curvature, parameter_groups, variance_hinge,
+    Decoder, ModelConfig, WorldModel, count_parameters, parameter_groups,
 )
+from adajepa_mini.objectives import curvature, variance_hinge  # noqa: E402
 from adajepa_mini.settings import set_threads  # noqa: E402
 
 # Candidate encoder trunks for 64 px input; the default ModelConfig is "s8_c48".

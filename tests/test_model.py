@@ -7,10 +7,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from adajepa_mini.model import (
-    Decoder, ModelConfig, WorldModel, count_parameters, curvature, latent_std, parameter_groups,
-    to_uint8_image, variance_hinge,
-)
+from adajepa_mini.model import Decoder, ModelConfig, WorldModel, count_parameters, parameter_groups, to_uint8_image
+from adajepa_mini.objectives import curvature, latent_std, variance_hinge
 
 TINY = ModelConfig(channels=(8, 8, 16, 16, 16), proj_hidden=32, visual_dim=16, proprio_emb=8,
                    action_emb=8, depth=2, heads=2)

@@ -10,12 +10,13 @@ import torch
 from adajepa_mini.checkpoint import CheckpointError, load_checkpoint, read_checkpoint, save_checkpoint
 from adajepa_mini.cli import main as cli_main
 from adajepa_mini.data import CollectConfig, WindowDataset, collect, load_dataset
-from adajepa_mini.model import WorldModel
+from adajepa_mini.decoder import load_decoder, train_decoder
 from adajepa_mini.envs import PushObjEnv
 from adajepa_mini.envs.pushobj import BLOCK_COLOUR
+from adajepa_mini.model import MODEL_PRESETS, WorldModel
+from adajepa_mini.objectives import block_moments
 from adajepa_mini.probe import SHAPE_PROBE_TARGETS, pose_targets, shape_probe
-from adajepa_mini.train import (MODEL_PRESETS, TrainConfig, block_moments, load_decoder, lr_factor, train, train_decoder,
-                                validate)
+from adajepa_mini.train import TrainConfig, lr_factor, train, validate
 
 
 @pytest.fixture(scope="module")

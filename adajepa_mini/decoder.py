@@ -1,0 +1,117 @@
+"""The visualisation decoder: frozen visual latents -> 64 px frames, trained after the world model.
+
+``python -m adajepa_mini train-decoder --checkpoint RUN/model.pt`` writes ``decoder.pt`` beside the
+checkpoint. A decoder file records the fingerprint of the world model it was trained on, and
+:func:`load_decoder` refuses a decoder of another model.
+"""
+from __future__ import annotations
+
+import hashlib
+import io
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm.auto import tqdm
+
+from .checkpoint import CheckpointError, load_checkpoint
+from .data import load_dataset
+from .model import Decoder, ModelConfig, WorldModel
+from .storage import atomic_write_bytes
+
+DECODER_FORMAT = "adajepa_mini.decoder"
+DECODER_FILE = "decoder.pt"
+"""what ``train-decoder`` writes beside a run's checkpoint unless told otherwise"""
+
+
+def weights_fingerprint(model: torch.nn.Module) -> str:
+    """SHA-256 of a model's state (identifies the world model a decoder was trained on)."""
+    h = hashlib.sha256()
+    for k, v in sorted(model.state_dict().items()):
+        h.update(k.encode())
+        h.update(v.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def init_decoder_bias(dec: Decoder, frames: np.ndarray) -> None:
+    """Start a decoder at the mean colour (mostly white) instead of grey: tanh stays off its saturated end."""
+    with torch.no_grad():
+        mean = torch.from_numpy(np.asarray(frames[:: max(1, len(frames) // 512)])).float().mean((0, 1, 2)) / 127.5 - 1
+        dec.out.bias.copy_(torch.atanh(mean.clamp(-0.95, 0.95)))
+
+
+def train_decoder(checkpoint: str, data: str | None = None, out: str | None = None, epochs: int = 1,
+                  minutes: float | None = None, batch_size: int = 64, lr: float = 1e-3, seed: int = 0,
+                  progress: bool = True) -> dict:
+    """Train a decoder from frozen visual latents to 64 px frames; saves ``decoder.pt`` beside the checkpoint."""
+    model, payload = load_checkpoint(checkpoint)
+    ds = load_dataset(data or payload["dataset"]["path"])
+    torch.manual_seed(seed)
+    dec = Decoder(model.cfg)
+    opt = torch.optim.Adam(dec.parameters(), lr=lr)
+    frames = ds["train"].frames.reshape(-1, *ds["train"].frames.shape[2:])
+    test = ds["test"].frames.reshape(-1, *ds["test"].frames.shape[2:])
+    init_decoder_bias(dec, frames[::97])
+    deadline = time.perf_counter() + 60 * minutes if minutes else math.inf
+    rng = np.random.default_rng(seed)
+    bar = tqdm(total=epochs * math.ceil(len(frames) / batch_size), desc="decoder", unit="step", disable=not progress)
+    for _ in range(epochs):
+        order = rng.permutation(len(frames))
+        for i in range(0, len(order), batch_size):
+            pix = torch.from_numpy(frames[np.sort(order[i:i + batch_size])])
+            with torch.no_grad():
+                z = model.encode_visual(pix)
+            target = pix.permute(0, 3, 1, 2).float() / 127.5 - 1
+            loss = F.mse_loss(dec(z), target)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            bar.update(1)
+            bar.set_postfix(mse=f"{loss.item():.4f}")
+            if time.perf_counter() > deadline:
+                break
+        if time.perf_counter() > deadline:
+            break
+    bar.close()
+    metrics = decoder_quality(model, dec, frames, test)
+    path = Path(out) if out else Path(checkpoint).with_name(DECODER_FILE)
+    save_decoder(path, dec, model, metrics)
+    return {"decoder": str(path), **metrics}
+
+
+@torch.no_grad()
+def decoder_quality(model: WorldModel, dec: Decoder, train_frames: np.ndarray, test_frames: np.ndarray,
+                    n: int = 512) -> dict[str, float]:
+    """Decoder MSE on held-out frames against the mean-training-image baseline (pixels in [-1, 1])."""
+    rng = np.random.default_rng(0)
+    pick = torch.from_numpy(test_frames[np.sort(rng.choice(len(test_frames), min(n, len(test_frames)), replace=False))])
+    target = pick.permute(0, 3, 1, 2).float() / 127.5 - 1
+    mean_img = torch.from_numpy(train_frames[:: max(1, len(train_frames) // 2000)]).permute(0, 3, 1, 2).float().mean(0) / 127.5 - 1
+    return {"decoder_mse": float(F.mse_loss(dec(model.encode_visual(pick)), target)),
+            "mean_image_mse": float(F.mse_loss(mean_img.expand_as(target), target))}
+
+
+def save_decoder(path: str | Path, dec: Decoder, model: WorldModel, metrics: dict) -> None:
+    """Write a decoder file (atomically) tied to ``model`` by its weights' fingerprint."""
+    buf = io.BytesIO()
+    torch.save({"format": DECODER_FORMAT, "model_config": model.cfg.to_dict(),
+                "world_model": weights_fingerprint(model), "state_dict": dec.state_dict(), "metrics": metrics}, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_decoder(path: str | Path, model: WorldModel) -> Decoder:
+    """Load a decoder and check it was trained on this world model."""
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise CheckpointError(f"decoder {path} is missing or corrupt: {e}") from e
+    if not isinstance(payload, dict) or payload.get("format") != DECODER_FORMAT:
+        raise CheckpointError(f"{path} is not an adajepa-mini decoder")
+    if payload["world_model"] != weights_fingerprint(model):
+        raise CheckpointError(f"decoder {path} was trained on a different world model checkpoint")
+    dec = Decoder(ModelConfig.from_dict(payload["model_config"]))
+    dec.load_state_dict(payload["state_dict"])
+    return dec.eval()
