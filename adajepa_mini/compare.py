@@ -13,8 +13,10 @@ from typing import Any
 import numpy as np
 
 from .checkpoint import load_checkpoint
-from .evaluation import ADAPTED_COLOUR, FROZEN_COLOUR, EvalConfig, default_goal_source, evaluate
-from .storage import atomic_write_bytes, atomic_write_figure, atomic_write_json
+from .evaluation import EvalConfig, evaluate
+from .reports import comparison_table, save_comparison_plot
+from .shipped import default_goal_source
+from .storage import atomic_write_bytes, atomic_write_json
 
 
 def mcnemar_p(only_a: int, only_b: int) -> float:
@@ -46,45 +48,6 @@ def loss_curve(result: dict, max_steps: int) -> list[float | None]:
         v = [e["steps"][t]["pred_error"] for e in result["episodes"] if len(e["steps"]) > t]
         out.append(float(np.mean(v)) if v else None)
     return out
-
-
-def plot_comparison(results: dict[str, dict], max_steps: int, path: Path, title: str) -> None:
-    from matplotlib.figure import Figure  # no pyplot: never changes a notebook's backend
-    from matplotlib.ticker import MaxNLocator
-
-    fig = Figure(figsize=(11, 3.8))
-    ax = fig.subplots(1, 2)
-    steps = np.arange(1, max_steps + 1)
-    palette = itertools.cycle(["tab:red", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive",
-                               "tab:cyan", "tab:green", "tab:gray"])
-    for name, r in results.items():
-        colour = FROZEN_COLOUR if name == "frozen" else (ADAPTED_COLOUR if len(results) == 2 else next(palette))
-        ax[0].plot(steps, 100 * np.array(r["cumulative_success"]), marker=".", color=colour, label=name)
-        curve = [np.nan if v is None else v for v in loss_curve(r, max_steps)]
-        ax[1].plot(steps, curve, marker=".", color=colour, label=name)
-    ax[0].set(xlabel="MPC step", ylabel="cumulative success (%)", title=title, ylim=(0, 100))
-    ax[1].set(xlabel="MPC step", ylabel="latent MSE of executed chunk", title="Prediction error while acting")
-    for a in ax:
-        a.xaxis.set_major_locator(MaxNLocator(integer=True))
-        a.grid(alpha=0.3)
-        a.legend()
-    atomic_write_figure(fig, path)
-
-
-def markdown_table(results: dict[str, dict], pairs: dict[str, dict], command: str) -> str:
-    f = results["frozen"]
-    lines = ["| method | success % (95% CI) | per seed | delta vs frozen | only this / only frozen (McNemar p) | adapt ms |",
-             "|---|---|---|---|---|---|"]
-    for name, r in results.items():
-        lo, hi = r["success_ci95"]
-        seeds = ", ".join(f"{100 * v:.0f}" for v in r["per_seed"].values())
-        delta = "" if name == "frozen" else f"{100 * (r['success_rate'] - f['success_rate']):+.1f}"
-        pr = pairs.get(name)
-        pair = "" if pr is None else f"{pr['only_adapted']} / {pr['only_frozen']} (p={pr['mcnemar_p']:.2f})"
-        ams = r.get("adapt_ms_median")
-        lines.append(f"| {name} | {100 * r['success_rate']:.1f} ({100 * lo:.0f}-{100 * hi:.0f}) | {seeds} | {delta} | "
-                     f"{pair} | {'' if ams is None else f'{ams:.1f}'} |")
-    return "\n".join(lines) + f"\n\nCommand: `{command}`\n"
 
 
 GRID_KEYS = ("lr_scale", "pred_lr", "enc_lr", "steps", "optimizer", "buffer", "every", "stop_grad", "gate", "gate_on",
@@ -146,7 +109,7 @@ def compare(cfg: EvalConfig, presets: list[str], adapt_overrides: dict | None = 
     if out:
         path = Path(out)
         atomic_write_json(path, summary, digits=6, indent=1)
-        atomic_write_bytes(path.with_suffix(".md"), markdown_table(results, pairs, command).encode())
-        plot_comparison(results, cfg.max_steps, path.with_suffix(".png"),
-                        f"{cfg.shape}{' / ' + cfg.shift if cfg.shift else ''}, {cfg.planner.upper()}")
+        atomic_write_bytes(path.with_suffix(".md"), comparison_table(results, pairs, command).encode())
+        save_comparison_plot(results, summary["pred_error_curves"], cfg.max_steps, path.with_suffix(".png"),
+                             f"{cfg.shape}{' / ' + cfg.shift if cfg.shift else ''}, {cfg.planner.upper()}")
     return summary

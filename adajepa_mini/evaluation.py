@@ -1,4 +1,4 @@
-"""Evaluation harness: fixed start/goal pairs per seed, batched MPC episodes, JSON + plot.
+"""Evaluation harness: fixed start/goal pairs per seed, batched MPC episodes, their statistics; JSON + plot.
 
 ``python -m adajepa_mini evaluate --checkpoint CKPT --shape T --planner cem --episodes 50 --seeds 0,1,2``.
 Goals come from :func:`adajepa_mini.data.sample_goals` on the held-out split, fixed by the seed, so
@@ -18,14 +18,15 @@ from tqdm.auto import tqdm
 
 from .checkpoint import load_checkpoint
 from .data import load_goal_split, sample_goals
-from .envs import PushObjEnv, get_shape, success
+from .envs import PushObjEnv, get_shape, success, wrap_angle
 from .envs.shifts import check_shift
 from .mpc import EpisodeRecord, MPCConfig, Problem, StepEvent, run_episodes
 from .oracle import OracleConfig, run_oracle
-from .storage import atomic_write_figure, atomic_write_json
+from .reports import save_cumulative_plot
+from .shipped import default_goal_source
+from .storage import atomic_write_json
 
 PLANNERS = ("cem", "gd", "oracle")
-FROZEN_COLOUR, ADAPTED_COLOUR, ORACLE_COLOUR = "tab:blue", "tab:red", "tab:gray"
 
 
 @dataclass
@@ -87,21 +88,6 @@ def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return (max(0.0, c - h), min(1.0, c + h))
 
 
-def default_goal_source(checkpoint: str | None, payload: dict | None) -> str | None:
-    """The states-only test split shipped beside the checkpoint (``<stem>_test.npz``; for PushObj it also
-    holds goals of the unseen shapes) if there is one, else the checkpoint's training dataset."""
-    if payload is None:
-        return None
-    path = Path(payload.get("dataset", {}).get("path", ""))
-    shipped = Path(checkpoint).with_name(Path(checkpoint).stem + "_test.npz")
-    if shipped.exists():
-        return str(shipped)
-    if path.is_dir():
-        return str(path)
-    raise ValueError(f"the checkpoint's dataset {path} is not here and no {shipped.name} ships beside it; "
-                     "pass --data")
-
-
 def make_problems(cfg: EvalConfig, data: str) -> list[Problem]:
     """The evaluation episodes for every seed (start/goal pairs fixed by the seed)."""
     test = load_goal_split(data)
@@ -152,7 +138,7 @@ def goal_statistics(problems: list[Problem]) -> dict[str, float]:
     st = np.array([p.goal.start_state for p in problems])
     gl = np.array([p.goal.goal_state for p in problems])
     block = np.linalg.norm(gl[:, 2:4] - st[:, 2:4], axis=1)
-    turn = np.abs((gl[:, 4] - st[:, 4] + np.pi) % (2 * np.pi) - np.pi)
+    turn = np.abs(wrap_angle(gl[:, 4] - st[:, 4]))
     agent = np.linalg.norm(gl[:, :2] - st[:, :2], axis=1)
     q = lambda x, p: round(float(np.percentile(x, p)), 3)  # noqa: E731
     return {"block_move_px_median": q(block, 50), "block_move_px_p90": q(block, 90),
@@ -165,21 +151,6 @@ def cumulative_success(records: list[EpisodeRecord], max_steps: int) -> np.ndarr
     """Fraction of episodes solved by MPC step 1..max_steps."""
     first = np.array([r.mpc_steps if r.success else max_steps + 1 for r in records])
     return np.array([(first <= t).mean() for t in range(1, max_steps + 1)])
-
-
-def plot_cumulative(curves: dict[str, np.ndarray], path: Path, title: str) -> None:
-    """Cumulative success vs MPC step, one line per method (frozen blue, adapted red)."""
-    from matplotlib.figure import Figure  # no pyplot: never changes a notebook's backend
-
-    fig = Figure(figsize=(5.5, 3.8))
-    ax = fig.subplots()
-    for name, c in curves.items():
-        colour = FROZEN_COLOUR if "frozen" in name else ORACLE_COLOUR if "oracle" in name else ADAPTED_COLOUR
-        ax.plot(np.arange(1, len(c) + 1), 100 * c, marker=".", label=name, color=colour)
-    ax.set(xlabel="MPC step (5 env steps each)", ylabel="cumulative success (%)", title=title, ylim=(0, 100))
-    ax.grid(alpha=0.3)
-    ax.legend()
-    atomic_write_figure(fig, path)
 
 
 def evaluate(cfg: EvalConfig, model: Any = None, adapter_factory: Any = None, label: str | None = None,
@@ -223,6 +194,6 @@ def evaluate(cfg: EvalConfig, model: Any = None, adapter_factory: Any = None, la
     if cfg.out:
         out = Path(cfg.out)
         atomic_write_json(out, result, digits=6, indent=1)
-        plot_cumulative({label: np.array(result["cumulative_success"])}, out.with_suffix(".png"),
-                        f"{cfg.shape}{' / ' + cfg.shift if cfg.shift else ''}, {cfg.planner.upper()}")
+        save_cumulative_plot({label: np.array(result["cumulative_success"])}, out.with_suffix(".png"),
+                             f"{cfg.shape}{' / ' + cfg.shift if cfg.shift else ''}, {cfg.planner.upper()}")
     return result

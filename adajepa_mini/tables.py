@@ -28,7 +28,8 @@ from typing import Sequence
 import numpy as np
 
 from .envs import UNSEEN_SHAPES
-from .evaluation import ADAPTED_COLOUR, FROZEN_COLOUR, EvalConfig, goal_statistics, make_problems
+from .evaluation import EvalConfig, goal_statistics, make_problems
+from .reports import ADAPTED_COLOUR, FROZEN_COLOUR
 from .result_files import read_result, rerun_command, slim
 from .storage import atomic_write_bytes, atomic_write_figure
 

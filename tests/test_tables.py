@@ -13,8 +13,9 @@ from pathlib import Path
 import pytest
 
 from adajepa_mini import tables
-from adajepa_mini.compare import compare, markdown_table
+from adajepa_mini.compare import compare
 from adajepa_mini.evaluation import EvalConfig
+from adajepa_mini.reports import comparison_table
 from adajepa_mini.result_files import (EPISODES_SUFFIX, episodes_path, read_episodes, read_result, rerun_command,
                                        slim, write_result)
 from adajepa_mini.storage import atomic_write_json, round_floats
@@ -63,7 +64,7 @@ def test_committed_tables_regenerate_byte_for_byte(path, tmp_path, monkeypatch):
 def test_compare_tables_regenerate_from_summaries(path):
     """Every compare's own table (rows above its command line) comes back from the summary alone."""
     s = read_result(path)
-    table = markdown_table(s["methods"], s["paired"], s["command"])
+    table = comparison_table(s["methods"], s["paired"], s["command"])
     committed = path.with_suffix(".md").read_text()
     assert table.split("\n\nCommand:")[0] == committed.split("\n\nCommand:")[0]
 
