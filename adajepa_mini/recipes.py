@@ -15,9 +15,9 @@ from pathlib import Path
 
 from .checkpoint import load_checkpoint, save_checkpoint
 from .data import CollectConfig, collect, concat_splits, load_dataset, save_states_split
-from .train import TrainConfig, train, train_decoder
-
-SHIPPED = Path(__file__).resolve().parent / "checkpoints"
+from .decoder import DECODER_FILE, train_decoder
+from .shipped import ShippedBundle, shipped_dir
+from .train import TrainConfig, train
 
 
 @dataclass(frozen=True)
@@ -123,17 +123,17 @@ def ship_run(name: str, root: str = ".") -> Path:
         raise ValueError(f"recipe {name!r} is not shipped; shipped recipes: "
                          + ", ".join(k for k, v in RECIPES.items() if v.ship_as))
     data, run = Path(root) / "data" / name, Path(root) / "runs" / name
-    SHIPPED.mkdir(exist_ok=True)
+    bundle = ShippedBundle(r.ship_as)
+    shipped_dir().mkdir(exist_ok=True)
     model, payload = load_checkpoint(run / "model.pt")
     keep = {k: v for k, v in payload.items() if k not in ("format", "version", "model_config", "state_dict", "optimizer")}
-    target = SHIPPED / f"{r.ship_as}.pt"
-    save_checkpoint(target, model, **keep)
-    shutil.copyfile(run / "decoder.pt", SHIPPED / f"{r.ship_as}_decoder.pt")
+    save_checkpoint(bundle.checkpoint, model, **keep)
+    shutil.copyfile(run / DECODER_FILE, bundle.decoder)
     ds = load_dataset(data, mmap=True)
     test, meta = ds["test"], {**ds.meta["config"]}
     if r.unseen_shapes:  # goals of the shapes never trained on, for the shape-shift evaluation
         unseen = load_dataset(Path(root) / "data" / f"{name}_unseen", mmap=True)
         test, meta["unseen"] = concat_splits([test, unseen["test"]]), unseen.meta["config"]
-    save_states_split(test, SHIPPED / f"{r.ship_as}_test.npz", meta=meta)
-    shutil.copyfile(run / "recipe.json", SHIPPED / f"{r.ship_as}.json")
-    return target
+    save_states_split(test, bundle.goals, meta=meta)
+    shutil.copyfile(run / "recipe.json", bundle.summary)
+    return bundle.checkpoint

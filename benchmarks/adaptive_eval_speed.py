@@ -12,14 +12,16 @@ import argparse
 
 from adajepa_mini.adaptation import AdaptConfig, make_adapter_factory
 from adajepa_mini.checkpoint import load_checkpoint
-from adajepa_mini.evaluation import EvalConfig, default_goal_source, evaluate
-from adajepa_mini.recipes import SHIPPED
+from adajepa_mini.evaluation import EvalConfig, evaluate
+from adajepa_mini.settings import set_threads
+from adajepa_mini.shipped import ShippedBundle, default_goal_source
 from common import report
 
 
 def main() -> None:
+    set_threads()  # $ADAJEPA_THREADS or 1, as the CLI sets it
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--checkpoint", default=str(SHIPPED / "pusht.pt"))
+    p.add_argument("--checkpoint", default=str(ShippedBundle("pusht").checkpoint))
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--max-steps", type=int, default=8)
     p.add_argument("--preset", default="predlast+enclast")

@@ -19,16 +19,15 @@ import numpy as np
 import torch
 import viser
 
-import adajepa_mini
 from adajepa_mini.adaptation import Adapter, AdaptConfig
 from adajepa_mini.checkpoint import load_checkpoint
 from adajepa_mini.data import load_goal_split, sample_goals
+from adajepa_mini.decoder import load_decoder
 from adajepa_mini.envs import SHIFTS, PushObjEnv, get_shape
 from adajepa_mini.envs.pushobj import ANCHOR_POSE
-from adajepa_mini.evaluation import default_goal_source
 from adajepa_mini.model import to_uint8_image
 from adajepa_mini.mpc import Problem, run_episodes
-from adajepa_mini.train import load_decoder
+from adajepa_mini.shipped import DEFAULT_NAME, ShippedBundle, decoder_beside, default_goal_source
 
 from .export import export_episode
 from .scene import AgentDrawing, Board
@@ -38,7 +37,7 @@ from .stream import ADAPTIVE, COLOURS, FROZEN, HEX, EpisodeStream, tile, upscale
 
 log = logging.getLogger("viewer")
 
-DEFAULT_CHECKPOINT = Path(adajepa_mini.__file__).resolve().parent / "checkpoints" / "pusht.pt"
+DEFAULT_CHECKPOINT = ShippedBundle(DEFAULT_NAME).checkpoint
 DEFAULT_EXPORT_DIR = "runs/viewer_exports"
 IMAGE_SCALE = 3
 """observation and goal panels are upscaled (nearest) this many times"""
@@ -436,15 +435,6 @@ class ViewerApp:
         return self.last_export
 
 
-def find_decoder(checkpoint: str | Path) -> Path | None:
-    """A decoder shipped beside a checkpoint: ``decoder.pt`` or ``<stem>_decoder.pt``."""
-    ck = Path(checkpoint)
-    for p in (ck.with_name(f"{ck.stem}_decoder.pt"), ck.with_name("decoder.pt")):
-        if p.is_file():
-            return p
-    return None
-
-
 def launch(checkpoint: str | Path | None = None, port: int = 8080, host: str = "127.0.0.1",
            data: str | None = None, decoder: str | Path | None = None,
            export_dir: str | Path = DEFAULT_EXPORT_DIR, verbose: bool = True) -> ViewerApp:
@@ -462,7 +452,7 @@ def launch(checkpoint: str | Path | None = None, port: int = 8080, host: str = "
     model, payload = load_checkpoint(checkpoint)
     goal_source = data or default_goal_source(str(checkpoint), payload)
     dec = None
-    path = Path(decoder) if decoder else find_decoder(checkpoint)
+    path = Path(decoder) if decoder else decoder_beside(checkpoint)
     if path is not None:
         try:
             dec = load_decoder(path, model)
