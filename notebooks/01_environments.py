@@ -31,8 +31,10 @@ import matplotlib.pyplot as plt
 import numpy as np
 from IPython.display import Markdown, display
 
-from adajepa_mini import plots
+from adajepa_mini import figures, inspection, notebook, reports
 from adajepa_mini.envs import SHAPES, SHIFTS
+
+notebook.setup()  # torch threads: $ADAJEPA_THREADS or 1, as the CLI sets them
 
 # %% [markdown]
 # ## Every shape
@@ -40,7 +42,7 @@ from adajepa_mini.envs import SHAPES, SHIFTS
 # world is 7 numbers: agent x, y, block x, y, block angle, agent vx, vy.
 
 # %%
-plots.shape_gallery();
+figures.shape_gallery();
 
 # %% [markdown]
 # ## Every visual shift
@@ -49,7 +51,7 @@ plots.shape_gallery();
 # The model only ever sees 64 x 64 px frames like these.
 
 # %%
-plots.shift_gallery("T");
+figures.shift_gallery("T");
 
 # %% [markdown]
 # ## The physics
@@ -58,8 +60,8 @@ plots.shift_gallery("T");
 # contact ends). `info["contacts"]` counts the physics substeps (of 10) with pusher-block contact.
 
 # %%
-demo = plots.push_demo("T", action=(0.15, 0.0), steps=DEMO_STEPS)
-plots.plot_push_demo(demo);
+demo = inspection.push_demo("T", action=(0.15, 0.0), steps=DEMO_STEPS)
+figures.plot_push_demo(demo);
 
 # %%
 moved = np.linalg.norm(demo["states"][-1, 2:4] - demo["states"][0, 2:4])
@@ -71,9 +73,9 @@ print(f"block moved {moved:.0f} px; steps with contact: {(demo['contacts'] > 0).
 # the wrapped block-angle error below pi/9 (20 degrees). Note that the *agent* has to be in place too.
 
 # %%
-cases = plots.success_examples()
-display(Markdown(plots.markdown_table([{k: v for k, v in c.items() if k != "state"} for c in cases])))
-plots.plot_success_examples(cases);
+cases = inspection.success_examples()
+display(Markdown(reports.markdown_table([{k: v for k, v in c.items() if k != "state"} for c in cases])))
+figures.plot_success_examples(cases);
 
 # %% [markdown]
 # ## Try it: pick a shape and a shift
@@ -84,7 +86,7 @@ shown = {}
 out = widgets.Output()
 
 def show(shape, shift):
-    img = plots.observation(shape, None if shift == "clean" else shift)
+    img = inspection.observation(shape, None if shift == "clean" else shift)
     shown.update(shape=shape, shift=shift, image=img)
     with out:
         out.clear_output(wait=True)

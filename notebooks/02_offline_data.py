@@ -31,10 +31,12 @@ TRAJECTORIES = 20 if QUICK else 200
 
 from IPython.display import Markdown, display
 
-from adajepa_mini import plots
+from adajepa_mini import figures, notebook
 from adajepa_mini.data import CollectConfig, WindowDataset, collect, load_dataset, sample_goals
 
-ROOT = plots.notebook_root()
+notebook.setup()  # torch threads: $ADAJEPA_THREADS or 1, as the CLI sets them
+
+ROOT = notebook.notebook_root()
 
 # %% [markdown]
 # ## Collect
@@ -58,10 +60,10 @@ print({k: v.shape for k, v in vars(ds["train"]).items() if hasattr(v, "shape")})
 # evaluation); right: the action distribution.
 
 # %%
-plots.plot_dataset_stats(ds);
+figures.plot_dataset_stats(ds);
 
 # %%
-plots.plot_trajectory(ds["train"], 0, every=10);
+figures.plot_trajectory(ds["train"], 0, every=10);
 
 # %% [markdown]
 # ## Windows, frameskip and history
@@ -73,7 +75,7 @@ plots.plot_trajectory(ds["train"], 0, every=10);
 windows = WindowDataset(ds["train"])
 item = windows[0]
 print(f"{len(windows)} windows; one window:", {k: tuple(v.shape) for k, v in item.items()})
-plots.plot_window(windows, 0);
+figures.plot_window(windows, 0);
 
 # %% [markdown]
 # ## Goals for evaluation
@@ -84,4 +86,4 @@ plots.plot_window(windows, 0);
 # %%
 goals = sample_goals(ds["test"], 4, seed=0)
 assert len(goals) == 4 and goals[0].goal_pixels.shape == (64, 64, 3)
-plots.plot_goals(goals);
+figures.plot_goals(goals);

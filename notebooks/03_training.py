@@ -46,19 +46,22 @@ DECODER = dict(epochs=1) if QUICK else dict(epochs=100, minutes=1.0)
 import matplotlib.pyplot as plt
 from IPython.display import Markdown, display
 
-from adajepa_mini import plots
+from adajepa_mini import figures, inspection, notebook, reports
 from adajepa_mini.checkpoint import load_checkpoint
 from adajepa_mini.data import CollectConfig, collect, load_dataset
-from adajepa_mini.model import WorldModel, count_parameters
-from adajepa_mini.train import TrainConfig, load_decoder, model_preset, train, train_decoder
+from adajepa_mini.decoder import load_decoder, train_decoder
+from adajepa_mini.model import WorldModel, count_parameters, model_preset
+from adajepa_mini.train import TrainConfig, train
 
-ROOT = plots.notebook_root()
+notebook.setup()  # torch threads: $ADAJEPA_THREADS or 1, as the CLI sets them
+
+ROOT = notebook.notebook_root()
 DATA, RUN = ROOT / "data" / "nb03", ROOT / "runs" / "nb03"
 
 # %%
 m = WorldModel(model_preset(PRESET))
-display(Markdown(plots.markdown_table([{"part": n, "parameters": count_parameters(getattr(m, n))}
-                                       for n in ("encoder", "proprio_encoder", "action_encoder", "predictor")])))
+display(Markdown(reports.markdown_table([{"part": n, "parameters": count_parameters(getattr(m, n))}
+                                         for n in ("encoder", "proprio_encoder", "action_encoder", "predictor")])))
 
 # %% [markdown]
 # ## Data and live training
@@ -71,12 +74,12 @@ collect(CollectConfig(out=str(DATA), shapes=("T",), trajectories=TRAJECTORIES, t
 metrics = train(TrainConfig(data=str(DATA), out=str(RUN), preset=PRESET, **TRAIN))
 
 # %%
-plots.plot_training(metrics);
+figures.plot_training(metrics);
 
 # %%
 if "probe_r2" in metrics:
     display(Markdown("Linear probes (R^2 on held-out frames, from the full latent):\n\n"
-                     + plots.markdown_table([metrics["probe_r2"]["z"]])))
+                     + reports.markdown_table([metrics["probe_r2"]["z"]])))
 
 # %% [markdown]
 # ## Latent spread: no collapse
@@ -86,7 +89,7 @@ if "probe_r2" in metrics:
 # %%
 model, _ = load_checkpoint(RUN / "model.pt")
 ds = load_dataset(DATA)
-plots.plot_latent_spread(model, ds["test"], n=256 if QUICK else 1024);
+figures.plot_latent_spread(model, ds["test"], n=256 if QUICK else 1024);
 
 # %% [markdown]
 # ## Open-loop imagination, decoded
@@ -96,8 +99,8 @@ plots.plot_latent_spread(model, ds["test"], n=256 if QUICK else 1024);
 # %%
 train_decoder(str(RUN / "model.pt"), data=str(DATA), **DECODER)
 decoder = load_decoder(RUN / "decoder.pt", model)
-rollout = plots.open_loop_rollout(model, decoder, ds["test"], traj=0, start=0, steps=5)
-plots.plot_rollout(rollout);
+rollout = inspection.open_loop_rollout(model, decoder, ds["test"], traj=0, start=0, steps=5)
+figures.plot_rollout(rollout);
 
 # %%
 assert metrics["epochs"][-1]["latent_std_mean"] > 0.05, "latents collapsed"

@@ -30,14 +30,16 @@ MAX_STEPS = 3 if QUICK else 20
 import matplotlib.pyplot as plt
 from IPython.display import Markdown, display
 
-from adajepa_mini import plots
+from adajepa_mini import figures, inspection, notebook, reports
 from adajepa_mini.checkpoint import load_checkpoint
 from adajepa_mini.mpc import MPCConfig, collect_records
 from adajepa_mini.planning import GDConfig
 
-CEM = plots.notebook_cem(QUICK)   # official: 200 / 30 / 10
+notebook.setup()  # torch threads: $ADAJEPA_THREADS or 1, as the CLI sets them
+
+CEM = notebook.notebook_cem(QUICK)   # official: 200 / 30 / 10
 GD = GDConfig(steps=5) if QUICK else GDConfig()                              # official: Adam lr 0.1, 100 steps
-nm = plots.notebook_model(QUICK)
+nm = notebook.notebook_model(QUICK)
 model, _ = load_checkpoint(nm.checkpoint)
 print("model:", nm.source)
 
@@ -49,11 +51,11 @@ print("model:", nm.source)
 # weighted mean over all of them (`all`); `staged` uses `last` for the first 5 MPC steps, then `all`.
 
 # %%
-problems = plots.notebook_problems(nm, EPISODES)
-plots.plot_goals([p.goal for p in problems]);
+problems = notebook.notebook_problems(nm, EPISODES)
+figures.plot_goals([p.goal for p in problems]);
 
 # %%
-costs = plots.start_goal_costs(model, problems[0].goal, mode="last")
+costs = inspection.start_goal_costs(model, problems[0].goal, mode="last")
 print({k: round(v, 4) for k, v in costs.items()})
 assert costs["goal vs goal"] < 1e-6 < costs["start vs goal"]
 
@@ -64,12 +66,12 @@ assert costs["goal vs goal"] < 1e-6 < costs["start vs goal"]
 # plan the first model step (5 env actions) is executed in the real simulator, then we replan (MPC).
 
 # %%
-traces = {"CEM": plots.trace_episode(model, problems[:1], MPCConfig(planner="cem", max_steps=MAX_STEPS, cem=CEM)),
-          "GD": plots.trace_episode(model, problems[:1], MPCConfig(planner="gd", max_steps=MAX_STEPS, gd=GD))}
-plots.plot_cost_curves(traces);
+traces = {"CEM": inspection.trace_episode(model, problems[:1], MPCConfig(planner="cem", max_steps=MAX_STEPS, cem=CEM)),
+          "GD": inspection.trace_episode(model, problems[:1], MPCConfig(planner="gd", max_steps=MAX_STEPS, gd=GD))}
+figures.plot_cost_curves(traces);
 
 # %%
-plots.plot_paths({name: t["records"][0] for name, t in traces.items()});
+figures.plot_paths({name: t["records"][0] for name, t in traces.items()});
 
 # %% [markdown]
 # ## Success of the frozen model
@@ -79,8 +81,8 @@ plots.plot_paths({name: t["records"][0] for name, t in traces.items()});
 # %%
 mpc = MPCConfig(planner="cem", max_steps=MAX_STEPS, cem=CEM)
 frozen = collect_records(model, problems, mpc)
-display(Markdown(plots.markdown_table(plots.summary_rows({"frozen (CEM)": frozen}, MAX_STEPS))))
-plots.plot_cumulative({"frozen (CEM)": frozen}, MAX_STEPS, "Frozen world model, CEM");
+display(Markdown(reports.markdown_table(reports.summary_rows({"frozen (CEM)": frozen}))))
+figures.plot_cumulative({"frozen (CEM)": frozen}, MAX_STEPS, "Frozen world model, CEM");
 
 # %%
 assert len(frozen) == EPISODES and all(1 <= r.mpc_steps <= MAX_STEPS for r in frozen)

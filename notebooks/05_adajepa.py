@@ -41,18 +41,20 @@ import ipywidgets as widgets
 import matplotlib.pyplot as plt
 from IPython.display import Markdown, display
 
-from adajepa_mini import plots
+from adajepa_mini import figures, inspection, notebook, reports
 from adajepa_mini.adaptation import AdaptConfig, make_adapter_factory, select_parameters
 from adajepa_mini.checkpoint import load_checkpoint
 from adajepa_mini.mpc import MPCConfig, collect_records
 
-CEM = plots.notebook_cem(QUICK)
+notebook.setup()  # torch threads: $ADAJEPA_THREADS or 1, as the CLI sets them
+
+CEM = notebook.notebook_cem(QUICK)
 mpc = MPCConfig(planner="cem", max_steps=MAX_STEPS, cem=CEM)
-nm = plots.notebook_model(QUICK)
+nm = notebook.notebook_model(QUICK)
 model, _ = load_checkpoint(nm.checkpoint)
 SHIFT = "dark"
-problems = plots.notebook_problems(nm, EPISODES, shift=SHIFT)
-clean_problems = plots.notebook_problems(nm, 1)
+problems = notebook.notebook_problems(nm, EPISODES, shift=SHIFT)
+clean_problems = notebook.notebook_problems(nm, 1)
 print("model:", nm.source)
 
 # %% [markdown]
@@ -70,7 +72,7 @@ print("\n".join(select_parameters(model, adapt_cfg)))
 # The same loop on an undistorted goal: the model predicts well, so (almost) no step passes the gate.
 
 # %%
-clean_trace = plots.trace_episode(model, clean_problems, mpc, make_adapter_factory(adapt_cfg)(model, 1))
+clean_trace = inspection.trace_episode(model, clean_problems, mpc, make_adapter_factory(adapt_cfg)(model, 1))
 clean_steps = clean_trace["records"][0].steps
 print(f"clean episode: {sum(s.adapt['updated'] for s in clean_steps)} of {len(clean_steps)} MPC steps updated the "
       f"weights; newest-transition loss median {sorted(s.adapt['new_loss_before'] for s in clean_steps)[len(clean_steps) // 2]:.4f}")
@@ -82,16 +84,16 @@ print(f"clean episode: {sum(s.adapt['updated'] for s in clean_steps)} of {len(cl
 
 # %%
 adapter = make_adapter_factory(adapt_cfg)(model, 1)
-trace = plots.trace_episode(model, problems[:1], mpc, adapter)
+trace = inspection.trace_episode(model, problems[:1], mpc, adapter)
 record = trace["records"][0]
-display(Markdown(plots.markdown_table(plots.adapt_rows(record))))
+display(Markdown(reports.markdown_table(inspection.adapt_rows(record))))
 
 # %%
-plots.plot_adapt_steps(record);
+figures.plot_adapt_steps(record);
 
 # %%
-changes = plots.weight_changes(adapter, episode=0)
-plots.plot_weight_changes(changes, "Which weights moved in this episode (L2 change from frozen)");
+changes = inspection.weight_changes(adapter, episode=0)
+figures.plot_weight_changes(changes, "Which weights moved in this episode (L2 change from frozen)");
 
 # %% [markdown]
 # ## Frozen vs adaptive on the same goals
@@ -100,8 +102,8 @@ plots.plot_weight_changes(changes, "Which weights moved in this episode (L2 chan
 # %%
 results = {"frozen": collect_records(model, problems, mpc),
            "adapted": collect_records(model, problems, mpc, make_adapter_factory(adapt_cfg)(model, len(problems)))}
-display(Markdown(plots.markdown_table(plots.summary_rows(results, MAX_STEPS))))
-plots.plot_cumulative(results, MAX_STEPS, f"Frozen vs adapted (predlast+enclast), CEM, {SHIFT} shift");
+display(Markdown(reports.markdown_table(reports.summary_rows(results))))
+figures.plot_cumulative(results, MAX_STEPS, f"Frozen vs adapted (predlast+enclast), CEM, {SHIFT} shift");
 
 # %% [markdown]
 # Toggle between the two runs to see each one's executed paths on the first problem.
@@ -111,10 +113,10 @@ view = {}
 out = widgets.Output()
 
 def show_method(name):
-    view.update(method=name, rows=plots.summary_rows({name: results[name]}, MAX_STEPS))
+    view.update(method=name, rows=reports.summary_rows({name: results[name]}))
     with out:
         out.clear_output(wait=True)
-        plots.plot_paths({name: results[name][0]})
+        figures.plot_paths({name: results[name][0]})
         plt.show()
     return view["rows"]
 

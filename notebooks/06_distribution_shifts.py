@@ -35,24 +35,26 @@ UNSEEN_TRAJECTORIES = 4 if QUICK else 20
 import matplotlib.pyplot as plt
 from IPython.display import Image, Markdown, display
 
-from adajepa_mini import plots
+from adajepa_mini import figures, notebook, reports
 from adajepa_mini.adaptation import AdaptConfig, make_adapter_factory
 from adajepa_mini.checkpoint import load_checkpoint
 from adajepa_mini.data import CollectConfig, collect
 from adajepa_mini.envs import UNSEEN_SHAPES
 from adajepa_mini.evaluation import EvalConfig, make_problems
 from adajepa_mini.mpc import MPCConfig, collect_records
-from adajepa_mini.recipes import SHIPPED
+from adajepa_mini.shipped import ShippedBundle
 
-CEM = plots.notebook_cem(QUICK)
+notebook.setup()  # torch threads: $ADAJEPA_THREADS or 1, as the CLI sets them
+
+CEM = notebook.notebook_cem(QUICK)
 mpc = MPCConfig(planner="cem", max_steps=MAX_STEPS, cem=CEM)
 adapt_cfg = AdaptConfig(preset="predlast+enclast")
-nm = plots.notebook_model(QUICK)
+nm = notebook.notebook_model(QUICK)
 model, _ = load_checkpoint(nm.checkpoint)
 print("model:", nm.source)
 
 # %%
-plots.shift_gallery("T", [None, *SHIFT_LIST]);
+figures.shift_gallery("T", [None, *SHIFT_LIST]);
 
 # %% [markdown]
 # ## Frozen vs adaptive under each visual shift (PushT model)
@@ -61,17 +63,17 @@ plots.shift_gallery("T", [None, *SHIFT_LIST]);
 # %%
 runs = {}
 for shift in SHIFT_LIST:
-    problems = plots.notebook_problems(nm, EPISODES, shift=shift)
+    problems = notebook.notebook_problems(nm, EPISODES, shift=shift)
     runs[shift] = {"frozen": collect_records(model, problems, mpc),
                    "adapted": collect_records(model, problems, mpc, make_adapter_factory(adapt_cfg)(model, len(problems)))}
 
 # %%
-rows = [{"shift": s, **r} for s, res in runs.items() for r in plots.summary_rows(res, MAX_STEPS)]
-display(Markdown(plots.markdown_table(rows)))
+rows = [{"shift": s, **r} for s, res in runs.items() for r in reports.summary_rows(res)]
+display(Markdown(reports.markdown_table(rows)))
 
 # %%
 for shift, res in runs.items():
-    plots.plot_cumulative(res, MAX_STEPS, f"PushT under {shift}: success vs MPC step")
+    figures.plot_cumulative(res, MAX_STEPS, f"PushT under {shift}: success vs MPC step")
     plt.show()
 
 # %% [markdown]
@@ -83,15 +85,15 @@ for shift, res in runs.items():
 # trajectories: the setup only.)
 
 # %%
-plots.shape_gallery(UNSEEN_SHAPES);
+figures.shape_gallery(UNSEEN_SHAPES);
 
 # %%
-if not QUICK and (SHIPPED / "pushobj.pt").exists():
-    obj = plots.notebook_model(QUICK, "pushobj")
+if not QUICK and ShippedBundle("pushobj").exists():
+    obj = notebook.notebook_model(QUICK, "pushobj")
     goals = obj.data
 else:
     obj = nm
-    goals = str(collect(CollectConfig(out=str(plots.notebook_root() / "data" / "nb06-I"), shapes=("I",),
+    goals = str(collect(CollectConfig(out=str(notebook.notebook_root() / "data" / "nb06-I"), shapes=("I",),
                                       trajectories=UNSEEN_TRAJECTORIES, test_fraction=0.5, overwrite=True),
                         progress=False))
 obj_model, _ = load_checkpoint(obj.checkpoint)
@@ -100,8 +102,8 @@ problems = make_problems(EvalConfig(checkpoint=obj.checkpoint, data=goals, shape
 shape_runs = {"frozen": collect_records(obj_model, problems, mpc),
               "adapted": collect_records(obj_model, problems, mpc, make_adapter_factory(adapt_cfg)(obj_model, len(problems)))}
 print("model:", obj.source)
-display(Markdown(plots.markdown_table(plots.summary_rows(shape_runs, MAX_STEPS))))
-plots.plot_cumulative(shape_runs, MAX_STEPS, "Unseen shape I: success vs MPC step");
+display(Markdown(reports.markdown_table(reports.summary_rows(shape_runs))))
+figures.plot_cumulative(shape_runs, MAX_STEPS, "Unseen shape I: success vs MPC step");
 
 # %% [markdown]
 # ## The full tables (3 seeds x 50 episodes)
@@ -110,7 +112,7 @@ plots.plot_cumulative(shape_runs, MAX_STEPS, "Unseen shape I: success vs MPC ste
 # are in `results/`. The `target` column is the adaptation issue's target for that row.
 
 # %%
-for md in plots.result_tables("adaptation_*.md"):
+for md in notebook.result_tables("adaptation_*.md"):
     display(Markdown(f"**{md.stem}**\n\n" + md.read_text()))
     if md.with_suffix(".png").exists():
         display(Image(filename=str(md.with_suffix(".png"))))

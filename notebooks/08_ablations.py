@@ -35,16 +35,18 @@ import ipywidgets as widgets
 import matplotlib.pyplot as plt
 from IPython.display import Markdown, display
 
-from adajepa_mini import plots
+from adajepa_mini import figures, notebook, reports
 from adajepa_mini.adaptation import PRESETS, AdaptConfig, make_adapter_factory
 from adajepa_mini.checkpoint import load_checkpoint
 from adajepa_mini.mpc import MPCConfig, collect_records
 
-CEM = plots.notebook_cem(QUICK)
+notebook.setup()  # torch threads: $ADAJEPA_THREADS or 1, as the CLI sets them
+
+CEM = notebook.notebook_cem(QUICK)
 mpc = MPCConfig(planner="cem", max_steps=MAX_STEPS, cem=CEM)
-nm = plots.notebook_model(QUICK)
+nm = notebook.notebook_model(QUICK)
 model, _ = load_checkpoint(nm.checkpoint)
-problems = plots.notebook_problems(nm, EPISODES, shift="dark")
+problems = notebook.notebook_problems(nm, EPISODES, shift="dark")
 results = {"frozen": collect_records(model, problems, mpc)}
 print("model:", nm.source)
 
@@ -56,11 +58,11 @@ def run_setting(preset="predlast+enclast", lr_scale=1.0, steps=1, buffer="recent
     cfg = AdaptConfig(preset=preset, lr_scale=lr_scale, steps=steps, buffer=buffer, gate=gate)
     name = f"{preset} lr x{lr_scale:g} U={steps} {buffer} gate {gate:g}"
     results[name] = collect_records(model, problems, mpc, make_adapter_factory(cfg)(model, len(problems)))
-    rows = plots.summary_rows(results, MAX_STEPS)
+    rows = reports.summary_rows(results)
     with out:
         out.clear_output(wait=True)
-        display(Markdown(plots.markdown_table(rows)))
-        plots.plot_ablation({r["method"]: r for r in rows})
+        display(Markdown(reports.markdown_table(rows)))
+        figures.plot_ablation({r["method"]: r for r in rows})
         plt.show()
     return rows[-1]
 
@@ -84,11 +86,11 @@ row_lora = run_setting("lora", 1.0 if QUICK else 3.0, 2 if QUICK else 1, "recent
 assert len(results) == 3 and row_lora["method"].startswith("lora") and row_lora["episodes"] == EPISODES
 
 # %%
-summary = {r["method"]: r for r in plots.summary_rows(results, MAX_STEPS)}
-plots.plot_ablation(summary);
+summary = {r["method"]: r for r in reports.summary_rows(results)}
+figures.plot_ablation(summary);
 
 # %%
-plots.plot_cumulative(results, MAX_STEPS, "Ablation settings: success vs MPC step");
+figures.plot_cumulative(results, MAX_STEPS, "Ablation settings: success vs MPC step");
 
 # %% [markdown]
 # ## The precomputed grid
@@ -96,6 +98,6 @@ plots.plot_cumulative(results, MAX_STEPS, "Ablation settings: success vs MPC ste
 # value on the same problems; its markdown tables (with the exact command) and plots are in `results/`.
 
 # %%
-for md in plots.result_tables("ablation*.md") + plots.result_tables("tune_*.md"):
+for md in notebook.result_tables("ablation*.md") + notebook.result_tables("tune_*.md"):
     display(Markdown(f"**{md.stem}**\n\n" + md.read_text()))
-print(len(plots.result_tables("ablation*.md")) + len(plots.result_tables("tune_*.md")), "precomputed ablation tables")
+print(len(notebook.result_tables("ablation*.md")) + len(notebook.result_tables("tune_*.md")), "precomputed ablation tables")

@@ -33,16 +33,18 @@ MAX_STEPS = 3 if QUICK else 20
 from IPython.display import IFrame, display
 
 import viewer
-from adajepa_mini import plots
+from adajepa_mini import notebook
 from adajepa_mini.planning import CEMConfig
 from viewer.spec import RunSpec
+
+notebook.setup()  # torch threads: $ADAJEPA_THREADS or 1, as the CLI sets them
 
 # %% [markdown]
 # ## Start the server
 # The viewer binds 127.0.0.1 (only this machine can connect); a busy port moves to the next free one.
 
 # %%
-nb = plots.notebook_model(QUICK)
+nb = notebook.notebook_model(QUICK)
 app = viewer.launch(checkpoint=nb.checkpoint, data=nb.data, port=8080, verbose=False)
 print(nb.source, "->", app.url)
 display(IFrame(app.url, width=1100, height=700))
@@ -60,7 +62,7 @@ print(stream.status())
 
 # %%
 import matplotlib.pyplot as plt
-from adajepa_mini.evaluation import ADAPTED_COLOUR, FROZEN_COLOUR
+from adajepa_mini.reports import ADAPTED_COLOUR, FROZEN_COLOUR
 
 x, *ys = stream.error_series()
 assert len(ys) == 2 and len(x) >= 1          # both agents streamed at least one MPC step

@@ -1,117 +1,31 @@
-"""Figures and small helpers for the teaching notebooks (``notebooks/``).
+"""Figures of the teaching notebooks (``notebooks/``), in the order the notebooks show them.
 
-Every ``plot_*`` / ``*_gallery`` function returns a matplotlib Figure with a title, axis labels (with
-units) and a legend where there is more than one series. Frozen runs are always ``FROZEN_COLOUR``
-(tab:blue) and adapted runs ``ADAPTED_COLOUR`` (tab:red), as in the evaluation plots and the viewer.
-
-Besides figures this module holds the few helpers the notebooks share: :func:`notebook_model`
-(the checkpoint a notebook should use: shipped, recipe-trained or a tiny quick-mode model, cached),
-:func:`trace_episode` (run MPC episodes and keep every planning call's cost history) and
-:func:`summary_rows` / :func:`markdown_table` (results as a markdown table).
+Every function returns a matplotlib Figure with a title, axis labels (with units) and a legend where
+there is more than one series. Frozen runs are always ``FROZEN_COLOUR`` (tab:blue) and adapted runs
+``ADAPTED_COLOUR`` (tab:red), as in the evaluation plots (:mod:`adajepa_mini.reports`) and the viewer.
+The numbers they draw come from the library or from :mod:`adajepa_mini.inspection`.
 """
 from __future__ import annotations
 
-import math
-import os
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Sequence
 
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
-from .envs import SHAPES, SHIFTS, PushObjEnv, success, wrap_angle
-from .evaluation import ADAPTED_COLOUR, FROZEN_COLOUR, ORACLE_COLOUR, cumulative_success
-
-WORLD_PX = 512
-GALLERY_STATE = np.array([150.0, 380.0, 256.0, 256.0, 0.5, 0.0, 0.0])
-
-
-def method_colour(name: str) -> str:
-    """tab:blue for frozen, tab:gray for the oracle, tab:red for anything adapted."""
-    n = name.lower()
-    return FROZEN_COLOUR if "frozen" in n else ORACLE_COLOUR if "oracle" in n else ADAPTED_COLOUR
+from .envs import SHAPES, SHIFTS, PushObjEnv
+from .envs.pushobj import WORLD
+from .evaluation import cumulative_success
+from .inspection import GALLERY_STATE
+from .reports import ADAPTED_COLOUR, FROZEN_COLOUR, method_colour
 
 
-# ------------------------------------------------------------------------------ notebook setup
-def notebook_root() -> Path:
-    """Where notebooks write data and runs: ``$ADAJEPA_NB_ROOT`` or ``<repo>/runs/notebooks``."""
-    env = os.environ.get("ADAJEPA_NB_ROOT")
-    root = Path(env) if env else Path(__file__).resolve().parents[1] / "runs" / "notebooks"
-    root.mkdir(parents=True, exist_ok=True)
-    return root
-
-
-@dataclass
-class NotebookModel:
-    """A world model for a notebook: checkpoint, decoder and the goal source (data dir or test npz)."""
-
-    checkpoint: str
-    decoder: str
-    data: str
-    source: str
-    """how it was obtained: shipped, recipe quick (trained or reused), or quick-mode tiny"""
-
-
-def result_tables(pattern: str) -> list[Path]:
-    """Markdown tables under the repository's ``results/`` matching ``pattern`` (sorted; [] if none)."""
-    return sorted((Path(__file__).resolve().parents[1] / "results").glob(pattern))
-
-
-def notebook_cem(quick: bool):
-    """The notebooks' CEM settings: the official 200 / 30 / 10, or a tiny 16 / 4 / 2 in quick mode."""
-    from .planning import CEMConfig
-    return CEMConfig(samples=16, topk=4, iterations=2) if quick else CEMConfig()
-
-
-def notebook_problems(nm: "NotebookModel", episodes: int, seed: int = 0, **eval_kw: Any) -> list:
-    """The start/goal problems a notebook runs (drawn from the notebook model's goal data)."""
-    from .evaluation import EvalConfig, make_problems
-    return make_problems(EvalConfig(checkpoint=nm.checkpoint, data=nm.data, episodes=episodes, seeds=(seed,),
-                                    **eval_kw), nm.data)
-
-
-def notebook_model(quick: bool, name: str = "pusht", progress: bool = True) -> NotebookModel:
-    """The model a notebook uses (reused when already there).
-
-    quick: a tiny model (preset "tiny", 24 trajectories, 1 epoch) under the notebook root.
-    full: the shipped ``adajepa_mini/checkpoints/<name>.pt`` if it exists, else the quick recipe
-    (``python -m adajepa_mini recipe quick``, <= 10 min) under the notebook root.
-    """
-    from .data import CollectConfig, collect
-    from .recipes import SHIPPED, run_recipe
-    from .train import TrainConfig, train, train_decoder
-
-    root = notebook_root()
-    if quick:
-        data, run = root / "data" / "nb-quick", root / "runs" / "nb-quick"
-        if not (run / "decoder.pt").exists():
-            collect(CollectConfig(out=str(data), shapes=("T",), trajectories=24, test_fraction=0.2, seed=0,
-                                  overwrite=True), progress=progress)
-            train(TrainConfig(data=str(data), out=str(run), epochs=1, preset="tiny", val_windows=128,
-                              probe=False), progress=progress)
-            train_decoder(str(run / "model.pt"), data=str(data), epochs=1, progress=progress)
-        return NotebookModel(str(run / "model.pt"), str(run / "decoder.pt"), str(data), "quick-mode tiny model")
-    shipped = SHIPPED / f"{name}.pt"
-    if shipped.exists():
-        return NotebookModel(str(shipped), str(SHIPPED / f"{name}_decoder.pt"), str(SHIPPED / f"{name}_test.npz"),
-                             f"shipped checkpoint {shipped.name}")
-    run = root / "runs" / "quick"
-    if not (run / "decoder.pt").exists():
-        run_recipe("quick", root=str(root), progress=progress)
-        return NotebookModel(str(run / "model.pt"), str(run / "decoder.pt"), str(root / "data" / "quick"),
-                             "recipe quick (trained now)")
-    return NotebookModel(str(run / "model.pt"), str(run / "decoder.pt"), str(root / "data" / "quick"),
-                         "recipe quick (reused)")
-
-
-# ---------------------------------------------------------------------------------- environments
 def _hide(ax) -> None:
     ax.set_xticks([])
     ax.set_yticks([])
 
 
+# ---------------------------------------------------------------------------------- environments
 def shape_gallery(shapes: Sequence[str] = tuple(SHAPES), state: np.ndarray = GALLERY_STATE,
                   image_size: int = 128) -> plt.Figure:
     """Every block shape rendered at the same state (train shapes vs unseen shapes in the titles)."""
@@ -142,27 +56,6 @@ def shift_gallery(shape: str = "T", shifts: Sequence[str | None] = (None, *SHIFT
     return fig
 
 
-def observation(shape: str, shift: str | None, seed: int = 0) -> np.ndarray:
-    """The first 64 px observation of an env with this shape and shift (for the gallery widget)."""
-    obs, _ = PushObjEnv(shape=shape, shift=shift).reset(seed=seed, options={"state": GALLERY_STATE})
-    return obs["pixels"]
-
-
-def push_demo(shape: str = "T", action: Sequence[float] = (0.15, 0.0), steps: int = 40, seed: int = 0) -> dict:
-    """Push the block with a constant action from a fixed start; returns states, contacts, frames."""
-    env = PushObjEnv(shape=shape)
-    start = np.array([120.0, 300.0, 256.0, 256.0, 0.0, 0.0, 0.0])
-    obs, info = env.reset(seed=seed, options={"state": start})
-    states, contacts, frames = [info["state"]], [], [obs["pixels"]]
-    for _ in range(steps):
-        obs, _, _, _, info = env.step(np.asarray(action, np.float32))
-        states.append(info["state"])
-        contacts.append(info["contacts"])
-        frames.append(obs["pixels"])
-    return {"states": np.array(states), "contacts": np.array(contacts), "frames": np.array(frames),
-            "action": list(action), "shape": shape}
-
-
 def plot_push_demo(demo: dict) -> plt.Figure:
     """Frames, agent/block paths and per-step contact counts of :func:`push_demo`."""
     st, c, fr = demo["states"], demo["contacts"], demo["frames"]
@@ -171,7 +64,7 @@ def plot_push_demo(demo: dict) -> plt.Figure:
     ax[1].imshow(fr[-1]); ax[1].set_title(f"step {len(fr) - 1}"); _hide(ax[1])
     ax[2].plot(st[:, 0], st[:, 1], ".-", color="royalblue", label="agent")
     ax[2].plot(st[:, 2], st[:, 3], ".-", color="dimgray", label="block reference point")
-    ax[2].set(xlim=(0, WORLD_PX), ylim=(WORLD_PX, 0), xlabel="x (world px)", ylabel="y (world px)",
+    ax[2].set(xlim=(0, WORLD), ylim=(WORLD, 0), xlabel="x (world px)", ylabel="y (world px)",
               title=f"Paths, constant action {tuple(demo['action'])}", aspect="equal")
     ax[2].legend(fontsize=8)
     ax[3].bar(np.arange(1, len(c) + 1), c, color="tab:green", label="contact substeps")
@@ -184,23 +77,6 @@ def plot_push_demo(demo: dict) -> plt.Figure:
     ax[3].legend(h1 + h2, l1 + l2, fontsize=8, loc="upper left")
     fig.tight_layout()
     return fig
-
-
-def success_examples(goal: np.ndarray = GALLERY_STATE, shape: str = "T") -> list[dict]:
-    """States perturbed from a goal (position / angle) with the success verdict of each."""
-    cases = [("goal itself", 0, 0, 0), ("block 10 px off", 0, 10, 0), ("block 25 px off", 0, 25, 0),
-             ("turned 15 deg", 0, 0, 15), ("turned 25 deg", 0, 0, 25), ("agent 30 px off", 30, 0, 0)]
-    out = []
-    for name, da, db, dth in cases:
-        s = goal.copy()
-        s[0] += da
-        s[2] += db
-        s[4] += math.radians(dth)
-        pos = float(np.linalg.norm(s[:4] - goal[:4]))
-        out.append({"case": name, "state": s, "pos_err_px": round(pos, 1),
-                    "angle_err_deg": round(math.degrees(abs(float(wrap_angle(s[4] - goal[4])))), 1),
-                    "success": bool(success(s, goal))})
-    return out
 
 
 def plot_success_examples(cases: list[dict], goal: np.ndarray = GALLERY_STATE, shape: str = "T") -> plt.Figure:
@@ -340,28 +216,6 @@ def plot_latent_spread(model: Any, split: Any, n: int = 512, seed: int = 0) -> p
     return fig
 
 
-@torch.no_grad()
-def open_loop_rollout(model: Any, decoder: Any, split: Any, traj: int = 0, start: int = 0, steps: int = 5,
-                      frameskip: int = 5) -> dict:
-    """Encode 1 real frame, imagine ``steps`` model steps with the recorded actions, decode both."""
-    from .data import proprio_from_states
-    model.eval()
-    t = start + frameskip * np.arange(steps + 1)
-    if t[-1] >= split.states.shape[1]:
-        raise ValueError(f"trajectory has {split.states.shape[1]} frames; need start + {frameskip * steps} < that")
-    pix = torch.from_numpy(np.ascontiguousarray(split.frames[traj, t]))
-    prop = torch.from_numpy(proprio_from_states(np.asarray(split.states[traj, t])))
-    z_real = model.encode(pix, prop)
-    acts = np.asarray(split.actions[traj, start:start + frameskip * steps]).reshape(steps, 2 * frameskip)
-    a = model.normalize_actions(torch.from_numpy(acts.astype(np.float32)))[None]
-    z_pred = model.rollout(z_real[None, :1], None, a)[0]
-    from .model import to_uint8_image
-    dec = lambda z: to_uint8_image(decoder(z[:, :model.visual_dim])).numpy()  # noqa: E731
-    err = ((z_pred - z_real) ** 2).mean(-1).numpy()
-    return {"real": pix.numpy(), "decoded_real": dec(z_real), "decoded_imagined": dec(z_pred), "latent_mse": err,
-            "env_steps": (t - start).tolist()}
-
-
 def plot_rollout(r: dict) -> plt.Figure:
     rows = (("real frame", r["real"]), ("decoder(encoded real)", r["decoded_real"]),
             ("decoder(imagined)", r["decoded_imagined"]))
@@ -383,37 +237,6 @@ def plot_rollout(r: dict) -> plt.Figure:
 
 
 # -------------------------------------------------------------------------------------- planning
-@torch.no_grad()
-def start_goal_costs(model: Any, goal: Any, mode: str = "last", alpha: float = 1.0) -> dict[str, float]:
-    """Latent cost of the start observation and of the goal observation itself against the goal latent."""
-    from .data import proprio_from_states
-    from .planning import LatentCost
-    env = PushObjEnv(shape=goal.shape)
-    enc = lambda s: model.encode(torch.from_numpy(np.array(env.render_state(s)))[None],  # noqa: E731
-                                 torch.from_numpy(proprio_from_states(s))[None])
-    z_start, z_goal = enc(goal.start_state), enc(goal.goal_state)
-    cost = LatentCost(model.visual_dim, mode=mode, alpha=alpha)
-    return {"start vs goal": float(cost(z_start[:, None], z_goal)), "goal vs goal": float(cost(z_goal[:, None], z_goal))}
-
-
-def trace_episode(model: Any, problems: list, mpc: Any, adapter: Any = None) -> dict:
-    """Run MPC on ``problems`` and keep, per MPC step, the planner's cost history (PlanResult.history).
-
-    Returns ``{"records": [EpisodeRecord], "history": {episode index: [tensor per step]},
-    "imagined": {episode index: [(H+1, D) latents per step]}}``.
-    """
-    from .mpc import run_episodes
-    hist: dict[int, list[np.ndarray]] = {}
-    imag: dict[int, list[np.ndarray]] = {}
-    records = {}
-    for ev in run_episodes(model, problems, mpc, adapter):
-        for k, r in enumerate(ev.episodes):
-            records[(r.seed, r.index)] = r
-            hist.setdefault(r.index, []).append(ev.plan.history[k].detach().cpu().numpy())
-            imag.setdefault(r.index, []).append(ev.imagined[k].detach().cpu().numpy())
-    return {"records": [records[(p.seed, p.index)] for p in problems], "history": hist, "imagined": imag}
-
-
 def plot_cost_curves(traces: dict[str, dict], episode: int = 0) -> plt.Figure:
     """Planner cost per iteration for each MPC step of one episode, one panel per planner."""
     fig, axes = plt.subplots(1, len(traces), figsize=(5.5 * len(traces), 3.6), squeeze=False)
@@ -443,7 +266,7 @@ def plot_paths(records: dict[str, Any]) -> plt.Figure:
     ax.plot(*s[2:4], "ks", ms=9, label="block start")
     ax.plot(*g[2:4], "g*", ms=15, label="block goal")
     ax.plot(*g[0:2], "gP", ms=10, label="agent goal")
-    ax.set(xlim=(0, WORLD_PX), ylim=(WORLD_PX, 0), aspect="equal", xlabel="x (world px)", ylabel="y (world px)",
+    ax.set(xlim=(0, WORLD), ylim=(WORLD, 0), aspect="equal", xlabel="x (world px)", ylabel="y (world px)",
            title="Executed paths (one point per MPC step)")
     ax.legend(fontsize=7, loc="best")
     fig.tight_layout()
@@ -466,19 +289,6 @@ def plot_cumulative(records: dict[str, list], max_steps: int, title: str = "Cumu
 
 
 # ------------------------------------------------------------------------------------ adaptation
-def adapt_rows(record: Any) -> list[dict]:
-    """One row per MPC step of an adapted episode: prediction error, loss before/after, weight change."""
-    rows = []
-    for s in record.steps:
-        a = s.adapt or {}
-        rows.append({"MPC step": s.step, "pred error (before update)": round(s.pred_error, 5),
-                     "buffer": a.get("buffer"), "loss before": round(a.get("loss_before", float("nan")), 5),
-                     "loss after": round(a.get("loss_after", float("nan")), 5),
-                     "param change (L2 from start)": round(a.get("param_change", 0.0), 6),
-                     "updated": a.get("updated"), "success": s.success})
-    return rows
-
-
 def plot_adapt_steps(record: Any) -> plt.Figure:
     """Adaptation loss before and after each update, and how far the adapted weights have moved."""
     st = [s for s in record.steps if s.adapt]
@@ -497,16 +307,6 @@ def plot_adapt_steps(record: Any) -> plt.Figure:
     return fig
 
 
-def weight_changes(adapter: Any, episode: int = 0) -> dict[str, dict[str, float]]:
-    """Per adapted tensor: L2 change from the frozen value and that change relative to the tensor's norm."""
-    out = {}
-    cur = adapter._episode(episode)
-    for k, v0 in adapter.init.items():
-        d = float(torch.linalg.vector_norm(cur[k] - v0))
-        out[k] = {"change": d, "relative": d / max(float(torch.linalg.vector_norm(v0)), 1e-12)}
-    return out
-
-
 def plot_weight_changes(changes: dict[str, dict[str, float]], title: str = "Which weights moved") -> plt.Figure:
     names = list(changes)
     fig, ax = plt.subplots(figsize=(8, 0.28 * len(names) + 1.4))
@@ -517,33 +317,6 @@ def plot_weight_changes(changes: dict[str, dict[str, float]], title: str = "Whic
     ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
-
-
-# --------------------------------------------------------------------------------------- tables
-def summary_rows(results: dict[str, list], max_steps: int) -> list[dict]:
-    """Success, median final position error and mean planning/adaptation time per method."""
-    rows = []
-    for name, recs in results.items():
-        dist = [r.distances()["final_pos_err"] for r in recs]
-        steps = [s for r in recs for s in r.steps]
-        adapt = [s.adapt["adapt_ms"] for s in steps if s.adapt]
-        rows.append({"method": name, "episodes": len(recs),
-                     "success %": round(100 * float(np.mean([r.success for r in recs])), 1),
-                     "median final pos err (px)": round(float(np.median(dist)), 1),
-                     "mean MPC steps": round(float(np.mean([r.mpc_steps for r in recs])), 2),
-                     "plan ms/step": round(float(np.mean([s.plan_ms for s in steps])), 1),
-                     "adapt ms/step": round(float(np.mean(adapt)), 1) if adapt else 0.0})
-    return rows
-
-
-def markdown_table(rows: list[dict]) -> str:
-    """A list of dicts with the same keys as a markdown table."""
-    if not rows:
-        return "(no rows)"
-    keys = list(rows[0])
-    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
-    lines += ["| " + " | ".join(str(r.get(k, "")) for k in keys) + " |" for r in rows]
-    return "\n".join(lines)
 
 
 def plot_ablation(summaries: dict[str, dict], baseline: str = "frozen") -> plt.Figure:

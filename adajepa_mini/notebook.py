@@ -1,0 +1,99 @@
+"""Set-up helpers the teaching notebooks (``notebooks/``) share.
+
+:func:`setup` (torch threads, as the CLI sets them), :func:`notebook_root` (where notebooks write),
+:func:`notebook_model` (the checkpoint a notebook should use: shipped, recipe-trained or a tiny
+quick-mode model, cached), :func:`notebook_cem` and :func:`notebook_problems` (planner sizes and
+start/goal problems per mode) and :func:`result_tables` (precomputed tables under ``results/``).
+Figures are in :mod:`adajepa_mini.figures`, episode inspection in :mod:`adajepa_mini.inspection`.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from . import settings
+from .decoder import DECODER_FILE
+from .shipped import DEFAULT_NAME, ShippedBundle
+
+REPO = Path(__file__).resolve().parents[1]
+"""the checkout the notebooks run in (``runs/`` and ``results/`` live there)"""
+
+
+def setup() -> int:
+    """Call once at the top of a notebook: torch's thread count from ``$ADAJEPA_THREADS`` (default 1), as
+    the CLI sets it. Returns the thread count."""
+    return settings.set_threads()
+
+
+def notebook_root() -> Path:
+    """Where notebooks write data and runs: ``$ADAJEPA_NB_ROOT`` or ``<repo>/runs/notebooks``."""
+    env = os.environ.get("ADAJEPA_NB_ROOT")
+    root = Path(env) if env else REPO / "runs" / "notebooks"
+    root.mkdir(parents=True, exist_ok=True)
+    return root
+
+
+@dataclass
+class NotebookModel:
+    """A world model for a notebook: checkpoint, decoder and the goal source (data dir or test npz)."""
+
+    checkpoint: str
+    decoder: str
+    data: str
+    source: str
+    """how it was obtained: shipped, recipe quick (trained or reused), or quick-mode tiny"""
+
+
+def result_tables(pattern: str) -> list[Path]:
+    """Markdown tables under the repository's ``results/`` matching ``pattern`` (sorted; [] if none)."""
+    return sorted((REPO / "results").glob(pattern))
+
+
+def notebook_cem(quick: bool):
+    """The notebooks' CEM settings: the official 200 / 30 / 10, or a tiny 16 / 4 / 2 in quick mode."""
+    from .planning import CEMConfig
+    return CEMConfig(samples=16, topk=4, iterations=2) if quick else CEMConfig()
+
+
+def notebook_problems(nm: "NotebookModel", episodes: int, seed: int = 0, **eval_kw: Any) -> list:
+    """The start/goal problems a notebook runs (drawn from the notebook model's goal data)."""
+    from .evaluation import EvalConfig, make_problems
+    return make_problems(EvalConfig(checkpoint=nm.checkpoint, data=nm.data, episodes=episodes, seeds=(seed,),
+                                    **eval_kw), nm.data)
+
+
+def notebook_model(quick: bool, name: str = DEFAULT_NAME, progress: bool = True) -> NotebookModel:
+    """The model a notebook uses (reused when already there).
+
+    quick: a tiny model (preset "tiny", 24 trajectories, 1 epoch) under the notebook root.
+    full: the shipped ``adajepa_mini/checkpoints/<name>.pt`` if it exists, else the quick recipe
+    (``python -m adajepa_mini recipe quick``, <= 10 min) under the notebook root.
+    """
+    from .data import CollectConfig, collect
+    from .decoder import train_decoder
+    from .recipes import run_recipe
+    from .train import TrainConfig, train
+
+    root = notebook_root()
+    if quick:
+        data, run = root / "data" / "nb-quick", root / "runs" / "nb-quick"
+        if not (run / DECODER_FILE).exists():
+            collect(CollectConfig(out=str(data), shapes=("T",), trajectories=24, test_fraction=0.2, seed=0,
+                                  overwrite=True), progress=progress)
+            train(TrainConfig(data=str(data), out=str(run), epochs=1, preset="tiny", val_windows=128,
+                              probe=False), progress=progress)
+            train_decoder(str(run / "model.pt"), data=str(data), epochs=1, progress=progress)
+        return NotebookModel(str(run / "model.pt"), str(run / DECODER_FILE), str(data), "quick-mode tiny model")
+    shipped = ShippedBundle(name)
+    if shipped.exists():
+        return NotebookModel(str(shipped.checkpoint), str(shipped.decoder), str(shipped.goals),
+                             f"shipped checkpoint {shipped.checkpoint.name}")
+    run = root / "runs" / "quick"
+    if not (run / DECODER_FILE).exists():
+        run_recipe("quick", root=str(root), progress=progress)
+        return NotebookModel(str(run / "model.pt"), str(run / DECODER_FILE), str(root / "data" / "quick"),
+                             "recipe quick (trained now)")
+    return NotebookModel(str(run / "model.pt"), str(run / DECODER_FILE), str(root / "data" / "quick"),
+                         "recipe quick (reused)")
