@@ -15,7 +15,6 @@ from adajepa_mini.envs import PushObjEnv
 from adajepa_mini.evaluation import iterate_evaluation
 from adajepa_mini.mpc import MPCConfig, Problem, collect_records
 from adajepa_mini.planning import CEMConfig, GDConfig
-from helpers import tiny_world
 
 SMALL = MPCConfig(planner="cem", max_steps=3, cem=CEMConfig(samples=16, topk=4, iterations=2), gd=GDConfig(steps=3))
 FAST = dict(pred_lr=1e-3, enc_lr=1e-3, gate=0.0)  # every selected tensor visibly moves, on every step
@@ -27,7 +26,7 @@ STEP_ATOL = 0.05 * FAST["pred_lr"]
 
 
 @pytest.fixture(scope="module")
-def setup(tmp_path_factory):
+def setup(tmp_path_factory, tiny_world):
     root = tmp_path_factory.mktemp("adapt")
     ds, model = tiny_world(root, trajectories=20, steps=30)
     return root, ds, model
@@ -160,7 +159,7 @@ def test_recent_and_none_buffers_keep_their_segments(setup):
     ad = Adapter(model, 1, AdaptConfig(buffer="recent3", steps=0))
     for k, t in enumerate(trs):
         ad.observe([0], [t])
-        x, p, a = ad._data(0)
+        x, p, a = ad.buffers[0].segments()
         kept = trs[max(0, k - 2): k + 1]  # the last 3 transitions, merged into one 4-frame sequence
         assert x.shape[:2] == (1, len(kept) + 1) and torch.equal(x[0], feats(ad, kept))
         assert torch.equal(a[0], torch.stack([t["action"] for t in kept]))
@@ -168,7 +167,7 @@ def test_recent_and_none_buffers_keep_their_segments(setup):
     ad = Adapter(model, 1, AdaptConfig(buffer="none"))
     for t in trs[:3]:
         rec = ad.observe([0], [t])[0]
-        x, _, a = ad._data(0)
+        x, _, a = ad.buffers[0].segments()
         assert rec["buffer"] == 1 and x.shape[:2] == (1, 2) and torch.equal(a[0, 0], t["action"])
         assert rec["new_loss_before"] == pytest.approx(rec["loss_before"])
 
@@ -186,7 +185,7 @@ def test_hard_buffer_keeps_the_highest_loss_segments_and_the_newest(setup):
     # scores are the segment losses after the update (re-scored with the adapted weights)
     m = copy.deepcopy(model)
     m.load_state_dict(ad.episode_parameters(0), strict=False)
-    x, p, a = ad._data(0)
+    x, p, a = ad.buffers[0].segments()
     for i, s in enumerate(ad.buffers[0]):
         z = torch.cat([m.encoder.proj(x[i]), m.encode_proprio(p[i])], -1)
         assert s["score"] == pytest.approx(m.sequence_loss(z[None], a[i][None]).item(), rel=1e-4)

@@ -1,0 +1,39 @@
+"""Test-time adaptation (AdaJEPA, Algorithm 1) of the world model inside the MPC loop.
+
+After each executed chunk the transition joins a buffer and each episode's own copy of the selected
+weights takes U steps on the training prediction loss (``WorldModel.sequence_loss``, stop-gradient
+targets). :class:`Adapter` provides the ``model_for`` / ``observe`` hooks of ``mpc.run_episodes``
+(``mpc.AdapterHook``); :func:`make_adapter_factory` plugs it into ``evaluation.iterate_evaluation``.
+This package imports nothing from the rest of the project. Its rooms:
+
+- ``config``: :class:`AdaptConfig`, the presets (trainable sets) and the parameters they select, LoRA targets.
+- ``buffer``: an episode's buffer of executed transitions (recent, hard or none).
+- ``store``: per-episode weights stacked ``(E, *shape)``; the base model runs through
+  ``torch.func.functional_call`` and is never written (LoRA = functional delta ``W + alpha/r B A``).
+  Batched: encode, rollout and the gradient step are ``torch.func.vmap`` over episodes (rollouts in
+  chunks of ~``chunk_rows`` rows, faster on CPU; math SDPA kernel, which has a vmap rule); a single
+  episode is called directly. A loop over episodes (``batched=False``, same results) is the fallback
+  if vmap fails and the path when a trunk stage adapts (``Encoder.trunk`` needs channels_last).
+- ``update``: a fresh Adam every MPC step (as official: the first step moves each weight by ~lr) or SGD;
+  with ``lr_decay`` < 1 an episode's later updates shrink geometrically (not in the paper).
+- ``adapter``: :class:`Adapter` and :class:`AdaptedModel`, the planner's view of the adapted weights.
+  Norm layers: eval mode during planning *and* adaptation (flags restored after): BatchNorm uses its
+  running statistics, never updated (batch statistics of <= 6 frames are noise); dropout is off.
+  (The official code adapts in train mode.) Caching: unless rb1..rb5 adapt, ``encoder.trunk`` features
+  are cached per frame (content hash) when a frame first arrives, so planning and adaptation only run
+  ``encoder.proj``. A non-finite loss or gradient skips that episode's update (counted); its weights are
+  not written. Surprise gate (``gate``, not in the paper; 0 turns it off): an episode's update is
+  applied only when its buffer loss exceeds the gate, so an accurate model is left alone. The gate is
+  read from a forward pass, so held-back episodes cost no backward; episodes whose weights never moved
+  plan through the base model directly (the frozen path's speed).
+"""
+from .adapter import AdaptedModel, Adapter, make_adapter_factory
+from .buffer import TransitionBuffer
+from .config import (BUFFERS, GATE_SIGNALS, OPTIMIZERS, PRESETS, AdaptConfig, lora_targets, preset_patterns,
+                     select_parameters)
+from .store import EpisodeWeights, eval_mode
+from .update import ADAM_BETAS, ADAM_EPS, optimizer_step
+
+__all__ = ["ADAM_BETAS", "ADAM_EPS", "BUFFERS", "GATE_SIGNALS", "OPTIMIZERS", "PRESETS", "AdaptConfig", "AdaptedModel",
+           "Adapter", "EpisodeWeights", "TransitionBuffer", "eval_mode", "lora_targets", "make_adapter_factory",
+           "optimizer_step", "preset_patterns", "select_parameters"]
