@@ -15,11 +15,9 @@ from typing import Any, Iterator, Protocol
 import numpy as np
 import torch
 
-from .data import Goal, proprio_from_states
+from .data import FRAMESKIP, Goal, proprio_from_states
 from .envs import PushObjEnv, success, wrap_angle
 from .planning import CEMConfig, GDConfig, LatentCost, PlanResult, make_planner, warm_start
-
-FRAMESKIP = 5
 
 
 @dataclass
@@ -123,15 +121,17 @@ class StepEvent:
     goal_pixels: list[np.ndarray]
 
 
-class Adapter(Protocol):
-    """Test-time adaptation hook (see :mod:`adajepa_mini.adaptation`)."""
+class AdapterHook(Protocol):
+    """What ``run_episodes`` needs of a test-time adapter (e.g. :class:`adajepa_mini.adaptation.Adapter`)."""
 
     def model_for(self, episode_ids: list[int]) -> Any: ...
     def observe(self, episode_ids: list[int], transitions: list[dict]) -> list[dict]: ...
 
 
 @dataclass
-class _Live:
+class LiveEpisode:
+    """A running episode: its record, the recent observations and actions, the goal and the planner's state."""
+
     problem: Problem
     record: EpisodeRecord
     pixels: list[np.ndarray]
@@ -149,29 +149,30 @@ def episode_generator(seed: int, index: int) -> torch.Generator:
     return torch.Generator().manual_seed(int(np.random.SeedSequence([seed, index, 17]).generate_state(1)[0]))
 
 
-def _start(p: Problem) -> _Live:
+def start_episode(p: Problem) -> LiveEpisode:
+    """Reset the problem's env to its start (seeded by seed and index) and open the episode's record."""
     env_seed = int(np.random.SeedSequence([p.seed, p.index]).generate_state(1)[0])
     obs, info = p.env.reset(seed=env_seed, options={"state": p.goal.start_state, "goal_state": p.goal.goal_state})
     rec = EpisodeRecord(seed=p.seed, index=p.index, shape=p.goal.shape, start_state=p.goal.start_state.tolist(),
                         goal_state=p.goal.goal_state.tolist())
     goal = p.goal.goal_state
-    return _Live(problem=p, record=rec, pixels=[obs["pixels"]], proprio=[obs["proprio"]], actions=[],
+    return LiveEpisode(problem=p, record=rec, pixels=[obs["pixels"]], proprio=[obs["proprio"]], actions=[],
                  goal_pixels=p.env.render_state(goal), goal_proprio=proprio_from_states(goal),
                  generator=episode_generator(p.seed, p.index))
 
 
-def _stack(model: Any, live: list[_Live], device: torch.device):
-    """Latent histories (E, h, D), executed actions (E, h-1, 10) and goal latents (E, D)."""
+def _stack(model: Any, live: list[LiveEpisode], device: torch.device):
+    """Latent histories (E, h, D), executed actions (E, h-1, A) and goal latents (E, D)."""
     pix = torch.from_numpy(np.stack([np.stack(e.pixels) for e in live])).to(device)
     prop = torch.from_numpy(np.stack([np.stack(e.proprio) for e in live])).to(device)
     z_hist = model.encode(pix, prop)
-    a_hist = torch.stack([torch.stack(e.actions) if e.actions else torch.zeros(0, 10) for e in live]).to(device)
+    a_hist = torch.stack([torch.stack(e.actions) if e.actions else torch.zeros(0, model.action_dim) for e in live]).to(device)
     goal_pix = torch.from_numpy(np.stack([e.goal_pixels for e in live])).to(device)
     goal_prop = torch.from_numpy(np.stack([e.goal_proprio for e in live])).to(device)
     return z_hist, a_hist, model.encode(goal_pix, goal_prop)
 
 
-def run_episodes(model: Any, problems: list[Problem], cfg: MPCConfig, adapter: Adapter | None = None,
+def run_episodes(model: Any, problems: list[Problem], cfg: MPCConfig, adapter: AdapterHook | None = None,
                  stop: Any = None) -> Iterator[StepEvent]:
     """Run the problems' episodes together (their plans are batched); yield after every MPC step.
 
@@ -182,7 +183,7 @@ def run_episodes(model: Any, problems: list[Problem], cfg: MPCConfig, adapter: A
     planner = cfg.make_planner()
     device = next(model.parameters()).device
     history = model.cfg.history
-    live = [_start(p) for p in problems]
+    live = [start_episode(p) for p in problems]
     H = cfg.horizon
     for t in range(cfg.max_steps):
         active = [i for i, e in enumerate(live) if not e.done]
@@ -192,7 +193,7 @@ def run_episodes(model: Any, problems: list[Problem], cfg: MPCConfig, adapter: A
         m = adapter.model_for(active) if adapter is not None else model
         with torch.no_grad():
             z_hist, a_hist, z_goal = _stack(m, eps, device)
-        init = torch.stack([e.warm if e.warm is not None else torch.zeros(H, 10) for e in eps]).to(device)
+        init = torch.stack([e.warm if e.warm is not None else torch.zeros(H, model.action_dim) for e in eps]).to(device)
         cost = LatentCost(model.visual_dim, mode=cfg.cost_mode, alpha=cfg.alpha).at_step(t)
         t0 = time.perf_counter()
         plan = planner.plan(m, z_hist, a_hist, z_goal, init, generators=[e.generator for e in eps], cost_fn=cost)
@@ -232,7 +233,7 @@ def run_episodes(model: Any, problems: list[Problem], cfg: MPCConfig, adapter: A
                         observations=observations, goal_pixels=[e.goal_pixels for e in eps])
 
 
-def collect_records(model: Any, problems: list[Problem], cfg: MPCConfig, adapter: Adapter | None = None
+def collect_records(model: Any, problems: list[Problem], cfg: MPCConfig, adapter: AdapterHook | None = None
                     ) -> list[EpisodeRecord]:
     """Run the episodes to the end and return their records (in the problems' order)."""
     records = {}

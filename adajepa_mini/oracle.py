@@ -14,7 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .envs import PushObjEnv, success, wrap_angle
-from .mpc import FRAMESKIP, EpisodeRecord, Problem, StepRecord, _start
+from .data import FRAMESKIP
+from .mpc import EpisodeRecord, Problem, StepRecord, start_episode
 
 
 @dataclass
@@ -67,7 +68,7 @@ def run_oracle(problems: list[Problem], cfg: OracleConfig) -> list[EpisodeRecord
     """Solve each problem with simulator-CEM MPC; success checked after every executed chunk."""
     out = []
     for p in problems:
-        live = _start(p)
+        live = start_episode(p)
         sim = PushObjEnv(shape=p.goal.shape)
         rng = np.random.default_rng([p.seed, p.index, 99])
         mean = np.zeros((cfg.horizon * FRAMESKIP, 2))

@@ -3,8 +3,9 @@
 Planners work in *normalised* action space (the zero action is the data mean) and plan E episodes
 in one batch. The model is duck-typed: it needs ``obs_dim``, ``visual_dim`` and
 ``rollout(z_hist, a_hist, actions) -> (B, H+1, obs_dim)`` (current latent first, then the H predicted
-latents). Planners never build gradients for model parameters and never change the model (put it
-in eval mode yourself if it has dropout or BatchNorm).
+latents), and ``action_dim`` when a plan starts with neither an action history nor an initial plan.
+Planners never build gradients for model parameters and never change the model (put it in eval mode
+yourself if it has dropout or BatchNorm).
 """
 from __future__ import annotations
 
@@ -18,7 +19,6 @@ from torch import Tensor
 
 COST_MODES = ("last", "all", "staged")
 STAGED_SWITCH_STEP = 5  # `staged` uses `last` for MPC iterations 0..4, then `all`
-ACTION_DIM = 10  # 5 env actions x 2; used if neither a_hist, init_mean nor model.action_dim tells A
 
 CostFn = Callable[[Tensor, Tensor], Tensor]
 """Maps (z_pred (B, H+1, obs_dim), z_goal (B or 1, obs_dim)) to a per-sequence cost (B,)."""
@@ -137,7 +137,7 @@ def _prepare(horizon: int, z_hist: Tensor, a_hist: Tensor | None, z_goal: Tensor
              model: Any) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """Validate shapes, broadcast batch-1 inputs to E episodes, build the initial plan."""
     if a_hist is None:  # allowed for a 1-frame history
-        act = init_mean.shape[-1] if init_mean is not None else getattr(model, "action_dim", ACTION_DIM)
+        act = init_mean.shape[-1] if init_mean is not None else model.action_dim
         a_hist = z_hist.new_zeros(z_hist.shape[0], z_hist.shape[1] - 1, act)
     sizes = [z_hist.shape[0], a_hist.shape[0], z_goal.shape[0]]
     if init_mean is not None:

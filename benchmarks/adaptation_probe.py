@@ -14,8 +14,9 @@ import torch
 
 from adajepa_mini.adaptation import AdaptConfig, Adapter
 from adajepa_mini.checkpoint import load_checkpoint
-from adajepa_mini.data import load_goal_split
+from adajepa_mini.data import FRAMESKIP, load_goal_split
 from adajepa_mini.envs import PushObjEnv
+from adajepa_mini.settings import set_threads
 from common import report
 
 CONFIGS = {
@@ -31,20 +32,21 @@ CONFIGS = {
 
 
 def chunks(model, split, env: PushObjEnv, traj: int, n: int) -> list[dict]:
-    """n consecutive 5-step chunks replaying a recorded trajectory's actions, as run_episodes passes them."""
+    """n consecutive FRAMESKIP-step chunks replaying a recorded trajectory's actions, as run_episodes passes them."""
     obs, _ = env.reset(seed=traj, options={"state": split.states[traj, 0]})
     out = []
     for k in range(n):
-        acts = split.actions[traj, 5 * k: 5 * k + 5]
+        acts = split.actions[traj, FRAMESKIP * k: FRAMESKIP * (k + 1)]
         for a in acts:
             nxt, *_ = env.step(a)
         out.append({"pixels": (obs["pixels"], nxt["pixels"]), "proprio": (obs["proprio"], nxt["proprio"]),
-                    "action": model.normalize_actions(torch.tensor(acts.reshape(10)))})
+                    "action": model.normalize_actions(torch.tensor(acts.reshape(-1)))})
         obs = nxt
     return out
 
 
 def main() -> None:
+    set_threads()  # $ADAJEPA_THREADS or 1, as the CLI sets it
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", required=True)
     p.add_argument("--data", required=True, help="dataset dir or states-only test .npz")

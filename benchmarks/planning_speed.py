@@ -17,15 +17,16 @@ from adajepa_mini.adaptation import PRESETS, AdaptConfig, Adapter
 from adajepa_mini.checkpoint import load_checkpoint
 from adajepa_mini.model import ModelConfig, WorldModel
 from adajepa_mini.planning import CEMPlanner, GDPlanner, LatentCost
+from adajepa_mini.settings import set_threads
 from common import median_time, report
 
 
 def problem(model: WorldModel, episodes: int):
     g = torch.Generator().manual_seed(0)
     z_hist = torch.randn(episodes, 3, model.obs_dim, generator=g)
-    a_hist = torch.randn(episodes, 2, 10, generator=g)
+    a_hist = torch.randn(episodes, 2, model.action_dim, generator=g)
     z_goal = torch.randn(episodes, model.obs_dim, generator=g)
-    return z_hist, a_hist, z_goal, torch.zeros(episodes, 5, 10)
+    return z_hist, a_hist, z_goal, torch.zeros(episodes, 5, model.action_dim)
 
 
 def adaptation_ms(model: WorldModel, preset: str, episodes: int, repeats: int, plan_ms: float) -> dict:
@@ -36,7 +37,7 @@ def adaptation_ms(model: WorldModel, preset: str, episodes: int, repeats: int, p
     def transitions() -> list[dict]:
         return [{"pixels": tuple(rng.integers(0, 256, (2, size, size, 3), dtype=np.uint8)),
                  "proprio": tuple(rng.normal(size=(2, 4)).astype(np.float32)),
-                 "action": torch.from_numpy(rng.normal(size=10).astype(np.float32))} for _ in range(episodes)]
+                 "action": torch.from_numpy(rng.normal(size=model.action_dim).astype(np.float32))} for _ in range(episodes)]
 
     adapter = Adapter(model, episodes, AdaptConfig(preset=preset))
     ids = list(range(episodes))
@@ -49,6 +50,7 @@ def adaptation_ms(model: WorldModel, preset: str, episodes: int, repeats: int, p
 
 
 def main() -> None:
+    set_threads()  # $ADAJEPA_THREADS or 1, as the CLI sets it
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", default=None)
     p.add_argument("--repeats", type=int, default=5)
