@@ -1,4 +1,4 @@
-"""Shared helpers for the benchmark scripts: timing and JSON output."""
+"""Shared helpers for the benchmark (and experiment) scripts: timing and JSON output."""
 from __future__ import annotations
 
 import json
@@ -27,11 +27,12 @@ def median_time(fn: Callable[[], object], repeats: int, warmup: int = 1) -> floa
     return statistics.median(times)
 
 
-def report(name: str, result: dict) -> dict:
-    """Print ``result`` as JSON and write it to ``benchmarks/results/<name>.json`` atomically."""
+def report(name: str, result: dict, folder: Path = RESULTS) -> dict:
+    """Print ``result`` as JSON and write it to ``<folder>/<name>.json`` atomically (default folder:
+    ``benchmarks/results``)."""
     result = {"benchmark": name, "machine": {"python": platform.python_version(), "torch": torch.__version__,
                                              "threads": torch.get_num_threads(), "cpu": platform.processor()},
               **result}
     print(json.dumps(result, indent=2))
-    atomic_write_json(RESULTS / f"{name}.json", result)
+    atomic_write_json(Path(folder) / f"{name}.json", result)
     return result

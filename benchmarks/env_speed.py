@@ -10,6 +10,7 @@ import argparse
 import numpy as np
 
 from adajepa_mini.envs import PushObjEnv
+from adajepa_mini.settings import set_threads
 from common import median_time, report
 
 
@@ -26,6 +27,7 @@ def steps_per_second(shape: str, steps: int, repeats: int, image_size: int) -> f
 
 
 def main() -> None:
+    set_threads()  # $ADAJEPA_THREADS or 1, as the CLI sets it
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=5000)
     p.add_argument("--repeats", type=int, default=5)

@@ -20,12 +20,14 @@ import nbclient
 import nbformat
 from tqdm import tqdm
 
+from adajepa_mini.settings import set_threads
 from common import report
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def main() -> None:
+    set_threads()  # $ADAJEPA_THREADS or 1, as the CLI sets it (the kernels set their own)
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="ADAJEPA_QUICK=1 (tiny sizes, as the test suite runs them)")
     p.add_argument("--only", default="", help="comma-separated notebook number prefixes (default: all)")

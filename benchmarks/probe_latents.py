@@ -13,10 +13,12 @@ import argparse
 from adajepa_mini.checkpoint import load_checkpoint
 from adajepa_mini.data import load_dataset
 from adajepa_mini.probe import linear_probe, shape_probe
+from adajepa_mini.settings import set_threads
 from common import report
 
 
 def main() -> None:
+    set_threads()  # $ADAJEPA_THREADS or 1, as the CLI sets it
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", required=True)
     p.add_argument("--data", required=True, help="dataset directory (frames needed)")

@@ -23,6 +23,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from adajepa_mini.mpc import run_episodes  # noqa: E402
+from adajepa_mini.settings import set_threads  # noqa: E402
 from common import median_time, report  # noqa: E402
 from viewer.app import DEFAULT_CHECKPOINT, RunSpec, launch  # noqa: E402
 
@@ -38,6 +39,7 @@ def free_port() -> int:
 
 
 def main() -> None:
+    set_threads()  # $ADAJEPA_THREADS or 1, as the CLI sets it
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT))
     p.add_argument("--steps", type=int, default=10, help="MPC steps per episode (a far goal, rarely solved early)")

@@ -2,14 +2,10 @@
 import json
 
 import pytest
-import torch
 
 from adajepa_mini.checkpoint import save_checkpoint
 from adajepa_mini.compare import compare, mcnemar_p, paired
-from adajepa_mini.data import CollectConfig, collect, load_dataset
 from adajepa_mini.evaluation import EvalConfig
-from adajepa_mini.model import WorldModel
-from adajepa_mini.train import MODEL_PRESETS
 
 
 def test_mcnemar_and_paired_counts():
@@ -21,14 +17,8 @@ def test_mcnemar_and_paired_counts():
     assert (p["both"], p["only_frozen"], p["only_adapted"], p["neither"]) == (1, 1, 2, 0)
 
 
-def test_compare_runs_frozen_and_presets_on_the_same_episodes(tmp_path):
-    collect(CollectConfig(out=str(tmp_path / "data"), trajectories=20, steps=40, seed=3, test_fraction=0.3),
-            progress=False)
-    ds = load_dataset(tmp_path / "data")
-    torch.manual_seed(0)
-    model = WorldModel(MODEL_PRESETS["tiny"]).eval()
-    s = ds.stats
-    model.set_normalization(s["proprio_mean"], s["proprio_std"], s["action_mean"], s["action_std"])
+def test_compare_runs_frozen_and_presets_on_the_same_episodes(tmp_path, tiny_world):
+    _, model = tiny_world(tmp_path, seed=3)
     save_checkpoint(tmp_path / "m.pt", model, dataset={"path": str(tmp_path / "data")})
     cfg = EvalConfig(checkpoint=str(tmp_path / "m.pt"), episodes=2, seeds=(0,), max_steps=2)
     out = compare(cfg, ["predlast+enclast"], out=str(tmp_path / "cmp.json"), progress=False, command="test")

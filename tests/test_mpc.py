@@ -11,14 +11,13 @@ from adajepa_mini.evaluation import EvalConfig, cumulative_success, evaluate, wi
 from adajepa_mini.mpc import MPCConfig, Problem, collect_records, run_episodes
 from adajepa_mini.oracle import OracleConfig, run_oracle
 from adajepa_mini.planning import CEMConfig, GDConfig
-from helpers import tiny_world
 
 SMALL = MPCConfig(planner="cem", max_steps=3, cem=CEMConfig(samples=16, topk=4, iterations=2),
                   gd=GDConfig(steps=3))
 
 
 @pytest.fixture(scope="module")
-def setup(tmp_path_factory):
+def setup(tmp_path_factory, tiny_world):
     root = tmp_path_factory.mktemp("mpc")
     ds, model = tiny_world(root, trajectories=30, steps=40)
     return root, ds, model

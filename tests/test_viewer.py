@@ -3,7 +3,6 @@
 The browser test drives Debian's chromium through Playwright (``/usr/bin/chromium``; `.ci/run`
 installs it; never ``playwright install``) and is skipped when that binary is missing.
 """
-import io
 import json
 import math
 import os
@@ -16,13 +15,12 @@ import torch
 
 from adajepa_mini.adaptation import AdaptConfig, Adapter
 from adajepa_mini.checkpoint import save_checkpoint
-from adajepa_mini.data import CollectConfig, collect, load_dataset, sample_goals
+from adajepa_mini.data import sample_goals
+from adajepa_mini.decoder import save_decoder
 from adajepa_mini.envs import SHAPES, PushObjEnv
-from adajepa_mini.model import Decoder, WorldModel
+from adajepa_mini.model import Decoder
 from adajepa_mini.mpc import EpisodeRecord, MPCConfig, Problem, StepEvent, StepRecord, run_episodes
 from adajepa_mini.planning import CEMConfig, GDConfig, PlanResult
-from adajepa_mini.storage import atomic_write_bytes
-from adajepa_mini.train import MODEL_PRESETS, weights_fingerprint
 from viewer.scene import SCALE, block_parts, to_scene, yaw_wxyz
 from viewer.stream import ADAPTIVE, FROZEN, EpisodeStream, planned_agent_path
 
@@ -34,23 +32,14 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networki
 
 
 @pytest.fixture(scope="module")
-def setup(tmp_path_factory):
+def setup(tmp_path_factory, tiny_world):
     """A tiny untrained model with data statistics, saved as a checkpoint with a decoder beside it."""
     root = tmp_path_factory.mktemp("viewer")
-    data = root / "data"
-    collect(CollectConfig(out=str(data), trajectories=20, steps=40, seed=1, test_fraction=0.3), progress=False)
-    ds = load_dataset(data)
-    torch.manual_seed(0)
-    model = WorldModel(MODEL_PRESETS["tiny"]).eval()
-    s = ds.stats
-    model.set_normalization(s["proprio_mean"], s["proprio_std"], s["action_mean"], s["action_std"])
+    ds, model = tiny_world(root)
     ckpt = root / "tiny.pt"
-    save_checkpoint(ckpt, model, dataset={"path": str(data)})
+    save_checkpoint(ckpt, model, dataset={"path": str(root / "data")})
     dec = Decoder(model.cfg)
-    buf = io.BytesIO()
-    torch.save({"format": "adajepa_mini.decoder", "model_config": model.cfg.to_dict(),
-                "world_model": weights_fingerprint(model), "state_dict": dec.state_dict(), "metrics": {}}, buf)
-    atomic_write_bytes(root / "decoder.pt", buf.getvalue())
+    save_decoder(root / "decoder.pt", dec, model, {})
     return root, ds, model, ckpt, dec
 
 
