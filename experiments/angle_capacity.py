@@ -1,6 +1,6 @@
 """Can the encoder carry the block angle at all? Upper and lower bounds for issue 3's angle probe.
 
-Usage: python benchmarks/angle_capacity.py --data data/pusht [--checkpoint CKPT] [--supervised-steps 1000]
+Usage: python experiments/angle_capacity.py --data data/pusht [--checkpoint CKPT] [--supervised-steps 1000]
                                            [--autoencoder-steps 0]
 - ``supervised``: the model's ``Encoder`` (same config) + a linear head trained *with the true state* on
   block x, y, cos, sin and agent x, y: an upper bound (not a training method: the world model never sees
@@ -14,22 +14,30 @@ Usage: python benchmarks/angle_capacity.py --data data/pusht [--checkpoint CKPT]
 - ``autoencoder`` (with --autoencoder-steps N): encoder + the shipped ``Decoder`` trained on the
   foreground-weighted reconstruction loss alone; ridge probe of its latent: does pixel reconstruction
   alone teach the angle at this size?
-Writes benchmarks/results/angle_capacity.json.
+Writes experiments/results/angle_capacity.json.
 """
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
-from adajepa_mini.checkpoint import load_checkpoint
-from adajepa_mini.data import load_dataset
-from adajepa_mini.model import Decoder, Encoder, ModelConfig
-from adajepa_mini.probe import PROBE_TARGETS, probe_targets, ridge_r2
-from adajepa_mini.train import block_moments, init_decoder_bias, reconstruction_loss
-from common import report
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))  # for common.report
+
+from adajepa_mini.checkpoint import load_checkpoint  # noqa: E402
+from adajepa_mini.data import load_dataset  # noqa: E402
+from adajepa_mini.decoder import init_decoder_bias  # noqa: E402
+from adajepa_mini.model import Decoder, Encoder, ModelConfig  # noqa: E402
+from adajepa_mini.objectives import block_moments, reconstruction_loss  # noqa: E402
+from adajepa_mini.probe import PROBE_TARGETS, probe_targets, ridge_r2  # noqa: E402
+from adajepa_mini.settings import set_threads  # noqa: E402
+from common import report  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def sample(split, n: int, rng: np.random.Generator) -> tuple[torch.Tensor, np.ndarray]:
@@ -69,6 +77,7 @@ def train_encoder(cfg: ModelConfig, frames: torch.Tensor, loss_fn, head: torch.n
 
 
 def main() -> None:
+    set_threads()  # $ADAJEPA_THREADS or 1, as the CLI sets it
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", required=True, help="dataset directory with frames (e.g. data/pusht)")
     p.add_argument("--checkpoint", default=None, help="also probe this model's trunk features and latent")
@@ -109,7 +118,7 @@ def main() -> None:
         a, b = features(enc, f_tr[:n_fit]), features(enc, f_te)
         out["autoencoder"] = scores(ridge_r2(a, y_tr[:n_fit], b, y_te))
         out["autoencoder_steps"] = args.autoencoder_steps
-    report("angle_capacity", out)
+    report("angle_capacity", out, RESULTS)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """How fast does pixel reconstruction teach the latent the block angle? Autoencoder runs with probe curves.
 
-Usage: python benchmarks/angle_autoencoder.py --data data/pusht --decoder broadcast --size 32 --minutes 12
+Usage: python experiments/angle_autoencoder.py --data data/pusht --decoder broadcast --size 32 --minutes 12
 - the world model's ``Encoder`` (default config) + a decoder, trained on the foreground-weighted
   reconstruction loss alone (no JEPA terms), Adam, batch 64;
 - ``--decoder deconv``: the shipped ``Decoder`` (transposed convs from a 4x4 map);
@@ -22,7 +22,7 @@ Usage: python benchmarks/angle_autoencoder.py --data data/pusht --decoder broadc
 - ``--size``: reconstruction target size (64 = full frames, 32 = 2x2 average-pooled);
 - every ``--probe-every`` steps: ridge probe R^2 (held-out frames) of block x, y, cos, sin, agent x, y.
 ``--init CKPT`` starts the encoder from a trained world model's (suffix ``_init``).
-Writes benchmarks/results/angle_autoencoder_<decoder><size or order>[_init][_fixedN][_cropC].json after
+Writes experiments/results/angle_autoencoder_<decoder><size or order>[_init][_fixedN][_cropC].json after
 every probe.
 """
 from __future__ import annotations
@@ -41,8 +41,10 @@ from adajepa_mini.checkpoint import load_checkpoint
 from adajepa_mini.data import load_dataset
 from adajepa_mini.model import Decoder, Encoder, ModelConfig
 from adajepa_mini.probe import ridge_r2
-from adajepa_mini.train import FOREGROUND_WEIGHT, block_moments, init_decoder_bias, reconstruction_target, weighted_mse
-from angle_capacity import features, sample, scores, to_input
+from adajepa_mini.decoder import init_decoder_bias
+from adajepa_mini.objectives import FOREGROUND_WEIGHT, block_moments, reconstruction_target, weighted_mse
+from adajepa_mini.settings import set_threads
+from angle_capacity import RESULTS, features, sample, scores, to_input
 from common import report
 
 
@@ -185,6 +187,7 @@ def target_of(u8: torch.Tensor, size: int) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def main() -> None:
+    set_threads()  # $ADAJEPA_THREADS or 1, as the CLI sets it
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", required=True)
     p.add_argument("--decoder", choices=("deconv", "broadcast", "moments", "spatial", "difference", "sprite"),
@@ -323,7 +326,7 @@ def main() -> None:
             enc.train()
             curve.append(rec)
             bar.write(str(curve[-1]))
-            report(name, {**vars(args), "curve": curve})  # after every probe: an interrupted run keeps its curve
+            report(name, {**vars(args), "curve": curve}, RESULTS)  # after every probe: an interrupted run keeps its curve
     bar.close()
 
 

@@ -1,6 +1,6 @@
-"""How good a target are the block-silhouette moments (``train.block_moments``)? No learning, pixels only.
+"""How good a target are the block-silhouette moments (``objectives.block_moments``)? No learning, pixels only.
 
-Usage: python benchmarks/moment_targets.py --data data/pushobj [--frames 2000]
+Usage: python experiments/moment_targets.py --data data/pushobj [--frames 2000]
 Per block shape of the dataset, on random frames of the train / test splits:
 - ``pose_r2_order3`` / ``pose_r2_order4``: ridge R^2 from the moments (to order 3 or 4) to block x, y and
   cos / sin of k x angle (k = the shape's rotational symmetry): how much of the pose the target holds.
@@ -8,22 +8,28 @@ Per block shape of the dataset, on random frames of the train / test splits:
   (cut by the frame edge or covered by the pusher).
 - ``second_moments_r2_full_mass``: R^2 of mu20, mu11, mu02 from the exact trigonometric function of the angle
   (1, cos 2a, sin 2a) on the other frames: what is left is rasterisation jitter of a small block.
-Writes benchmarks/results/moment_targets_<dataset name>.json.
+Writes experiments/results/moment_targets_<dataset name>.json.
 """
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from adajepa_mini.data import Split, load_dataset
-from adajepa_mini.envs.pushobj import BLOCK_COLOUR
-from adajepa_mini.envs.shapes import get_shape
-from adajepa_mini.probe import SHAPE_PROBE_TARGETS, pose_targets, ridge_r2
-from adajepa_mini.train import block_moments
-from common import report
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))  # for common.report
+
+from adajepa_mini.data import Split, load_dataset  # noqa: E402
+from adajepa_mini.envs.pushobj import BLOCK_COLOUR  # noqa: E402
+from adajepa_mini.envs.shapes import get_shape  # noqa: E402
+from adajepa_mini.objectives import block_moments  # noqa: E402
+from adajepa_mini.probe import SHAPE_PROBE_TARGETS, pose_targets, ridge_r2  # noqa: E402
+from adajepa_mini.settings import set_threads  # noqa: E402
+from common import report  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def frames_of(split: Split, shape: str, n: int, rng: np.random.Generator) -> tuple[torch.Tensor, np.ndarray]:
@@ -35,6 +41,7 @@ def frames_of(split: Split, shape: str, n: int, rng: np.random.Generator) -> tup
 
 
 def main() -> None:
+    set_threads()  # $ADAJEPA_THREADS or 1, as the CLI sets it
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", required=True, help="dataset directory with frames")
     p.add_argument("--frames", type=int, default=2000, help="training frames per shape (a quarter for test)")
@@ -61,7 +68,7 @@ def main() -> None:
         resid = y - x @ np.linalg.lstsq(x, y, rcond=None)[0]
         row["second_moments_r2_full_mass"] = [round(float(v), 4) for v in 1 - resid.var(0) / y.var(0)]
         out["shapes"][name] = row
-    report(f"moment_targets_{Path(args.data).name}", out)
+    report(f"moment_targets_{Path(args.data).name}", out, RESULTS)
 
 
 if __name__ == "__main__":
