@@ -25,6 +25,9 @@ CHECK = textwrap.dedent("""
     with importlib.resources.as_file(shipped / "pusht.pt") as path:
         model, payload = load_checkpoint(path)
     print("loaded", type(model).__name__, payload["format"])
+    from adajepa_mini.shipped import load_shipped
+    model, payload, decoder, goals = load_shipped("pusht")  # the one owner of the bundle finds it too
+    assert decoder is not None and Path(goals).resolve().is_relative_to(Path(sys.argv[1]).resolve()), goals
 """)
 
 
