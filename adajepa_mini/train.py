@@ -137,6 +137,8 @@ def selection_score(record: dict) -> float:
 
 def make_optimizer(model: WorldModel, cfg: TrainConfig, aux: Decoder | None = None,
                    shape: ShapeHead | None = None) -> torch.optim.Optimizer:
+    """AdamW over the encoder, predictor and action/proprio groups at their lrs (weight decay on the last
+    two), plus the auxiliary reconstruction decoder and shape head at the predictor lr without decay."""
     g = parameter_groups(model)
     extra = [{"params": list(m.parameters()), "lr": cfg.lr_predictor, "weight_decay": 0.0, "name": name}
              for name, m in (("aux_decoder", aux), ("aux_shape", shape)) if m is not None]
