@@ -1,11 +1,14 @@
-"""Execute every teaching notebook (jupytext percent .py under notebooks/) in quick mode.
+"""The teaching notebooks (jupytext percent .py under notebooks/): paired .ipynb files, quick-mode runs.
 
+Every ``NN_*.py`` has a stripped ``NN_*.ipynb`` beside it with the same cells (what JupyterLab opens on a
+double-click); regenerate them after editing a .py with ``jupytext --update --to ipynb notebooks/[0-9]*.py``.
 Each notebook runs in a fresh python3 kernel with ADAJEPA_QUICK=1, ADAJEPA_THREADS=1 and a shared
 temporary ADAJEPA_NB_ROOT (so the quick-mode tiny model is trained once and reused); any cell error fails.
 """
 from __future__ import annotations
 
 import os
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -15,8 +18,16 @@ import pytest
 jupytext = pytest.importorskip("jupytext")
 nbclient = pytest.importorskip("nbclient")
 
-NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("[0-9][0-9]_*.py"))
+NOTEBOOK_DIR = Path(__file__).resolve().parents[1] / "notebooks"
+NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("[0-9][0-9]_*.py"))
+PAIRING = "ipynb,py:percent"
+REGENERATE = "jupytext --update --to ipynb notebooks/[0-9]*.py"
 TIMINGS: dict[str, float] = {}
+
+
+def cells(nb) -> list[tuple[str, str]]:
+    """(cell type, source) of every cell: what a .py and its paired .ipynb must agree on."""
+    return [(c.cell_type, c.source) for c in nb.cells]
 
 
 @pytest.fixture(scope="module")
@@ -36,6 +47,41 @@ def nb_env(tmp_path_factory):
 
 def test_notebooks_found():
     assert len(NOTEBOOKS) >= 7, NOTEBOOKS
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_notebook_has_a_stripped_paired_ipynb(path):
+    ipynb = path.with_suffix(".ipynb")
+    assert ipynb.exists(), f"{ipynb.name} is missing; make it with: {REGENERATE}"
+    text, paired = jupytext.read(path), jupytext.read(ipynb)
+    assert text.metadata["jupytext"]["formats"] == PAIRING, f"{path.name}'s header must pair it: formats {PAIRING}"
+    assert paired.metadata["jupytext"]["formats"] == PAIRING
+    assert cells(paired) == cells(text), f"{ipynb.name} differs from {path.name}; regenerate: {REGENERATE}"
+    ran = [i for i, c in enumerate(paired.cells)
+           if c.cell_type == "code" and (c.get("outputs") or c.get("execution_count") is not None)]
+    assert not ran, (f"{ipynb.name} cells {ran} hold outputs; clear them (or regenerate without --update: "
+                     f"jupytext --to ipynb notebooks/{path.name})")
+
+
+def test_every_ipynb_has_its_py():
+    orphans = [p.name for p in NOTEBOOK_DIR.glob("*.ipynb") if not p.with_suffix(".py").exists()]
+    assert not orphans, f"notebooks without a .py source: {orphans}"
+
+
+def test_opening_the_ipynb_in_jupyter_reads_the_py(tmp_path):
+    """Jupyter (jupytext's contents manager) takes a paired notebook's cells from the .py, so an edited .py
+    shows up when the .ipynb is opened, and the .py itself opens as a notebook too."""
+    path = NOTEBOOKS[0]
+    for f in (path, path.with_suffix(".ipynb"), NOTEBOOK_DIR / "jupytext.toml"):
+        shutil.copy(f, tmp_path)
+    with open(tmp_path / path.name, "a") as f:
+        f.write('\n# %%\nprint("a cell added to the .py")\n')
+    cm = jupytext.TextFileContentsManager(root_dir=str(tmp_path))
+    opened = cm.get(path.with_suffix(".ipynb").name)
+    assert opened["type"] == "notebook"
+    assert cells(opened["content"]) == cells(jupytext.read(tmp_path / path.name))
+    assert opened["content"].cells[-1].source == 'print("a cell added to the .py")'
+    assert cm.get(path.name)["type"] == "notebook"
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
