@@ -69,7 +69,7 @@ def main() -> None:
 
     def viewer_run(streaming: bool, live3d: bool = True):
         def run() -> None:
-            app.streaming, app.live3d_in.value = streaming, live3d
+            app.streaming, app.view.live3d_in.value = streaming, live3d
             app.run_blocking(spec, timeout=600)
         return run
 

@@ -1,12 +1,16 @@
-"""Live viewer: the streaming adapter (no browser), the app's worker/controls, and a real-browser check.
+"""Live viewer: the streaming adapter (no browser), the app's worker/controls, hostile control values and
+arguments, and a real-browser check of what the page draws.
 
 The browser test drives Debian's chromium through Playwright (``/usr/bin/chromium``; `.ci/run`
 installs it; never ``playwright install``) and is skipped when that binary is missing.
 """
+import io
 import json
 import math
 import os
 import socket
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -15,14 +19,17 @@ import torch
 
 from adajepa_mini.adaptation import AdaptConfig, Adapter
 from adajepa_mini.checkpoint import save_checkpoint
-from adajepa_mini.data import sample_goals
-from adajepa_mini.decoder import save_decoder
+from adajepa_mini.data import CollectConfig, collect, load_dataset, sample_goals
 from adajepa_mini.envs import SHAPES, PushObjEnv
-from adajepa_mini.model import Decoder
+from adajepa_mini.model import Decoder, WorldModel
 from adajepa_mini.mpc import EpisodeRecord, MPCConfig, Problem, StepEvent, StepRecord, run_episodes
 from adajepa_mini.planning import CEMConfig, GDConfig, PlanResult
-from viewer.scene import SCALE, block_parts, to_scene, yaw_wxyz
-from viewer.stream import ADAPTIVE, FROZEN, EpisodeStream, planned_agent_path
+from adajepa_mini.storage import atomic_write_bytes
+from adajepa_mini.train import MODEL_PRESETS, weights_fingerprint
+from viewer.plots import PlotPanel
+from viewer.scene import SCALE, block_parts, polyline_segments, to_scene, yaw_wxyz
+from viewer.spec import LIMITS, SHIFT_LEVELS, RunSpec, shown
+from viewer.stream import ADAPTIVE, FROZEN, HEX, EpisodeStream, planned_agent_path
 
 SMALL_CEM = CEMConfig(samples=16, topk=4, iterations=2)
 SMALL = MPCConfig(planner="cem", max_steps=3, cem=SMALL_CEM, gd=GDConfig(steps=3))
@@ -32,14 +39,23 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networki
 
 
 @pytest.fixture(scope="module")
-def setup(tmp_path_factory, tiny_world):
+def setup(tmp_path_factory):
     """A tiny untrained model with data statistics, saved as a checkpoint with a decoder beside it."""
     root = tmp_path_factory.mktemp("viewer")
-    ds, model = tiny_world(root)
+    data = root / "data"
+    collect(CollectConfig(out=str(data), trajectories=20, steps=40, seed=1, test_fraction=0.3), progress=False)
+    ds = load_dataset(data)
+    torch.manual_seed(0)
+    model = WorldModel(MODEL_PRESETS["tiny"]).eval()
+    s = ds.stats
+    model.set_normalization(s["proprio_mean"], s["proprio_std"], s["action_mean"], s["action_std"])
     ckpt = root / "tiny.pt"
-    save_checkpoint(ckpt, model, dataset={"path": str(root / "data")})
+    save_checkpoint(ckpt, model, dataset={"path": str(data)})
     dec = Decoder(model.cfg)
-    save_decoder(root / "decoder.pt", dec, model, {})
+    buf = io.BytesIO()
+    torch.save({"format": "adajepa_mini.decoder", "model_config": model.cfg.to_dict(),
+                "world_model": weights_fingerprint(model), "state_dict": dec.state_dict(), "metrics": {}}, buf)
+    atomic_write_bytes(root / "decoder.pt", buf.getvalue())
     return root, ds, model, ckpt, dec
 
 
@@ -59,16 +75,20 @@ def wait_for(cond, timeout: float, what: str, poll: float = 0.05):
 
 
 # ------------------------------------------------------------------------------ geometry
-def test_planned_agent_path_replays_the_env_pusher():
+@pytest.mark.parametrize("start", [[100.0, 120.0, 300.0, 300.0, 0.3, 5.0, -3.0],   # free, moving
+                                   [280.0, 300.0, 300.0, 300.0, 0.0, 0.0, 0.0],    # pushing the block
+                                   [25.0, 490.0, 300.0, 300.0, 1.0, -40.0, 60.0]])  # at the walls
+def test_planned_path_is_the_envs_own_pusher_path(start):
+    """The drawn planned path is the env's simulation of the actions (the same float operations on the
+    same state, so the same positions exactly), including contact with the block and the walls."""
     env = PushObjEnv("T")
-    env.reset(seed=0, options={"state": np.array([100.0, 120.0, 300.0, 300.0, 0.3, 5.0, -3.0])})
-    start = env.get_state()
-    actions = np.random.default_rng(0).uniform(-1, 1, (10, 2))
-    path = [start[:2]]
+    env.reset(options={"state": np.array(start)})
+    actions = np.clip(np.random.default_rng(0).normal(0, 0.8, (10, 2)), -1.5, 1.5)  # some beyond [-1, 1]
+    path = [env.get_state()[:2]]
     for a in actions:
         env.step(a)
         path.append(env.get_state()[:2])
-    assert np.allclose(planned_agent_path(start, actions), np.array(path), atol=1e-6)
+    assert np.array_equal(planned_agent_path(PushObjEnv("T"), np.array(start), actions), np.array(path))
 
 
 @pytest.mark.parametrize("shape", ["T", "L", "+"])
@@ -99,7 +119,7 @@ def _run_side_by_side(setup, max_steps=3):
         with torch.no_grad():
             return to_uint8_image(dec(torch.from_numpy(z[..., :model.visual_dim]))).numpy()
 
-    stream = EpisodeStream([FROZEN, ADAPTIVE], max_steps, model=model, decode=decode)
+    stream = EpisodeStream([FROZEN, ADAPTIVE], max_steps, model=model, decode=decode, shape=goal.shape)
     gens = {FROZEN: run_episodes(model, [Problem(0, 0, goal, PushObjEnv(goal.shape))], cfg),
             ADAPTIVE: run_episodes(model, [Problem(0, 0, goal, PushObjEnv(goal.shape))], cfg,
                                    Adapter(model, 1, AdaptConfig()))}
@@ -124,10 +144,17 @@ def test_stream_turns_events_into_trajectories_series_and_status(setup):
         recs = events[a][-1].episodes[0].steps
         assert t.agent_xy().shape == (len(recs) + 1, 2) and np.allclose(t.agent_xy()[0], goal.start_state[:2])
         assert np.allclose(t.block_xy()[1:], [r.state[2:4] for r in recs])
-        # the planned pusher path starts where the step started and passes through the executed position
+        # the planned pusher path starts where the step started and its first chunk is the executed path:
+        # the env stepping the chunk's raw actions visits the same positions (exactly: same simulation)
         for k, s in enumerate(t.steps):
-            assert np.allclose(s.planned_xy[0], t.states()[k][:2])
-            assert np.allclose(s.planned_xy[5], s.state[:2], atol=1e-6)
+            assert np.array_equal(s.planned_xy[0], t.states()[k][:2])
+            assert np.array_equal(s.planned_xy[5], s.state[:2])
+            env = PushObjEnv(goal.shape)
+            env.reset(options={"state": t.states()[k]})
+            with torch.no_grad():
+                raw = setup[2].denormalize_actions(events[a][k].plan.actions[0, :1]).reshape(5, 2).clamp(-1, 1)
+            visited = [env.step(act)[4]["state"][:2] for act in raw.numpy()]
+            assert np.array_equal(s.planned_xy[1:6], np.array(visited))
             assert s.imagined.shape == (SMALL.horizon + 1, setup[2].obs_dim)
             assert s.imagined_frames.shape == (SMALL.horizon + 1, 64, 64, 3) and s.imagined_frames.dtype == np.uint8
         assert t.agent_xy(upto=1).shape == (2, 2)
@@ -178,90 +205,294 @@ def test_cumulative_success_and_padding_when_one_agent_finishes_early():
     assert json.loads(json.dumps(stream.to_json()))["agents"][FROZEN]["steps"][1]["pred_error"] == 0.5
 
 
+# ------------------------------------------------------------------------------ plots (no browser)
+def test_plot_panel_never_sends_an_empty_series():
+    """viser 1.1.1 poisons a uPlot's x scale for good if it is ever given empty data (see viewer/plots.py)."""
+    import viser
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        panel = PlotPanel(server.gui, server.gui.add_folder("Plots"))
+        panel.reset((FROZEN, ADAPTIVE))
+        for h in (panel.error, panel.success):
+            assert len(h.data) == 3 and list(h.data[0]) == [1.0] and np.isnan(h.data[1:]).all()
+        empty = (np.zeros(0),) * 3
+        panel.show(empty, empty)  # e.g. the replay slider at step 0
+        assert len(panel.error.data[0]) == 1 and np.isnan(panel.error.data[1]).all()
+        x = np.arange(1.0, 4.0)
+        panel.show((x, x / 10, x / 5), (x, x * 0, x >= 2))
+        assert np.array_equal(panel.error.data[2], x / 5) and np.array_equal(panel.success.data[2], [0.0, 1.0, 1.0])
+    finally:
+        server.stop()
+
+
 # ------------------------------------------------------------------------------ the app (no browser)
 @pytest.fixture(scope="module")
 def app(setup):
+    """The viewer on a port that is already taken: it moves to the next free one, as viser does."""
     import viewer
 
-    _, _, _, ckpt, _ = setup
-    a = viewer.launch(checkpoint=ckpt, port=free_port(), export_dir=setup[0] / "exports", verbose=False)
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        a = viewer.launch(checkpoint=setup[3], port=port, export_dir=setup[0] / "exports", verbose=False)
+    assert a.server.get_port() != port and a.url.startswith("http://127.0.0.1:")
     yield a
     a.stop()
 
 
 def test_app_runs_stops_refuses_and_exports(app):
-    from viewer.app import BusyError, RunSpec
+    from viewer.app import BusyError
 
     assert app.server.get_host() == "127.0.0.1" and app.decoder is not None
     spec = RunSpec(mode="side by side", max_steps=2, cem=SMALL_CEM)
     stream = app.run_blocking(spec, timeout=60)
     assert stream.finished and not stream.stopped and stream.n_steps >= 1 and not app.running
-    assert len(app.err_plot.data[0]) == stream.n_steps and len(app.err_plot.data) == 3
+    err = app.display.plots.error.data
+    assert len(err) == 3 and np.array_equal(err[0], np.arange(1, stream.n_steps + 1))
+    for a in (FROZEN, ADAPTIVE):  # the drawn planned path is the stream's (the env's) planned path
+        drawn = app.drawings[a].lines["planned_path"].points
+        assert np.allclose(drawn, polyline_segments(to_scene(stream.tracks[a].steps[-1].planned_xy, 0.05)))
     out = app.export()
     assert (out / "episode.gif").stat().st_size > 0
     assert json.loads((out / "episode.json").read_text())["config"]["mode"] == "side by side"
-    # a long run: a second Run is refused; Stop ends it within one MPC step
-    app.request_run(RunSpec(mode="adaptive", max_steps=500, cem=SMALL_CEM))
+    # a long run at the largest allowed adaptation work: a second Run is refused; Pause holds it between
+    # MPC steps; Stop ends it within one MPC step
+    app.request_run(RunSpec(mode="adaptive", max_steps=LIMITS["max MPC steps"].hi, cem=SMALL_CEM,
+                            adapt=AdaptConfig(steps=LIMITS["gradient steps"].hi, gate=0.0)))
     with pytest.raises(BusyError):
         app.request_run(RunSpec(mode="frozen", max_steps=2, cem=SMALL_CEM))
     wait_for(lambda: app.stream is not None and app.stream.n_steps >= 2, 30, "two MPC steps")
-    app.pause(True)  # Pause holds the worker between MPC steps, Resume lets it go on
+    app.pause(True)
     time.sleep(0.5)
     n = app.stream.n_steps
     time.sleep(0.5)
-    assert app.stream.n_steps == n and app.running and app.pause_button.label == "Resume"
+    assert app.stream.n_steps == n and app.running and app.controls.pause_button.label == "Resume"
     app.pause(False)
     wait_for(lambda: app.stream.n_steps > n, 30, "a step after Resume")
+    t0 = time.perf_counter()
     app.stop_episode()
-    assert app.wait_idle(5) and app.stream.stopped and app.stream.n_steps < 500 and app.last_error is None
+    assert app.wait_idle(10) and app.stream.stopped and app.stream.n_steps < 500 and app.last_error is None
+    assert time.perf_counter() - t0 < 10
     # a failing episode (no L-shaped trajectories in this dataset) is reported, and the worker lives on
     with pytest.raises(RuntimeError, match="no trajectories with shape 'L'"):
         app.run_blocking(RunSpec(shape="L", max_steps=2, cem=SMALL_CEM), timeout=30)
     assert "no trajectories" in app.last_notice and not app.running
     assert app.run_blocking(RunSpec(mode="frozen", max_steps=1, cem=SMALL_CEM), timeout=30).n_steps == 1
+    app.view.replay_in.value = 0  # the replay slider at 0 still draws (placeholder plot data)
+    assert len(app.display.plots.error.data[0]) == 1
 
 
-def test_bad_control_values_are_refused_with_a_notice(app):
-    app.level_in.value = "strong"
-    with pytest.raises(ValueError, match="shift level"):
-        app.spec_from_controls()
-    app.level_in.value = ""
-    app.buffer_in.value = "lifo3"
-    app._guard(app._on_run)(None)  # what a click does: a notice, no exception, no episode
-    assert "Refused" in app.last_notice and "buffer" in app.last_notice and not app.running
-    app.buffer_in.value = "recent5"
-    app.index_in.value = -3
-    with pytest.raises(ValueError, match="index"):
-        app.spec_from_controls()
-    app.index_in.value = 0
-    app.steps_in.value = 0
-    with pytest.raises(ValueError, match="max_steps"):
-        app.spec_from_controls()
-    app.steps_in.value = 20
-    assert app.spec_from_controls().max_steps == 20
-    app.gate_in.value = 0.2
-    assert app.spec_from_controls().adapt.gate == 0.2
-    app.gate_in.value = -1.0
-    with pytest.raises(ValueError, match="gate must be"):
-        app.spec_from_controls()
-    app.gate_in.value = 0.05
+def test_controls_start_at_the_library_defaults(app):
+    from adajepa_mini.mpc import MPCConfig as M
+
+    c, spec = app.controls, app.spec_from_controls()
+    default = AdaptConfig()
+    assert spec.max_steps == M().max_steps and spec.planner == M().planner and spec.seed == 0
+    assert (spec.adapt.steps, spec.adapt.gate, spec.adapt.lr_scale, spec.adapt.preset, spec.adapt.buffer,
+            spec.adapt.buffer_size) == (default.steps, default.gate, default.lr_scale, default.preset,
+                                        default.buffer, default.buffer_size)
+    for label, h in c.numbers.items():  # each widget is bounded by the range the server checks
+        assert (h.min, h.max) == (LIMITS[label].lo, LIMITS[label].hi), label
+    assert set(SHIFT_LEVELS) == {"blur", "snp1", "snp5", "dark"}
+
+
+# ------------------------------------------------------------------------------ hostile control values
+def _number_cases():
+    for label, r in LIMITS.items():
+        if label == "buffer size":  # part of the buffer text control
+            continue
+        values = [math.nan, math.inf, -math.inf, r.lo - 1, r.hi + 1, 1e12, -1e12] + ([r.lo + 0.5] if r.integer else [])
+        for v in values:
+            yield pytest.param(label, v, id=f"{label}={v:g}")
+
+
+TEXT_CASES = [("shift level", "blur", v) for v in ("1e9", "nan", "inf", "-1", "strong", "x" * 100_000, "10.5")] + \
+             [("shift level", "dark", "1.5"), ("shift level", "snp5", "0.6"), ("shift level", "none", "2"),
+              ("shift level", "red_block", "0.3")] + \
+             [("buffer", None, v) for v in ("lifo3", "recent0", "hard101", "recent-1", "", "recent5; rm", "y" * 100_000,
+                                            "recent" + "9" * 30)]
+DROPDOWN_CASES = [("environment", "PointMaze"), ("shape", "Q"), ("visual shift", "fog"), ("planner", "mppi"),
+                  ("mode", "both"), ("adaptation preset", "frozen"), ("adaptation preset", "custom")]
+
+
+@pytest.fixture
+def controls(app):
+    """The app's controls, restored afterwards (the environment first: it resets the others' options)."""
+    app.wait_idle(30)
+    c = app.controls
+    handles = [c.env_in, c.shape_in, c.shift_in, c.level_in, c.planner_in, c.fast_in, c.mode_in, c.preset_in,
+               c.buffer_in, *c.numbers.values()]
+    saved = [(h, h.value) for h in handles]
+    yield c
+    for h, v in saved:
+        h.value = v
+    assert app.spec_from_controls()
+
+
+def _click_run(app) -> str:
+    """What pressing Run does; returns the notice. The click must be refused before any work starts."""
+    app._guard(app._on_run)(None)
+    assert not app.running, "a bad control value started an episode"
+    assert "refused" in app.display.status_md.content
+    return app.last_notice
+
+
+@pytest.mark.parametrize("label,value", list(_number_cases()))
+def test_bad_number_is_refused_naming_control_value_and_range(app, controls, label, value):
+    controls.numbers[label].value = value
+    notice = _click_run(app)
+    assert notice.startswith("Refused") and label in notice and shown(value) in notice
+    assert str(LIMITS[label]) in notice
+
+
+@pytest.mark.parametrize("label,shift,text", TEXT_CASES, ids=[f"{c[0]}/{c[1]}={c[2][:12]}" for c in TEXT_CASES])
+def test_bad_text_is_refused_naming_control_value_and_range(app, controls, label, shift, text):
+    if shift is not None:
+        controls.shift_in.value = shift
+    (controls.level_in if label == "shift level" else controls.buffer_in).value = text
+    notice = _click_run(app)
+    assert label in notice and shown(text) in notice and len(notice) < 400  # a huge value is cut short
+    if label == "shift level" and shift in SHIFT_LEVELS:
+        assert str(SHIFT_LEVELS[shift]) in notice and "paper's level" in notice
+    if label == "buffer":
+        assert str(LIMITS["buffer size"]) in notice
+
+
+@pytest.mark.parametrize("label,value", DROPDOWN_CASES)
+def test_a_dropdown_value_outside_its_options_is_refused(app, controls, label, value):
+    h = next(h for h in (controls.env_in, controls.shape_in, controls.shift_in, controls.planner_in,
+                         controls.mode_in, controls.preset_in) if h.label == label)
+    h.value = value  # what a hostile tab can send: viser does not check it against the options
+    notice = _click_run(app)
+    assert label in notice and repr(value) in notice and all(o in notice for o in h.options)
+
+
+@pytest.mark.parametrize("label,value", [("max MPC steps", 1), ("max MPC steps", 500), ("episode index", 999),
+                                         ("surprise gate", 0.0), ("lr scale (log10)", -2.0), ("gradient steps", 0)])
+def test_range_edges_are_accepted(app, controls, label, value):
+    controls.numbers[label].value = value
+    assert app.spec_from_controls()
+
+
+@pytest.mark.parametrize("field,value", [("max_steps", 10**6), ("max_steps", 2.0), ("seed", -1), ("index", 10**7),
+                                         ("shift_level", 1e9), ("shift_level", math.nan), ("shape", "Q"),
+                                         ("fast", "yes"), ("cem", CEMConfig(samples=10**8)), ("gd", GDConfig(steps=10**7)),
+                                         ("adapt", AdaptConfig(steps=10**6)), ("adapt", AdaptConfig(lr_scale=1e6)),
+                                         ("adapt", AdaptConfig(buffer="recent1000000"))])
+def test_a_bad_run_spec_is_refused_before_any_work(app, field, value):
+    spec = RunSpec(shift="blur" if field == "shift_level" else None, **{field: value})
+    with pytest.raises(ValueError, match=r"must be|one of"):
+        app.request_run(spec)
+    assert not app.running
+
+
+# ------------------------------------------------------------------------------ launch and the command line
+@pytest.mark.parametrize("kwargs,match", [
+    ({"port": -1}, "port must be"), ({"port": 70000}, "port must be"), ({"port": "abc"}, "port must be"),
+    ({"port": 80.5}, "port must be"), ({"port": None}, "port must be"), ({"port": True}, "port must be"),
+    ({"host": ""}, "host must be"), ({"host": None}, "host must be"), ({"host": "no such host"}, "host must be"),
+    ({"host": "nonexistent.invalid"}, "does not resolve"), ({"host": "192.0.2.1"}, "cannot listen"),
+    ({"verbose": "yes"}, "verbose must be")])
+def test_launch_refuses_bad_arguments_before_loading(setup, kwargs, match):
+    import viewer
+
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match=match):
+        viewer.launch(checkpoint=setup[3], export_dir=setup[0] / "exports",
+                      **{"port": free_port(), "verbose": False, **kwargs})
+    assert time.perf_counter() - t0 < 10
+
+
+def test_launch_refuses_bad_paths(setup, tmp_path):
+    import viewer
+
+    (tmp_path / "file").write_text("notes")
+    for kwargs, match in (({"export_dir": tmp_path / "file"}, "not a folder"),
+                          ({"export_dir": tmp_path / "file" / "sub"}, "cannot be created"),
+                          ({"checkpoint": tmp_path / "missing.pt"}, "does not exist"),
+                          ({"checkpoint": tmp_path / "file"}, "corrupt or not"),
+                          ({"data": str(tmp_path / "nothing")}, "nothing")):
+        args = {"checkpoint": setup[3], "export_dir": tmp_path / "exports", **kwargs}
+        with pytest.raises((ValueError, FileNotFoundError), match=match):
+            viewer.launch(port=free_port(), verbose=False, **args)
+    assert (tmp_path / "file").read_text() == "notes"
+
+
+@pytest.mark.parametrize("argv,words", [(["--port", "-1"], "port must be"), (["--port", "70000"], "port must be"),
+                                        (["--port", "abc"], "port must be"),
+                                        (["--host", "nonexistent.invalid"], "does not resolve"),
+                                        (["--host", "192.0.2.1"], "cannot listen")])
+def test_cli_bad_port_or_host_is_one_clear_error(setup, capsys, argv, words):
+    from viewer.__main__ import main
+
+    try:
+        rc = main(["--checkpoint", str(setup[3]), *argv])
+    except SystemExit as e:  # argparse's own refusal
+        rc = e.code
+    err = capsys.readouterr().err
+    assert rc == 2 and words in err and "Traceback" not in err and err.count("error:") == 1
+
+
+def test_cli_exits_at_once_on_a_bad_port():
+    """End to end: ``python -m viewer --port 70000`` prints one error line and exits 2 (viser alone hangs)."""
+    res = subprocess.run([sys.executable, "-m", "viewer", "--port", "70000"], capture_output=True, text=True,
+                         timeout=120, env={**os.environ, "PYTHONPATH": os.getcwd()})
+    assert res.returncode == 2 and "port must be a whole number in [0, 65535]" in res.stderr
+    assert "Traceback" not in res.stderr
 
 
 def test_default_checkpoint_missing_is_a_clear_error(monkeypatch, tmp_path):
-    import viewer.app as va
+    import viewer
+    import viewer.bundle
 
-    monkeypatch.setattr(va, "DEFAULT_CHECKPOINT", tmp_path / "missing.pt")
+    monkeypatch.setattr(viewer.bundle, "DEFAULT_CHECKPOINT", tmp_path / "missing.pt")
     with pytest.raises(FileNotFoundError, match="--checkpoint"):
-        va.launch()
+        viewer.launch(port=free_port())
 
 
 # ------------------------------------------------------------------------------ real browser
+PLOT_TITLES = ("latent prediction error", "cumulative success")
+DRAWN_JS = """(hexes) => {
+  // per uPlot chart (by title): pixels of its canvas within a small colour distance of a series stroke
+  // (the legend is HTML outside the canvas, so its markers do not count), the drawn x range and points
+  const cols = hexes.map(h => [1, 3, 5].map(i => parseInt(h.slice(i, i + 2), 16)));
+  const out = {};
+  for (const {chart} of Object.values(window.__viserTestpoints?.uplots || {})) {
+    const cv = chart.root.querySelector("canvas"), title = chart.root.querySelector(".u-title");
+    if (!cv || !cv.width || !cv.height || !title) continue;  // a chart still being laid out
+    const d = cv.getContext("2d").getImageData(0, 0, cv.width, cv.height).data;
+    let n = 0;
+    for (let i = 0; i < d.length; i += 4)
+      if (d[i + 3] > 200 && cols.some(c => Math.abs(d[i] - c[0]) + Math.abs(d[i + 1] - c[1]) + Math.abs(d[i + 2] - c[2]) < 60)) n++;
+    out[title.textContent] = {pixels: n, points: chart.data[0].length, xmax: chart.scales.x.max};
+  }
+  return out;
+}"""
+
+
+def drawn_plots(page) -> dict:
+    """{plot title prefix: {pixels, points, xmax}} as the page draws it."""
+    got = page.evaluate(DRAWN_JS, list(HEX.values()))
+    return {t: next(v for k, v in got.items() if k.startswith(t)) for t in PLOT_TITLES if any(k.startswith(t) for k in got)}
+
+
+def wait_drawn(page, n: int, timeout: float = 30) -> dict:
+    """Wait until both plots in the page hold ``n`` MPC steps; returns what they draw."""
+    box: dict = {}
+
+    def ready():
+        box.update(drawn_plots(page))
+        return len(box) == 2 and all(v["points"] >= n for v in box.values())
+    wait_for(ready, timeout, f"both plots in the page to hold {n} MPC steps", poll=0.1)
+    return box
+
+
 @pytest.mark.skipif(not os.path.exists(CHROMIUM), reason=f"{CHROMIUM} is missing (apt-get install -y chromium)")
 def test_browser_run_plot_stop_and_two_tabs(app, tmp_path):
     from PIL import Image
     from playwright.sync_api import sync_playwright
-
-    from viewer.app import RunSpec
 
     def distance(i: int) -> float:
         g = app.problem(RunSpec(index=i)).goal
@@ -269,7 +500,8 @@ def test_browser_run_plot_stop_and_two_tabs(app, tmp_path):
 
     app.wait_idle(10)
     hard = max(range(20), key=distance)  # a far goal: not solved by chance within a few steps
-    app.fast_in.value, app.steps_in.value, app.mode_in.value, app.index_in.value = True, 500, "side by side", hard
+    c = app.controls
+    c.fast_in.value, c.steps_in.value, c.mode_in.value, c.index_in.value = True, 500, "side by side", hard
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         try:
@@ -279,26 +511,41 @@ def test_browser_run_plot_stop_and_two_tabs(app, tmp_path):
             for label in ("adaptation preset", "lr scale (log10)", "gradient steps", "buffer", "episode seed"):
                 assert page.get_by_text(label, exact=True).count() >= 1, label
             wait_for(lambda: len(app.server.get_clients()) == 1, 10, "one client")
+            # a bad value typed in the page is refused in the page, naming the control and its range
+            c.shift_in.value = "blur"
+            level = page.locator(".mantine-Flex-root", has=page.get_by_text("shift level", exact=True)).locator("input")
+            level.fill("1e9")
+            level.press("Enter")
+            wait_for(lambda: c.level_in.value == "1e9", 10, "the typed level to reach the server")
+            page.get_by_role("button", name="Run").click()
+            page.get_by_text("shift level for blur must be a number in [0, 10]").first.wait_for(timeout=10_000)
+            assert not app.running
+            c.shift_in.value = "none"  # (clears the level)
             previous = app.stream
             page.get_by_role("button", name="Run").click()
             wait_for(lambda: app.stream is not previous and min(len(t.steps) for t in app.stream.tracks.values()) >= 2,
                      60, "two MPC steps of both agents after the click")
-            time.sleep(0.2)  # the worker draws right after recording a step
-            assert app.running and len(app.err_plot.data[0]) >= 2 and len(app.err_plot.data) == 3
+            # the plots DRAW their series while the episode runs, and grow with it
+            first = wait_drawn(page, 2)
+            for title, v in first.items():
+                assert v["pixels"] > 100, f"{title}: no series drawn ({v})"
             for a in (FROZEN, ADAPTIVE):
                 assert len(app.stream.tracks[a].agent_xy()) >= 3 and app.drawings[a].n_points("agent_path") >= 3
             page.get_by_role("button", name="Run").click()  # refused while running
             page.get_by_text("already running").first.wait_for(timeout=10_000)
-            # a second tab connects mid-episode, then closes: the episode goes on
+            # a second tab connects mid-episode, draws the plots so far, then closes: the episode goes on
             page2 = browser.new_page(viewport={"width": 800, "height": 600})
             page2.goto(app.url)
             page2.get_by_text("max MPC steps").first.wait_for(timeout=30_000)
             wait_for(lambda: len(app.server.get_clients()) == 2, 10, "two clients")
+            assert all(v["pixels"] > 100 for v in wait_drawn(page2, 2).values())
             n = app.stream.n_steps
             page2.close()
-            wait_for(lambda: app.stream.n_steps > n, 30, "a step after the tab closed")
+            wait_for(lambda: app.stream.n_steps > n + 1, 30, "more steps after the tab closed")
             assert app.running and app.last_error is None
-            time.sleep(0.5)
+            later = wait_drawn(page, first[PLOT_TITLES[0]]["points"] + 2)
+            for title, v in later.items():
+                assert v["pixels"] > 100 and v["xmax"] > first[title]["xmax"], (title, first[title], v)
             shot = tmp_path / "viewer.png"
             page.screenshot(path=str(shot))
             pixels = np.asarray(Image.open(shot).convert("L"), dtype=np.float64)
@@ -307,5 +554,7 @@ def test_browser_run_plot_stop_and_two_tabs(app, tmp_path):
             wait_for(lambda: not app.running, 10, "the episode to stop")
             assert app.stream.stopped and app.stream.n_steps < 500
             page.get_by_text("stopped").first.wait_for(timeout=10_000)
+            final = wait_drawn(page, app.stream.n_steps)
+            assert all(v["pixels"] > 100 and v["xmax"] == app.stream.n_steps for v in final.values()), final
         finally:
             browser.close()

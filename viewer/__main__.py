@@ -1,27 +1,40 @@
-"""``python -m viewer [--checkpoint CKPT] [--port 8080] [--host 127.0.0.1] [--data DIR] [--export-dir DIR]``."""
+"""``python -m viewer [--checkpoint CKPT] [--port 8080] [--host 127.0.0.1] [--data DIR] [--export-dir DIR]``.
+
+Every argument is checked before the server starts: a bad one prints one ``error:`` line and exits 2.
+"""
 from __future__ import annotations
 
 import argparse
 import sys
 import threading
 
-from adajepa_mini.settings import set_threads
+from adajepa_mini import settings
 
+from .address import DEFAULT_HOST, DEFAULT_PORT, check_port
 from .app import DEFAULT_CHECKPOINT, DEFAULT_EXPORT_DIR, launch
+
+
+def _port(text: str) -> int:
+    try:
+        return check_port(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m viewer", description="Live browser viewer for adajepa-mini episodes.")
     ap.add_argument("--checkpoint", default=None,
                     help=f"world-model checkpoint (default: {DEFAULT_CHECKPOINT}, if it exists)")
-    ap.add_argument("--port", type=int, default=8080, help="port (a busy one moves to the next free port)")
-    ap.add_argument("--host", default="127.0.0.1", help="address to bind (0.0.0.0 exposes the viewer to the network)")
+    ap.add_argument("--port", type=_port, default=DEFAULT_PORT,
+                    help="port 0..65535 (a busy one moves to the next free port; 0: any free port)")
+    ap.add_argument("--host", default=DEFAULT_HOST,
+                    help="address to bind (0.0.0.0 exposes the viewer to the network)")
     ap.add_argument("--data", default=None, help="dataset or states split to draw goals from "
                                                  "(default: the checkpoint's dataset or the split shipped beside it)")
     ap.add_argument("--decoder", default=None, help="decoder for the imagination panel (default: one beside the checkpoint)")
     ap.add_argument("--export-dir", default=DEFAULT_EXPORT_DIR, help="where Export writes GIF + JSON")
     args = ap.parse_args(argv)
-    set_threads()  # $ADAJEPA_THREADS or 1, as the CLI
+    settings.set_threads()
     try:
         app = launch(checkpoint=args.checkpoint, port=args.port, host=args.host, data=args.data,
                      decoder=args.decoder, export_dir=args.export_dir, verbose=False)

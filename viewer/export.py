@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import io
+import os
 import time
 from pathlib import Path
 
@@ -11,6 +12,18 @@ from PIL import Image
 from adajepa_mini.storage import atomic_write_bytes, atomic_write_json
 
 from .stream import COLOURS, EpisodeStream, tile, upscale
+
+
+def check_export_dir(export_dir: str | Path) -> Path:
+    """The export folder, if it is one or can be made here (ValueError otherwise: checked at launch,
+    not when Export is pressed after an episode)."""
+    path = Path(export_dir).expanduser()
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"export dir {path} exists and is not a folder")
+    parent = next(p for p in (path, *path.parents) if p.exists())
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"export dir {path} cannot be created: {parent} is not a writable folder")
+    return path
 
 
 def gif_frames(stream: EpisodeStream, scale: int = 2) -> list[Image.Image]:

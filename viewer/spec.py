@@ -1,17 +1,22 @@
-"""What one viewer run is: :class:`RunSpec` (validated control values) and the choices offered.
+"""What one viewer run is: :class:`RunSpec` (validated control values), the choices offered and the
+allowed range of every numeric control.
 
-Environments are listed in ``ENVIRONMENTS`` (an :class:`EnvChoice` each: its variants and shifts);
-PointMaze joins there once the library has it.
+Defaults come from the library's config dataclasses (``MPCConfig``, ``EvalConfig``, ``AdaptConfig``);
+ranges live in ``LIMITS`` / ``SHIFT_LEVELS`` and are read both by the GUI widgets and by the checks, so
+a control's bounds are written once. Every check runs before any work starts and raises ValueError
+naming the control, the value and what is allowed. Environments are listed in ``ENVIRONMENTS`` (an
+:class:`EnvChoice` each: its variants and shifts); PointMaze joins there once the library has it.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+import re
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 from adajepa_mini.adaptation import PRESETS, AdaptConfig
-from adajepa_mini.envs import SHAPES, SHIFTS, get_shape
-from adajepa_mini.envs.shifts import check_shift
+from adajepa_mini.envs import SHAPES, SHIFTS
+from adajepa_mini.envs.shifts import COLOUR_SHIFTS, DEFAULT_LEVELS, check_shift
 from adajepa_mini.evaluation import EvalConfig
 from adajepa_mini.mpc import MPCConfig
 from adajepa_mini.planning import CEMConfig, GDConfig
@@ -19,12 +24,111 @@ from adajepa_mini.planning import CEMConfig, GDConfig
 from .stream import ADAPTIVE, FROZEN
 
 MODES = {"frozen": (FROZEN,), "adaptive": (ADAPTIVE,), "side by side": (FROZEN, ADAPTIVE)}
+PLANNERS = ("cem", "gd")
 VIEWER_PRESETS = tuple(p for p in PRESETS if p not in ("frozen", "custom"))
 FAST_CEM = CEMConfig(samples=64, topk=10, iterations=5)
 FAST_GD = GDConfig(steps=30)
-EVAL_EPISODES = EvalConfig(checkpoint=None).episodes
+_EVAL, _MPC = EvalConfig(checkpoint=None), MPCConfig()
+"""the library's defaults, read (never restated) by RunSpec and the controls"""
+EVAL_EPISODES = _EVAL.episodes
 """episodes per seed in the evaluation harness: (seed, index) names the same episode there"""
-GOAL_OFFSET = EvalConfig(checkpoint=None).goal_offset
+GOAL_OFFSET = _EVAL.goal_offset
+NO_SHIFT = "none"
+"""what the shift dropdown shows for no shift"""
+
+
+def shown(value: Any, limit: int = 40) -> str:
+    """``repr`` of a user-given value, cut to ``limit`` characters (a megabyte of text stays readable)."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+
+
+@dataclass(frozen=True)
+class Range:
+    """The allowed values of one numeric control: [lo, hi], whole numbers only if ``integer``."""
+
+    lo: float
+    hi: float
+    integer: bool = False
+
+    def __str__(self) -> str:
+        lo, hi = (int(self.lo), int(self.hi)) if self.integer else (f"{self.lo:g}", f"{self.hi:g}")
+        return f"{'a whole number' if self.integer else 'a number'} in [{lo}, {hi}]"
+
+    def check(self, control: str, value: Any) -> float | int:
+        """``value`` (a number or numeric text) as a float / int inside the range, else ValueError."""
+        try:
+            v = float(str(value).strip()) if isinstance(value, str) else float(value)
+        except (TypeError, ValueError, OverflowError):
+            v = math.nan
+        if isinstance(value, bool) or not math.isfinite(v) or not self.lo <= v <= self.hi \
+                or (self.integer and v != int(v)):
+            raise ValueError(f"{control} must be {self}, got {shown(value)}")
+        return int(v) if self.integer else v
+
+
+LIMITS = {
+    "episode seed": Range(0, 2**31 - 1, integer=True),
+    "episode index": Range(0, 999, integer=True),
+    "max MPC steps": Range(1, 500, integer=True),
+    "gradient steps": Range(0, 20, integer=True),
+    "buffer size": Range(1, 100, integer=True),
+    "lr scale (log10)": Range(-2.0, 1.0),
+    "surprise gate": Range(0.0, 1.0),
+}
+"""every numeric control's range; each bounds the work of one MPC step or of one episode, so that Stop
+(checked between MPC steps) always acts within seconds"""
+SHIFT_LEVELS = {"blur": Range(0.0, 10.0), "snp1": Range(0.0, 0.5), "snp5": Range(0.0, 0.5), "dark": Range(0.0, 1.0)}
+"""the shift level's range per pixel shift (blur: sigma at 224 px, the paper's 2; a blur kernel grows
+with the level, so it is bounded; snp: density; dark: brightness factor)"""
+PLANNER_LIMITS = {"horizon": Range(1, 20, integer=True), "samples": Range(1, 2000, integer=True),
+                  "topk": Range(1, 2000, integer=True), "iterations": Range(1, 100, integer=True),
+                  "steps": Range(1, 1000, integer=True)}
+"""bounds of the explicit CEM / GD sizes a program may pass in a RunSpec (no GUI control)"""
+
+
+def check_choice(control: str, value: Any, choices: tuple[str, ...] | list[str]) -> str:
+    """``value`` if it is one of ``choices``, else ValueError listing them."""
+    if not isinstance(value, str) or value not in choices:
+        raise ValueError(f"{control} must be one of {', '.join(choices)}; got {shown(value)}")
+    return value
+
+
+def check_level(shift: str | None, level: Any) -> float | None:
+    """A shift level (number or numeric text; None = the paper's level) inside the shift's range."""
+    if level is None:
+        return None
+    if shift is None or shift in COLOUR_SHIFTS:
+        raise ValueError(f"shift level {shown(level)} has no effect with visual shift {shift or NO_SHIFT!r}: "
+                         f"clear it, or pick one of the pixel shifts {', '.join(SHIFT_LEVELS)}")
+    try:
+        return float(SHIFT_LEVELS[shift].check(f"shift level for {shift}", level))
+    except ValueError as e:
+        raise ValueError(f"{e} (empty: the paper's level {DEFAULT_LEVELS[shift]:g})") from None
+
+
+def parse_level(text: Any, shift: str | None) -> float | None:
+    """The shift level control: empty = the paper's level (None), else a number in the shift's range."""
+    text = str(text).strip()
+    return None if text.lower() in ("", "default") else check_level(shift, text)
+
+
+def parse_buffer(text: Any) -> tuple[str, int]:
+    """The buffer control: ``recentN``, ``hardN`` (N transitions; no N: the default size) or ``none``
+    -> (kind, size)."""
+    raw = str(text).strip().lower()
+    m = re.fullmatch(r"(recent|hard)(\d{1,6})?|none", raw)
+    rng, default = LIMITS["buffer size"], AdaptConfig().buffer_size
+    if m is None or (m.group(2) is not None and not rng.lo <= int(m.group(2)) <= rng.hi):
+        raise ValueError(f"buffer must be recentN or hardN with N {rng}, or none; got {shown(text)}")
+    if raw == "none":
+        return "none", default
+    return m.group(1), int(m.group(2)) if m.group(2) is not None else default
+
+
+def buffer_text(cfg: AdaptConfig) -> str:
+    """How the buffer control shows an AdaptConfig's buffer (``recent5``, ``hard3``, ``none``)."""
+    return "none" if cfg.buffer == "none" else f"{cfg.buffer}{cfg.buffer_size}"
 
 
 @dataclass(frozen=True)
@@ -48,35 +152,56 @@ class RunSpec:
     """Everything one viewer run needs (built from the controls and validated before it is queued)."""
 
     env: str = "PushObj"
-    shape: str = "T"
+    shape: str = _EVAL.shape
     shift: str | None = None
     shift_level: float | None = None
-    planner: str = "cem"
+    planner: str = _MPC.planner
     fast: bool = False
     mode: str = "side by side"
     adapt: AdaptConfig = field(default_factory=AdaptConfig)
-    seed: int = 0
+    seed: int = _EVAL.seeds[0]
     index: int = 0
-    max_steps: int = 20
+    max_steps: int = _MPC.max_steps
     cem: CEMConfig | None = None
     """explicit CEM sizes (programmatic use; overrides ``fast``)"""
     gd: GDConfig | None = None
     """explicit GD settings (programmatic use; overrides ``fast``)"""
 
     def validate(self) -> "RunSpec":
-        if self.env not in ENVIRONMENTS:
-            raise ValueError(f"unknown environment {self.env!r}; valid: {', '.join(ENVIRONMENTS)}")
-        get_shape(self.shape)
-        self.shift_level = check_shift(self.shift, self.shift_level)
-        if self.planner not in ("cem", "gd"):
-            raise ValueError(f"unknown planner {self.planner!r}; valid planners: cem, gd")
-        if self.mode not in MODES:
-            raise ValueError(f"unknown mode {self.mode!r}; valid modes: {', '.join(MODES)}")
-        self.adapt.validate()
-        for name, lo, hi in (("seed", 0, 2**31 - 1), ("index", 0, 10_000), ("max_steps", 1, 500)):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
-                raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {v!r}")
+        """Check every field (ValueError naming the control, the value and what is allowed); returns self."""
+        check_choice("environment", self.env, tuple(ENVIRONMENTS))
+        check_choice("shape", self.shape, ENVIRONMENTS[self.env].variants)
+        if self.shift is not None:
+            check_choice("visual shift", self.shift, ENVIRONMENTS[self.env].shifts)
+        self.shift_level = check_shift(self.shift, check_level(self.shift, self.shift_level))
+        check_choice("planner", self.planner, PLANNERS)
+        check_choice("mode", self.mode, tuple(MODES))
+        if not isinstance(self.fast, bool):
+            raise ValueError(f"fast planning must be True or False, got {shown(self.fast)}")
+        for label, name in (("episode seed", "seed"), ("episode index", "index"), ("max MPC steps", "max_steps")):
+            _check_int(f"{label} ({name})", getattr(self, name), LIMITS[label])
+        a = self.adapt
+        if not isinstance(a, AdaptConfig):
+            raise ValueError(f"adapt must be an AdaptConfig, got {shown(a)}")
+        _check_int("gradient steps (adapt.steps)", a.steps, LIMITS["gradient steps"])
+        _check_int("buffer size (adapt.buffer_size)", a.buffer_size, LIMITS["buffer size"])
+        log_lr = LIMITS["lr scale (log10)"]
+        Range(10 ** log_lr.lo, 10 ** log_lr.hi).check("lr scale (adapt.lr_scale)", a.lr_scale)
+        LIMITS["surprise gate"].check("surprise gate (adapt.gate)", a.gate)
+        a.validate()
+        for name, cfg, kind in (("cem", self.cem, CEMConfig), ("gd", self.gd, GDConfig)):
+            if cfg is None:
+                continue
+            if not isinstance(cfg, kind):
+                raise ValueError(f"{name} must be a {kind.__name__} or None, got {shown(cfg)}")
+            for f in fields(cfg):
+                v = getattr(cfg, f.name)
+                if f.name in PLANNER_LIMITS:
+                    _check_int(f"{name}.{f.name}", v, PLANNER_LIMITS[f.name])
+                elif v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                    raise ValueError(f"{name}.{f.name} must be a finite number >= 0, got {shown(v)}")
+        if self.cem is not None and self.cem.topk > self.cem.samples:
+            raise ValueError(f"cem.topk must be <= cem.samples ({self.cem.samples}), got {self.cem.topk}")
         return self
 
     @property
@@ -98,18 +223,8 @@ class RunSpec:
         return d
 
 
-def parse_integer(value: Any, name: str) -> int:
-    v = float(value)
-    if not math.isfinite(v) or v != int(v):
-        raise ValueError(f"{name} must be a whole number, got {value!r}")
-    return int(v)
-
-
-def parse_level(text: str) -> float | None:
-    text = str(text).strip()
-    if text.lower() in ("", "default"):
-        return None
-    try:
-        return float(text)
-    except ValueError:
-        raise ValueError(f"shift level must be a number or empty (the paper's level), got {text!r}") from None
+def _check_int(control: str, value: Any, rng: Range) -> int:
+    """An int field of a RunSpec (a bool, float or text is refused: programs pass ints)."""
+    if not isinstance(value, int) or isinstance(value, bool):
+        raise ValueError(f"{control} must be {rng}, got {shown(value)}")
+    return int(rng.check(control, value))

@@ -14,8 +14,7 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from adajepa_mini.envs.pushobj import (ACTION_SCALE, AGENT_RADIUS, CONTROL_HZ, K_P, K_V, SIM_HZ, WALL_HI,
-                                       WALL_LO)
+from adajepa_mini.envs import PushObjEnv
 from adajepa_mini.mpc import FRAMESKIP, StepEvent
 
 FROZEN, ADAPTIVE = "frozen", "adaptive"
@@ -23,22 +22,18 @@ COLOURS = {FROZEN: (31, 119, 180), ADAPTIVE: (214, 39, 40)}
 HEX = {FROZEN: "#1f77b4", ADAPTIVE: "#d62728"}
 
 
-def planned_agent_path(state: np.ndarray, raw_actions: np.ndarray) -> np.ndarray:
+def planned_agent_path(env: PushObjEnv, state: np.ndarray, raw_actions: np.ndarray) -> np.ndarray:
     """Pusher positions (K+1, 2) in world px after each of K raw env actions (K, 2), from ``state``.
 
-    The pusher is kinematic (the block never pushes back), so replaying the env's PD law toward
-    ``position + 100 a`` (target clamped inside the walls) gives the path the planned actions drive.
+    ``env`` is reset to ``state`` and simulates the actions with its own physics (no rendering). The
+    pusher is kinematic (the block never pushes back), so this is the path the planned actions drive in
+    the episode's env. ``env``'s previous state is lost: pass one kept for this purpose.
     """
-    px, py, vx, vy = float(state[0]), float(state[1]), float(state[5]), float(state[6])
-    lo, hi, dt = WALL_LO + AGENT_RADIUS, WALL_HI - AGENT_RADIUS, 1.0 / SIM_HZ
-    out = [(px, py)]
-    for ax, ay in np.clip(np.asarray(raw_actions, dtype=np.float64).reshape(-1, 2), -1, 1):
-        tx, ty = min(max(px + ACTION_SCALE * ax, lo), hi), min(max(py + ACTION_SCALE * ay, lo), hi)
-        for _ in range(SIM_HZ // CONTROL_HZ):
-            vx += (K_P * (tx - px) - K_V * vx) * dt
-            vy += (K_P * (ty - py) - K_V * vy) * dt
-            px, py = px + vx * dt, py + vy * dt
-        out.append((px, py))
+    env.reset(options={"state": np.asarray(state, dtype=np.float64)})
+    out = [env.get_state()[:2]]
+    for a in np.asarray(raw_actions, dtype=np.float64).reshape(-1, 2):
+        env.simulate(a)
+        out.append(env.get_state()[:2])
     return np.array(out)
 
 
@@ -116,16 +111,20 @@ class AgentTrack:
 class EpisodeStream:
     """Collects the StepEvents of one viewer run (one episode per agent) and derives what to draw.
 
-    ``model`` (optional) denormalises the planned actions for the planned pusher path; ``decode``
-    (optional) maps latents (n, obs_dim) to uint8 frames (n, S, S, 3) for the imagination panel.
+    ``model`` (optional) denormalises the planned actions for the planned pusher path, which a
+    PushObj env of ``shape`` simulates; ``decode`` (optional) maps latents (n, obs_dim) to uint8
+    frames (n, S, S, 3) for the imagination panel.
     """
 
     def __init__(self, agents: list[str], max_steps: int, model: Any = None,
-                 decode: Callable[[np.ndarray], np.ndarray] | None = None, config: dict | None = None):
+                 decode: Callable[[np.ndarray], np.ndarray] | None = None, config: dict | None = None,
+                 shape: str = "T"):
         if not agents or len(set(agents)) != len(agents):
             raise ValueError(f"agents must be distinct names, got {agents!r}")
         self.agents, self.max_steps, self.model, self.decode = list(agents), int(max_steps), model, decode
         self.config = dict(config or {})
+        self.path_env = PushObjEnv(shape) if model is not None else None
+        """the env that simulates planned actions for the planned pusher path (no shift: never rendered)"""
         self.tracks: dict[str, AgentTrack] = {}
         self.finished = False
         self.stopped = False
@@ -169,7 +168,7 @@ class EpisodeStream:
             return state[None, :2].copy()
         with torch.no_grad():
             raw = self.model.denormalize_actions(actions.detach()).reshape(-1, FRAMESKIP, 2).clamp(-1, 1)
-        return planned_agent_path(state, raw.reshape(-1, 2).cpu().numpy())
+        return planned_agent_path(self.path_env, state, raw.reshape(-1, 2).cpu().numpy())
 
     # ---------------------------------------------------------------- queries
     @property
