@@ -2,7 +2,9 @@
 arguments, and a real-browser check of what the page draws.
 
 The browser test drives Debian's chromium through Playwright (``/usr/bin/chromium``; `.ci/run`
-installs it; never ``playwright install``) and is skipped when that binary is missing.
+installs it; never ``playwright install``) and is skipped when that binary is missing. One file (over
+400 lines) so that every test shares one checkpoint and one running viewer (module-scoped fixtures):
+the ~100 parametrised hostile-input cases then cost milliseconds each.
 """
 import io
 import json
@@ -12,6 +14,7 @@ import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -409,7 +412,7 @@ def test_launch_refuses_bad_paths(setup, tmp_path):
     import viewer
 
     (tmp_path / "file").write_text("notes")
-    for kwargs, match in (({"export_dir": tmp_path / "file"}, "not a folder"),
+    for kwargs, match in (({"export_dir": tmp_path / "file"}, "not a folder"), ({"export_dir": 3}, "folder path"),
                           ({"export_dir": tmp_path / "file" / "sub"}, "cannot be created"),
                           ({"checkpoint": tmp_path / "missing.pt"}, "does not exist"),
                           ({"checkpoint": tmp_path / "file"}, "corrupt or not"),
@@ -437,8 +440,9 @@ def test_cli_bad_port_or_host_is_one_clear_error(setup, capsys, argv, words):
 
 def test_cli_exits_at_once_on_a_bad_port():
     """End to end: ``python -m viewer --port 70000`` prints one error line and exits 2 (viser alone hangs)."""
+    root = str(Path(__file__).resolve().parents[1])
     res = subprocess.run([sys.executable, "-m", "viewer", "--port", "70000"], capture_output=True, text=True,
-                         timeout=120, env={**os.environ, "PYTHONPATH": os.getcwd()})
+                         timeout=120, cwd=root, env={**os.environ, "PYTHONPATH": root})
     assert res.returncode == 2 and "port must be a whole number in [0, 65535]" in res.stderr
     assert "Traceback" not in res.stderr
 

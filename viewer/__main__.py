@@ -38,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         app = launch(checkpoint=args.checkpoint, port=args.port, host=args.host, data=args.data,
                      decoder=args.decoder, export_dir=args.export_dir, verbose=False)
-    except (FileNotFoundError, ValueError) as e:
+    except (OSError, ValueError) as e:  # every check raises one of these, naming the bad argument
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(f"viewer running at {app.url} (Ctrl-C to stop)", flush=True)

@@ -69,6 +69,5 @@ def bindable_port(host: Any, port: Any) -> int:
 
 def url_of(host: str, port: int) -> str:
     """The URL a browser on this machine opens for a server bound to ``host``."""
-    if host in ("0.0.0.0", "", "::"):
-        host = DEFAULT_HOST
+    host = {"0.0.0.0": DEFAULT_HOST, "": DEFAULT_HOST, "::": "::1"}.get(host, host)  # every interface: this one
     return f"http://[{host}]:{port}" if ":" in host else f"http://{host}:{port}"

@@ -18,6 +18,8 @@ from typing import Any, Callable
 
 import viser
 
+from adajepa_mini.mpc import Problem
+
 from .address import DEFAULT_HOST, DEFAULT_PORT, bindable_port, url_of
 from .bundle import DEFAULT_CHECKPOINT, find_decoder, load_bundle
 from .controls import RunControls, ViewControls
@@ -146,7 +148,7 @@ class ViewerApp:
         self.last_export = export_episode(self.stream, self.export_dir)
         return self.last_export
 
-    def problem(self, spec: RunSpec) -> Any:
+    def problem(self, spec: RunSpec) -> Problem:
         """The evaluation harness's episode (seed, index) for the spec (see :class:`EpisodeRunner`)."""
         return self.runner.problem(spec)
 

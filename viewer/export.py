@@ -17,6 +17,8 @@ from .stream import COLOURS, EpisodeStream, tile, upscale
 def check_export_dir(export_dir: str | Path) -> Path:
     """The export folder, if it is one or can be made here (ValueError otherwise: checked at launch,
     not when Export is pressed after an episode)."""
+    if not isinstance(export_dir, (str, Path)) or not str(export_dir).strip():
+        raise ValueError(f"export dir must be a folder path, got {export_dir!r:.60}")
     path = Path(export_dir).expanduser()
     if path.exists() and not path.is_dir():
         raise ValueError(f"export dir {path} exists and is not a folder")
