@@ -6,7 +6,6 @@ installs it; never ``playwright install``) and is skipped when that binary is mi
 400 lines) so that every test shares one checkpoint and one running viewer (module-scoped fixtures):
 the ~100 parametrised hostile-input cases then cost milliseconds each.
 """
-import io
 import json
 import math
 import os
@@ -22,13 +21,13 @@ import torch
 
 from adajepa_mini.adaptation import AdaptConfig, Adapter
 from adajepa_mini.checkpoint import save_checkpoint
-from adajepa_mini.data import CollectConfig, collect, load_dataset, sample_goals
+from adajepa_mini.data import sample_goals
+from adajepa_mini.decoder import save_decoder
 from adajepa_mini.envs import SHAPES, PushObjEnv
-from adajepa_mini.model import Decoder, WorldModel
+from adajepa_mini.envs.shifts import PIXEL_SHIFTS
+from adajepa_mini.model import Decoder
 from adajepa_mini.mpc import EpisodeRecord, MPCConfig, Problem, StepEvent, StepRecord, run_episodes
 from adajepa_mini.planning import CEMConfig, GDConfig, PlanResult
-from adajepa_mini.storage import atomic_write_bytes
-from adajepa_mini.train import MODEL_PRESETS, weights_fingerprint
 from viewer.plots import PlotPanel
 from viewer.scene import SCALE, block_parts, polyline_segments, to_scene, yaw_wxyz
 from viewer.spec import LIMITS, SHIFT_LEVELS, RunSpec, shown
@@ -42,23 +41,14 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networki
 
 
 @pytest.fixture(scope="module")
-def setup(tmp_path_factory):
+def setup(tmp_path_factory, tiny_world):
     """A tiny untrained model with data statistics, saved as a checkpoint with a decoder beside it."""
     root = tmp_path_factory.mktemp("viewer")
-    data = root / "data"
-    collect(CollectConfig(out=str(data), trajectories=20, steps=40, seed=1, test_fraction=0.3), progress=False)
-    ds = load_dataset(data)
-    torch.manual_seed(0)
-    model = WorldModel(MODEL_PRESETS["tiny"]).eval()
-    s = ds.stats
-    model.set_normalization(s["proprio_mean"], s["proprio_std"], s["action_mean"], s["action_std"])
+    ds, model = tiny_world(root)
     ckpt = root / "tiny.pt"
-    save_checkpoint(ckpt, model, dataset={"path": str(data)})
+    save_checkpoint(ckpt, model, dataset={"path": str(root / "data")})
     dec = Decoder(model.cfg)
-    buf = io.BytesIO()
-    torch.save({"format": "adajepa_mini.decoder", "model_config": model.cfg.to_dict(),
-                "world_model": weights_fingerprint(model), "state_dict": dec.state_dict(), "metrics": {}}, buf)
-    atomic_write_bytes(root / "decoder.pt", buf.getvalue())
+    save_decoder(root / "decoder.pt", dec, model, {})
     return root, ds, model, ckpt, dec
 
 
@@ -298,7 +288,7 @@ def test_controls_start_at_the_library_defaults(app):
                                         default.buffer, default.buffer_size)
     for label, h in c.numbers.items():  # each widget is bounded by the range the server checks
         assert (h.min, h.max) == (LIMITS[label].lo, LIMITS[label].hi), label
-    assert set(SHIFT_LEVELS) == {"blur", "snp1", "snp5", "dark"}
+    assert set(SHIFT_LEVELS) == set(PIXEL_SHIFTS)
 
 
 # ------------------------------------------------------------------------------ hostile control values
@@ -522,7 +512,7 @@ def test_browser_run_plot_stop_and_two_tabs(app, tmp_path):
             level.press("Enter")
             wait_for(lambda: c.level_in.value == "1e9", 10, "the typed level to reach the server")
             page.get_by_role("button", name="Run").click()
-            page.get_by_text("shift level for blur must be a number in [0, 10]").first.wait_for(timeout=10_000)
+            page.get_by_text(f"shift level for blur must be {SHIFT_LEVELS['blur']}").first.wait_for(timeout=10_000)
             assert not app.running
             c.shift_in.value = "none"  # (clears the level)
             previous = app.stream

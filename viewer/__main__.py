@@ -8,7 +8,7 @@ import argparse
 import sys
 import threading
 
-from adajepa_mini import settings
+from adajepa_mini.settings import set_threads
 
 from .address import DEFAULT_HOST, DEFAULT_PORT, check_port
 from .app import DEFAULT_CHECKPOINT, DEFAULT_EXPORT_DIR, launch
@@ -34,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--decoder", default=None, help="decoder for the imagination panel (default: one beside the checkpoint)")
     ap.add_argument("--export-dir", default=DEFAULT_EXPORT_DIR, help="where Export writes GIF + JSON")
     args = ap.parse_args(argv)
-    settings.set_threads()
+    set_threads()  # $ADAJEPA_THREADS or 1, as the CLI
     try:
         app = launch(checkpoint=args.checkpoint, port=args.port, host=args.host, data=args.data,
                      decoder=args.decoder, export_dir=args.export_dir, verbose=False)

@@ -21,7 +21,7 @@ import viser
 from adajepa_mini.mpc import Problem
 
 from .address import DEFAULT_HOST, DEFAULT_PORT, bindable_port, url_of
-from .bundle import DEFAULT_CHECKPOINT, find_decoder, load_bundle
+from .bundle import DEFAULT_CHECKPOINT, load_bundle
 from .controls import RunControls, ViewControls
 from .display import Display
 from .episode import EpisodeRunner
@@ -29,7 +29,7 @@ from .export import check_export_dir, export_episode
 from .spec import BusyError, RunSpec, shown
 from .stream import EpisodeStream
 
-__all__ = ["DEFAULT_CHECKPOINT", "DEFAULT_EXPORT_DIR", "BusyError", "RunSpec", "ViewerApp", "find_decoder", "launch"]
+__all__ = ["DEFAULT_CHECKPOINT", "DEFAULT_EXPORT_DIR", "BusyError", "RunSpec", "ViewerApp", "launch"]
 
 log = logging.getLogger("viewer")
 

@@ -16,10 +16,11 @@ from typing import Any
 
 from adajepa_mini.adaptation import PRESETS, AdaptConfig
 from adajepa_mini.envs import SHAPES, SHIFTS
-from adajepa_mini.envs.shifts import COLOUR_SHIFTS, DEFAULT_LEVELS, check_shift
+from adajepa_mini.envs.shifts import COLOUR_SHIFTS, DEFAULT_LEVELS, SHIFT_LEVEL_RANGES, check_shift
 from adajepa_mini.evaluation import EvalConfig
 from adajepa_mini.mpc import MPCConfig
 from adajepa_mini.planning import CEMConfig, GDConfig
+from adajepa_mini.validation import check_number, range_text
 
 from .stream import ADAPTIVE, FROZEN
 
@@ -45,26 +46,30 @@ def shown(value: Any, limit: int = 40) -> str:
 
 @dataclass(frozen=True)
 class Range:
-    """The allowed values of one numeric control: [lo, hi], whole numbers only if ``integer``."""
+    """The allowed values of one numeric control: [lo, hi], integers only if ``integer``."""
 
     lo: float
     hi: float
     integer: bool = False
 
     def __str__(self) -> str:
-        lo, hi = (int(self.lo), int(self.hi)) if self.integer else (f"{self.lo:g}", f"{self.hi:g}")
-        return f"{'a whole number' if self.integer else 'a number'} in [{lo}, {hi}]"
+        return f"{'an integer' if self.integer else 'a number'} in {range_text(self.lo, self.hi)}"
 
     def check(self, control: str, value: Any) -> float | int:
-        """``value`` (a number or numeric text) as a float / int inside the range, else ValueError."""
+        """``value`` (a number, numeric text, or a whole float for an integer control: number widgets send
+        floats) as a float / int inside the range, else ValueError naming the control, value and range."""
+        v = value
+        if isinstance(value, str):
+            try:
+                v = float(value.strip())
+            except ValueError:
+                v = None
+        if self.integer and isinstance(v, float) and v.is_integer():
+            v = int(v)
         try:
-            v = float(str(value).strip()) if isinstance(value, str) else float(value)
-        except (TypeError, ValueError, OverflowError):
-            v = math.nan
-        if isinstance(value, bool) or not math.isfinite(v) or not self.lo <= v <= self.hi \
-                or (self.integer and v != int(v)):
-            raise ValueError(f"{control} must be {self}, got {shown(value)}")
-        return int(v) if self.integer else v
+            return check_number(control, v, self.lo, self.hi, integer=self.integer)
+        except ValueError:
+            raise ValueError(f"{control} must be {self}, got {shown(value)}") from None
 
 
 LIMITS = {
@@ -78,9 +83,8 @@ LIMITS = {
 }
 """every numeric control's range; each bounds the work of one MPC step or of one episode, so that Stop
 (checked between MPC steps) always acts within seconds"""
-SHIFT_LEVELS = {"blur": Range(0.0, 10.0), "snp1": Range(0.0, 0.5), "snp5": Range(0.0, 0.5), "dark": Range(0.0, 1.0)}
-"""the shift level's range per pixel shift (blur: sigma at 224 px, the paper's 2; a blur kernel grows
-with the level, so it is bounded; snp: density; dark: brightness factor)"""
+SHIFT_LEVELS = {shift: Range(lo, hi) for shift, (lo, hi) in SHIFT_LEVEL_RANGES.items()}
+"""the shift level's range per pixel shift (the library's ``SHIFT_LEVEL_RANGES``)"""
 PLANNER_LIMITS = {"horizon": Range(1, 20, integer=True), "samples": Range(1, 2000, integer=True),
                   "topk": Range(1, 2000, integer=True), "iterations": Range(1, 100, integer=True),
                   "steps": Range(1, 1000, integer=True)}
@@ -225,6 +229,7 @@ class RunSpec:
 
 def _check_int(control: str, value: Any, rng: Range) -> int:
     """An int field of a RunSpec (a bool, float or text is refused: programs pass ints)."""
-    if not isinstance(value, int) or isinstance(value, bool):
-        raise ValueError(f"{control} must be {rng}, got {shown(value)}")
-    return int(rng.check(control, value))
+    try:
+        return int(check_number(control, value, rng.lo, rng.hi, integer=True))
+    except ValueError:
+        raise ValueError(f"{control} must be {rng}, got {shown(value)}") from None

@@ -14,8 +14,9 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
+from adajepa_mini.data import FRAMESKIP
 from adajepa_mini.envs import PushObjEnv
-from adajepa_mini.mpc import FRAMESKIP, StepEvent
+from adajepa_mini.mpc import StepEvent
 
 FROZEN, ADAPTIVE = "frozen", "adaptive"
 COLOURS = {FROZEN: (31, 119, 180), ADAPTIVE: (214, 39, 40)}
