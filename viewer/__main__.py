@@ -1,4 +1,7 @@
-"""``python -m viewer [--checkpoint CKPT] [--port 8080] [--host 127.0.0.1] [--data DIR] [--export-dir DIR]``."""
+"""``python -m viewer [--checkpoint CKPT] [--port 8080] [--host 127.0.0.1] [--data DIR] [--export-dir DIR]``.
+
+Every argument is checked before the server starts: a bad one prints one ``error:`` line and exits 2.
+"""
 from __future__ import annotations
 
 import argparse
@@ -7,15 +10,25 @@ import threading
 
 from adajepa_mini.settings import set_threads
 
+from .address import DEFAULT_HOST, DEFAULT_PORT, check_port
 from .app import DEFAULT_CHECKPOINT, DEFAULT_EXPORT_DIR, launch
+
+
+def _port(text: str) -> int:
+    try:
+        return check_port(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m viewer", description="Live browser viewer for adajepa-mini episodes.")
     ap.add_argument("--checkpoint", default=None,
                     help=f"world-model checkpoint (default: {DEFAULT_CHECKPOINT}, if it exists)")
-    ap.add_argument("--port", type=int, default=8080, help="port (a busy one moves to the next free port)")
-    ap.add_argument("--host", default="127.0.0.1", help="address to bind (0.0.0.0 exposes the viewer to the network)")
+    ap.add_argument("--port", type=_port, default=DEFAULT_PORT,
+                    help="port 0..65535 (a busy one moves to the next free port; 0: any free port)")
+    ap.add_argument("--host", default=DEFAULT_HOST,
+                    help="address to bind (0.0.0.0 exposes the viewer to the network)")
     ap.add_argument("--data", default=None, help="dataset or states split to draw goals from "
                                                  "(default: the checkpoint's dataset or the split shipped beside it)")
     ap.add_argument("--decoder", default=None, help="decoder for the imagination panel (default: one beside the checkpoint)")
@@ -25,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         app = launch(checkpoint=args.checkpoint, port=args.port, host=args.host, data=args.data,
                      decoder=args.decoder, export_dir=args.export_dir, verbose=False)
-    except (FileNotFoundError, ValueError) as e:
+    except (OSError, ValueError) as e:  # every check raises one of these, naming the bad argument
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(f"viewer running at {app.url} (Ctrl-C to stop)", flush=True)
