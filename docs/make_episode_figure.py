@@ -23,9 +23,11 @@ import numpy as np  # noqa: E402
 from adajepa_mini.adaptation import AdaptConfig, make_adapter_factory  # noqa: E402
 from adajepa_mini.checkpoint import load_checkpoint  # noqa: E402
 from adajepa_mini.envs import PushObjEnv  # noqa: E402
-from adajepa_mini.evaluation import (ADAPTED_COLOUR, FROZEN_COLOUR, EvalConfig, default_goal_source,  # noqa: E402
-                                     make_problems)
+from adajepa_mini.evaluation import EvalConfig, make_problems  # noqa: E402
 from adajepa_mini.mpc import EpisodeRecord, MPCConfig, run_episodes  # noqa: E402
+from adajepa_mini.reports import ADAPTED_COLOUR, FROZEN_COLOUR  # noqa: E402
+from adajepa_mini.settings import set_threads  # noqa: E402
+from adajepa_mini.shipped import default_goal_source, shipped_path  # noqa: E402
 from adajepa_mini.storage import atomic_write_figure  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -102,7 +104,7 @@ def figure(records: dict[str, EpisodeRecord], shape: str, shift: str, columns: l
 
 def main(argv: list[str] | None = None) -> Path:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--checkpoint", default=str(REPO / "adajepa_mini" / "checkpoints" / "pusht.pt"))
+    ap.add_argument("--checkpoint", default=str(shipped_path("pusht.pt")))
     ap.add_argument("--shape", default="T")
     ap.add_argument("--shift", default="dark")
     ap.add_argument("--planner", default="gd", help="cem or gd")
@@ -112,6 +114,7 @@ def main(argv: list[str] | None = None) -> Path:
     ap.add_argument("--columns", default="0,3,6,10,20", help="MPC steps to draw")
     ap.add_argument("--out", default=str(REPO / "docs" / "episode.png"))
     args = ap.parse_args(argv)
+    set_threads()
     model, payload = load_checkpoint(args.checkpoint)
     cfg = EvalConfig(checkpoint=args.checkpoint, shape=args.shape, shift=args.shift, planner=args.planner,
                      episodes=50, seeds=(args.seed,), max_steps=args.max_steps)
