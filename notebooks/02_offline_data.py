@@ -29,12 +29,13 @@ import json
 import os
 
 QUICK = os.environ.get("ADAJEPA_QUICK") == "1"
-TRAJECTORIES = 20 if QUICK else 200
 
 from IPython.display import Markdown, display
 
 from adajepa_mini import figures, notebook
 from adajepa_mini.data import CollectConfig, WindowDataset, collect, load_dataset, sample_goals
+
+TRAJECTORIES = 20 if QUICK else CollectConfig().trajectories   # quick mode: a tenth of the default
 
 notebook.setup()  # torch threads: $ADAJEPA_THREADS or 1, as the CLI sets them
 
@@ -48,7 +49,7 @@ ROOT = notebook.notebook_root()
 
 # %%
 path = collect(CollectConfig(out=str(ROOT / "data" / "nb02"), shapes=("T",), trajectories=TRAJECTORIES,
-                             test_fraction=0.2, overwrite=True))
+                             test_fraction=0.2, overwrite=True))   # 2x the default held-out share: more goals below
 ds = load_dataset(path)
 print(json.dumps(ds.meta["summary"], indent=1))
 

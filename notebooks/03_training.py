@@ -39,11 +39,6 @@
 import os
 
 QUICK = os.environ.get("ADAJEPA_QUICK") == "1"
-TRAJECTORIES = 24 if QUICK else 1000
-PRESET = "tiny" if QUICK else "default"
-TRAIN = dict(epochs=1, log_every=2, val_windows=128) if QUICK else dict(steps=1800, minutes=8.0)
-TRAIN["reconstruction_weight"] = 1.0  # the recipes' auxiliary reconstruction (see below)
-DECODER = dict(epochs=1) if QUICK else dict(epochs=100, minutes=1.0)
 
 import matplotlib.pyplot as plt
 from IPython.display import Markdown, display
@@ -53,7 +48,15 @@ from adajepa_mini.checkpoint import load_checkpoint
 from adajepa_mini.data import CollectConfig, collect, load_dataset
 from adajepa_mini.decoder import load_decoder, train_decoder
 from adajepa_mini.model import WorldModel, count_parameters, model_preset
+from adajepa_mini.recipes import get_recipe
 from adajepa_mini.train import TrainConfig, train
+
+R = get_recipe("quick")   # full mode is this recipe; quick mode: tiny sizes whose results mean nothing
+TRAJECTORIES = 24 if QUICK else R.trajectories
+PRESET = "tiny" if QUICK else TrainConfig().preset
+TRAIN = dict(epochs=1, log_every=2, val_windows=128) if QUICK else dict(steps=R.train_steps, minutes=R.train_minutes)
+TRAIN["reconstruction_weight"] = R.reconstruction_weight  # the recipes' auxiliary reconstruction (see below)
+DECODER = dict(epochs=1) if QUICK else dict(epochs=100, minutes=R.decoder_minutes)  # 100 epochs: as run_recipe
 
 notebook.setup()  # torch threads: $ADAJEPA_THREADS or 1, as the CLI sets them
 
@@ -71,8 +74,8 @@ display(Markdown(reports.markdown_table([{"part": n, "parameters": count_paramet
 # held-out trajectories against the *copy-last-latent* baseline (predicting "nothing moves").
 
 # %%
-collect(CollectConfig(out=str(DATA), shapes=("T",), trajectories=TRAJECTORIES, test_fraction=0.2 if QUICK else 0.1,
-                      overwrite=True))
+collect(CollectConfig(out=str(DATA), shapes=R.shapes, trajectories=TRAJECTORIES, overwrite=True,
+                      **({"test_fraction": 0.2} if QUICK else {})))  # quick: enough held-out trajectories
 metrics = train(TrainConfig(data=str(DATA), out=str(RUN), preset=PRESET, **TRAIN))
 
 # %%

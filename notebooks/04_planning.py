@@ -26,8 +26,7 @@
 import os
 
 QUICK = os.environ.get("ADAJEPA_QUICK") == "1"
-EPISODES = 2 if QUICK else 10
-MAX_STEPS = 3 if QUICK else 20
+EPISODES = 2 if QUICK else 10   # fewer than evaluate's EvalConfig().episodes, to stay fast
 
 import matplotlib.pyplot as plt
 from IPython.display import Markdown, display
@@ -39,8 +38,10 @@ from adajepa_mini.planning import GDConfig
 
 notebook.setup()  # torch threads: $ADAJEPA_THREADS or 1, as the CLI sets them
 
-CEM = notebook.notebook_cem(QUICK)   # official: 200 / 30 / 10
-GD = GDConfig(steps=5) if QUICK else GDConfig()                              # official: Adam lr 0.1, 100 steps
+MAX_STEPS = 3 if QUICK else MPCConfig().max_steps   # quick mode: 3, enough to run the loop
+CEM = notebook.notebook_cem(QUICK)                # the library's CEMConfig(); quick mode: tiny
+GD = GDConfig(steps=5) if QUICK else GDConfig()  # the library's GDConfig(); quick mode: 5 steps
+print("CEM:", CEM, "\nGD:", GD)
 nm = notebook.notebook_model(QUICK)
 model, _ = load_checkpoint(nm.checkpoint)
 print("model:", nm.source)

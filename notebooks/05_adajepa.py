@@ -28,16 +28,15 @@
 # never written.
 #
 # Adaptation only makes sense when the model is *wrong*: on in-distribution goals an update mostly adds
-# noise. So updates are gated by surprise: the weights move only when the newest transition's prediction
-# loss exceeds `gate` (0.05 by default; about 0.005 on clean PushT transitions, 0.2 when the image is
+# noise. So updates are gated by surprise: the weights move only when the prediction loss on the buffer
+# exceeds `AdaptConfig().gate` (the loss is about 0.005 on clean PushT transitions, 0.2 when the image is
 # darkened). This notebook therefore runs its episodes under the `dark` shift (half brightness).
 
 # %%
 import os
 
 QUICK = os.environ.get("ADAJEPA_QUICK") == "1"
-EPISODES = 2 if QUICK else 10
-MAX_STEPS = 3 if QUICK else 20
+EPISODES = 2 if QUICK else 10   # fewer than evaluate's EvalConfig().episodes, to stay fast
 
 import ipywidgets as widgets
 import matplotlib.pyplot as plt
@@ -50,6 +49,7 @@ from adajepa_mini.mpc import MPCConfig, collect_records
 
 notebook.setup()  # torch threads: $ADAJEPA_THREADS or 1, as the CLI sets them
 
+MAX_STEPS = 3 if QUICK else MPCConfig().max_steps   # quick mode: 3, enough to run the loop
 CEM = notebook.notebook_cem(QUICK)
 mpc = MPCConfig(planner="cem", max_steps=MAX_STEPS, cem=CEM)
 nm = notebook.notebook_model(QUICK)
@@ -61,12 +61,15 @@ print("model:", nm.source)
 
 # %% [markdown]
 # ## Which weights adapt
-# The default preset `predlast+enclast`: the last predictor block, the predictor's final norm and the
-# encoder's projection head. Learning rates: 5e-4 (predictor), 1e-4 (encoder), a fresh Adam every step,
-# surprise gate 0.05 (`AdaptConfig(gate=0)` adapts on every step, as in the paper).
+# The library's defaults (`AdaptConfig()`): the preset `predlast+enclast` adapts the last predictor block,
+# the predictor's final norm and the encoder's projection head, with a fresh Adam every MPC step, on the
+# buffer of recent transitions, behind the surprise gate (`AdaptConfig(gate=0)` adapts on every step, as
+# in the paper).
 
 # %%
-adapt_cfg = AdaptConfig(preset="predlast+enclast")
+adapt_cfg = AdaptConfig()
+knobs = adapt_cfg.to_dict()
+print({k: knobs[k] for k in ("preset", "pred_lr", "enc_lr", "optimizer", "steps", "buffer", "gate", "gate_on")})
 print("\n".join(select_parameters(model, adapt_cfg)))
 
 # %% [markdown]
@@ -105,7 +108,7 @@ figures.plot_weight_changes(changes, "Which weights moved in this episode (L2 ch
 results = {"frozen": collect_records(model, problems, mpc),
            "adapted": collect_records(model, problems, mpc, make_adapter_factory(adapt_cfg)(model, len(problems)))}
 display(Markdown(reports.markdown_table(reports.summary_rows(results))))
-figures.plot_cumulative(results, MAX_STEPS, f"Frozen vs adapted (predlast+enclast), CEM, {SHIFT} shift");
+figures.plot_cumulative(results, MAX_STEPS, f"Frozen vs adapted ({adapt_cfg.preset}), CEM, {SHIFT} shift");
 
 # %% [markdown]
 # Toggle between the two runs to see each one's executed paths on the first problem.

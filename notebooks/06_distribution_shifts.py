@@ -29,8 +29,7 @@
 import os
 
 QUICK = os.environ.get("ADAJEPA_QUICK") == "1"
-EPISODES = 2 if QUICK else 10
-MAX_STEPS = 3 if QUICK else 20
+EPISODES = 2 if QUICK else 10   # per shift: fewer than evaluate's EvalConfig().episodes, to stay fast
 SHIFT_LIST = ["blur"] if QUICK else ["blur", "snp5", "dark", "red_block"]
 UNSEEN_TRAJECTORIES = 4 if QUICK else 20
 
@@ -48,9 +47,10 @@ from adajepa_mini.shipped import ShippedBundle
 
 notebook.setup()  # torch threads: $ADAJEPA_THREADS or 1, as the CLI sets them
 
+MAX_STEPS = 3 if QUICK else MPCConfig().max_steps   # quick mode: 3, enough to run the loop
 CEM = notebook.notebook_cem(QUICK)
 mpc = MPCConfig(planner="cem", max_steps=MAX_STEPS, cem=CEM)
-adapt_cfg = AdaptConfig(preset="predlast+enclast")
+adapt_cfg = AdaptConfig()   # the library's default adaptation (preset predlast+enclast)
 nm = notebook.notebook_model(QUICK)
 model, _ = load_checkpoint(nm.checkpoint)
 print("model:", nm.source)
@@ -110,8 +110,8 @@ figures.plot_cumulative(shape_runs, MAX_STEPS, "Unseen shape I: success vs MPC s
 # %% [markdown]
 # ## The full tables (3 seeds x 50 episodes)
 # One `python -m adajepa_mini compare ...` run per row (frozen and adapted on the same episodes), collected
-# by `benchmarks/adaptation_tables.py` (the commands are listed under each table); shown here when they
-# are in `results/`. The `target` column is the adaptation issue's target for that row.
+# by `python -m adajepa_mini tables adaptation ...` (the commands are listed under each table); shown here
+# when they are in `results/`. The `target` column is the adaptation issue's target for that row.
 
 # %%
 for md in notebook.result_tables("adaptation_*.md"):

@@ -30,8 +30,7 @@
 import os
 
 QUICK = os.environ.get("ADAJEPA_QUICK") == "1"
-EPISODES = 2 if QUICK else 10
-MAX_STEPS = 3 if QUICK else 20
+EPISODES = 2 if QUICK else 10   # fewer than evaluate's EvalConfig().episodes, to stay fast
 
 import ipywidgets as widgets
 import matplotlib.pyplot as plt
@@ -44,6 +43,7 @@ from adajepa_mini.mpc import MPCConfig, collect_records
 
 notebook.setup()  # torch threads: $ADAJEPA_THREADS or 1, as the CLI sets them
 
+MAX_STEPS = 3 if QUICK else MPCConfig().max_steps   # quick mode: 3, enough to run the loop
 CEM = notebook.notebook_cem(QUICK)
 mpc = MPCConfig(planner="cem", max_steps=MAX_STEPS, cem=CEM)
 nm = notebook.notebook_model(QUICK)
@@ -54,8 +54,10 @@ print("model:", nm.source)
 
 # %%
 out = widgets.Output()
+D = AdaptConfig()               # the library's defaults: every control starts there
+D_BUFFER = D.to_dict()["buffer"]  # e.g. "recent5"
 
-def run_setting(preset="predlast+enclast", lr_scale=1.0, steps=1, buffer="recent5", gate=0.05):
+def run_setting(preset=D.preset, lr_scale=D.lr_scale, steps=D.steps, buffer=D_BUFFER, gate=D.gate):
     """Evaluate one adaptation setting on the shared problems; store and return its summary row."""
     cfg = AdaptConfig(preset=preset, lr_scale=lr_scale, steps=steps, buffer=buffer, gate=gate)
     name = f"{preset} lr x{lr_scale:g} U={steps} {buffer} gate {gate:g}"
@@ -68,13 +70,13 @@ def run_setting(preset="predlast+enclast", lr_scale=1.0, steps=1, buffer="recent
         plt.show()
     return rows[-1]
 
-preset_w = widgets.Dropdown(options=[p for p in PRESETS if p not in ("frozen", "custom")], value="predlast+enclast",
+preset_w = widgets.Dropdown(options=[p for p in PRESETS if p not in ("frozen", "custom")], value=D.preset,
                             description="adapt")
-lr_w = widgets.FloatLogSlider(value=1.0, base=10, min=-1, max=1, step=0.25, description="lr scale")
-steps_w = widgets.IntSlider(value=1, min=1, max=5, description="grad steps")
-buffer_w = widgets.Dropdown(options=["recent5", "recent1", "recent10", "hard3", "none"], value="recent5",
-                            description="buffer")
-gate_w = widgets.FloatSlider(value=0.05, min=0.0, max=0.2, step=0.01, description="gate")
+lr_w = widgets.FloatLogSlider(value=D.lr_scale, base=10, min=-1, max=1, step=0.25, description="lr scale")
+steps_w = widgets.IntSlider(value=D.steps, min=1, max=5, description="grad steps")
+buffer_w = widgets.Dropdown(options=list(dict.fromkeys([D_BUFFER, "recent1", "recent10", "hard3", "none"])),
+                            value=D_BUFFER, description="buffer")
+gate_w = widgets.FloatSlider(value=D.gate, min=0.0, max=0.2, step=0.01, description="gate")
 button = widgets.Button(description="Run", button_style="primary")
 button.on_click(lambda _: run_setting(preset_w.value, lr_w.value, steps_w.value, buffer_w.value, gate_w.value))
 display(widgets.VBox([widgets.HBox([preset_w, lr_w, gate_w]), widgets.HBox([steps_w, buffer_w, button]), out]))
@@ -83,8 +85,8 @@ display(widgets.VBox([widgets.HBox([preset_w, lr_w, gate_w]), widgets.HBox([step
 # Headless (and as a starting point): two settings run by calling the callback directly.
 
 # %%
-row_default = run_setting("predlast+enclast", 1.0, 1, "recent5")
-row_lora = run_setting("lora", 1.0 if QUICK else 3.0, 2 if QUICK else 1, "recent5")
+row_default = run_setting()   # the library's default setting
+row_lora = run_setting("lora", 1.0 if QUICK else 3.0, 2 if QUICK else 1)   # LoRA: this notebook's pick
 assert len(results) == 3 and row_lora["method"].startswith("lora") and row_lora["episodes"] == EPISODES
 
 # %%

@@ -30,16 +30,15 @@
 import os
 
 QUICK = os.environ.get("ADAJEPA_QUICK") == "1"
-MAX_STEPS = 3 if QUICK else 20
 
 from IPython.display import IFrame, display
 
 import viewer
 from adajepa_mini import notebook
-from adajepa_mini.planning import CEMConfig
 from viewer.spec import RunSpec
 
 notebook.setup()  # torch threads: $ADAJEPA_THREADS or 1, as the CLI sets them
+MAX_STEPS = 3 if QUICK else RunSpec().max_steps   # the viewer's default: MPCConfig().max_steps
 
 # %% [markdown]
 # ## Start the server
@@ -57,8 +56,8 @@ display(IFrame(app.url, width=1100, height=700))
 # browser (if open) watches it live; here we read the streamed record afterwards.
 
 # %%
-spec = RunSpec(shape="T", shift="dark", mode="side by side", max_steps=MAX_STEPS, seed=100, index=0,
-               cem=CEMConfig(samples=16, topk=4, iterations=2) if QUICK else None)
+spec = RunSpec(shift="dark", mode="side by side", max_steps=MAX_STEPS, seed=100,  # seed 100: a tuning seed
+               cem=notebook.notebook_cem(QUICK))  # shape, index, adaptation: RunSpec's (the library's) defaults
 stream = app.run_blocking(spec, timeout=1800)
 print(stream.status())
 
