@@ -472,14 +472,16 @@ def drawn_plots(page) -> dict:
     return {t: next(v for k, v in got.items() if k.startswith(t)) for t in PLOT_TITLES if any(k.startswith(t) for k in got)}
 
 
-def wait_drawn(page, n: int, timeout: float = 30) -> dict:
-    """Wait until both plots in the page hold ``n`` MPC steps; returns what they draw."""
+def wait_drawn(page, n: int, timeout: float = 30, min_pixels: int = 100) -> dict:
+    """Wait until both plots in the page hold ``n`` MPC steps and have drawn more than ``min_pixels``
+    series pixels (uPlot redraws on the next animation frame, later than the data arrives on a busy
+    machine); returns what they draw."""
     box: dict = {}
 
     def ready():
         box.update(drawn_plots(page))
-        return len(box) == 2 and all(v["points"] >= n for v in box.values())
-    wait_for(ready, timeout, f"both plots in the page to hold {n} MPC steps", poll=0.1)
+        return len(box) == 2 and all(v["points"] >= n and v["pixels"] > min_pixels for v in box.values())
+    wait_for(ready, timeout, f"both plots in the page to hold {n} MPC steps and draw them", poll=0.1)
     return box
 
 
