@@ -10,6 +10,8 @@ import math
 import numbers
 from typing import Iterable, Sequence
 
+import numpy as np
+
 
 def range_text(lo: float | None, hi: float | None, lo_open: bool = False, hi_open: bool = False) -> str:
     """A range in interval notation, e.g. ``[8, 1024]`` or ``(0, 1]``; None ends are unbounded."""
@@ -69,3 +71,29 @@ def check_names(option: str, values: object, valid: Iterable[str], *, kind: str 
     if dup and not allow_duplicates:
         raise ValueError(f"{option} lists {', '.join(map(repr, dup))} more than once: {list(values)}")
     return values
+
+
+def check_action(action: object, fields: str = "dx, dy") -> tuple[float, float]:
+    """``action`` as two floats clipped to [-1, 1]; a ValueError for a size other than 2, NaN or +-inf
+    (``fields`` names the two components in the message)."""
+    try:
+        arr = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"action must be 2 finite numbers ({fields} in [-1, 1]), got {action!r}") from None
+    if arr.size != 2:
+        raise ValueError(f"action must be 2 numbers ({fields} in [-1, 1]), got shape {arr.shape}")
+    x, y = arr.ravel().tolist()
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise ValueError(f"action must be finite ({fields} in [-1, 1]; larger values are clipped), got {[x, y]}")
+    return min(max(x, -1.0), 1.0), min(max(y, -1.0), 1.0)
+
+
+def check_reset_options(options: object, valid: Sequence[str]) -> dict:
+    """An env's ``reset(options=...)`` as a dict (None = empty), refusing a non-dict and unknown keys."""
+    options = {} if options is None else options
+    if not isinstance(options, dict):
+        raise ValueError(f"reset options must be a dict (keys {', '.join(valid)}), got {options!r}")
+    unknown = sorted(set(options) - set(valid), key=str)
+    if unknown:
+        raise ValueError(f"unknown reset option(s) {', '.join(map(repr, unknown))}; valid: {', '.join(valid)}")
+    return options

@@ -25,7 +25,7 @@ import numpy as np
 import pymunk
 from PIL import Image, ImageDraw
 
-from ..validation import check_number
+from ..validation import check_action, check_number, check_reset_options
 from .shapes import Shape, get_shape
 from .shifts import COLOUR_SHIFTS, apply_pixel_shift, check_shift
 
@@ -82,20 +82,6 @@ def check_state(state: object, option: str = "state") -> np.ndarray:
         if not lo <= v <= hi:  # NaN fails too
             raise ValueError(f"{option}: {name} must be a finite number in [{lo:g}, {hi:g}], got {v!r}")
     return arr
-
-
-def check_action(action: object) -> tuple[float, float]:
-    """``action`` as (dx, dy) clipped to [-1, 1]; a ValueError for a size other than 2, NaN or +-inf."""
-    try:
-        arr = np.asarray(action, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"action must be 2 finite numbers (dx, dy in [-1, 1]), got {action!r}") from None
-    if arr.size != 2:
-        raise ValueError(f"action must be 2 numbers (dx, dy in [-1, 1]), got shape {arr.shape}")
-    x, y = arr.ravel().tolist()
-    if not (math.isfinite(x) and math.isfinite(y)):
-        raise ValueError(f"action must be finite (dx, dy in [-1, 1]; larger values are clipped), got {[x, y]}")
-    return min(max(x, -1.0), 1.0), min(max(y, -1.0), 1.0)
 
 
 def success(state: np.ndarray, goal: np.ndarray) -> np.ndarray | bool:
@@ -269,13 +255,7 @@ class PushObjEnv(gym.Env):
 
         Both states are checked (:func:`check_state`) before anything changes; other option keys are refused.
         """
-        options = {} if options is None else options
-        if not isinstance(options, dict):
-            raise ValueError(f"reset options must be a dict (keys {', '.join(RESET_OPTIONS)}), got {options!r}")
-        unknown = sorted(set(options) - set(RESET_OPTIONS), key=str)
-        if unknown:
-            raise ValueError(f"unknown reset option(s) {', '.join(map(repr, unknown))}; "
-                             f"valid: {', '.join(RESET_OPTIONS)}")
+        options = check_reset_options(options, RESET_OPTIONS)
         start, goal = options.get("state"), options.get("goal_state")
         start = None if start is None else check_state(start, "reset option 'state'")
         goal = None if goal is None else check_state(goal, "reset option 'goal_state'")
