@@ -68,7 +68,8 @@ def rollout(env: PointMazeEnv, policy: MazeExplorationPolicy, steps: int, seed: 
         frames.append(obs["pixels"])
         actions.append(a)
         contacts.append(info["contacts"])
-    return np.stack(states), np.stack(actions), np.stack(frames), np.array(contacts, dtype=np.uint8)
+    return (np.stack(states), np.stack(actions).astype(np.float32), np.stack(frames),
+            np.array(contacts, dtype=np.uint8))
 
 
 def trajectory_seed(seed: int, i: int) -> int:

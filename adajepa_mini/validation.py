@@ -97,3 +97,20 @@ def check_reset_options(options: object, valid: Sequence[str]) -> dict:
     if unknown:
         raise ValueError(f"unknown reset option(s) {', '.join(map(repr, unknown))}; valid: {', '.join(valid)}")
     return options
+
+
+def check_vector(option: str, value: object, fields: Sequence[str],
+                 bounds: Sequence[tuple[float, float]]) -> np.ndarray:
+    """A float64 copy of ``value`` if it is one finite number per name in ``fields``, each inside its
+    closed range in ``bounds``, else a ValueError naming ``option``, the field, its value and its range."""
+    n, names = len(fields), ", ".join(fields)
+    try:
+        arr = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{option} must be {n} numbers ({names}), got {value!r}") from None
+    if arr.shape != (n,):
+        raise ValueError(f"{option} must have shape ({n},) ({names}), got shape {arr.shape}")
+    for name, v, (lo, hi) in zip(fields, arr.tolist(), bounds):
+        if not lo <= v <= hi:  # NaN fails too
+            raise ValueError(f"{option}: {name} must be a finite number in [{lo:g}, {hi:g}], got {v!r}")
+    return arr

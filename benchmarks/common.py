@@ -6,7 +6,9 @@ import platform
 import statistics
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
+
+import numpy as np
 
 import torch
 
@@ -25,6 +27,18 @@ def median_time(fn: Callable[[], object], repeats: int, warmup: int = 1) -> floa
         fn()
         times.append(time.perf_counter() - t)
     return statistics.median(times)
+
+
+def env_steps_per_second(env: Any, actions: np.ndarray, repeats: int, step: Callable | None = None) -> float:
+    """Env steps per second of ``step`` (default ``env.step``) over ``actions`` after ``env.reset(seed=0)``,
+    from the median of ``repeats`` timed runs."""
+    step = env.step if step is None else step
+
+    def run():
+        env.reset(seed=0)
+        for a in actions:
+            step(a)
+    return len(actions) / median_time(run, repeats)
 
 
 def report(name: str, result: dict, folder: Path = RESULTS) -> dict:

@@ -11,19 +11,12 @@ import numpy as np
 
 from adajepa_mini.envs import PushObjEnv
 from adajepa_mini.settings import set_threads
-from common import median_time, report
+from common import env_steps_per_second, report
 
 
 def steps_per_second(shape: str, steps: int, repeats: int, image_size: int) -> float:
-    env = PushObjEnv(shape=shape, image_size=image_size)
-    env.reset(seed=0)
     actions = np.random.default_rng(0).normal(0, 0.2, (steps, 2)).clip(-1, 1)
-
-    def run():
-        env.reset(seed=0)
-        for a in actions:
-            env.step(a)
-    return steps / median_time(run, repeats)
+    return env_steps_per_second(PushObjEnv(shape=shape, image_size=image_size), actions, repeats)
 
 
 def main() -> None:

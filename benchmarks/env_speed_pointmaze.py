@@ -12,20 +12,9 @@ import numpy as np
 from adajepa_mini.envs.layouts import diverse_layouts
 from adajepa_mini.envs.pointmaze import PointMazeEnv
 from adajepa_mini.settings import set_threads
-from common import median_time, report
+from common import env_steps_per_second, report
 
 TARGET = 5000
-
-
-def steps_per_second(env: PointMazeEnv, steps: int, repeats: int, render: bool) -> float:
-    actions = np.random.default_rng(0).uniform(-1, 1, (steps, 2))
-    step = env.step if render else env.simulate
-
-    def run():
-        env.reset(seed=0)
-        for a in actions:
-            step(a)
-    return steps / median_time(run, repeats)
 
 
 def main() -> None:
@@ -37,11 +26,12 @@ def main() -> None:
     args = p.parse_args()
     settings = {"medium": {}, "medium_low_mass": {"mass_scale": 0.2}, "medium_high_damping": {"damping_scale": 20.0},
                 "diverse_train_0": {"maze": diverse_layouts()[0][0]}}
+    actions = np.random.default_rng(0).uniform(-1, 1, (args.steps, 2))
     with_render, physics = {}, {}
     for name, kwargs in settings.items():
         env = PointMazeEnv(image_size=args.image_size, **kwargs)
-        with_render[name] = round(steps_per_second(env, args.steps, args.repeats, render=True))
-        physics[name] = round(steps_per_second(env, args.steps, args.repeats, render=False))
+        with_render[name] = round(env_steps_per_second(env, actions, args.repeats))
+        physics[name] = round(env_steps_per_second(env, actions, args.repeats, step=env.simulate))
     report("env_speed_pointmaze", {"image_size": args.image_size, "steps_per_s": with_render,
                                    "physics_only_steps_per_s": physics, "target_steps_per_s": TARGET,
                                    "meets_target": all(r >= TARGET for r in with_render.values())})

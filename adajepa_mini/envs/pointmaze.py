@@ -27,15 +27,15 @@ and ``damping_scale`` the joint damping (20 is the paper's high damping); ranges
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import gymnasium as gym
 import mujoco
 import numpy as np
 
-from ..validation import check_action, check_number, check_reset_options
+from ..validation import check_action, check_number, check_vector
+from .goal_env import GoalEnv
 from .layouts import MEDIUM_JITTER, Layout, cell_to_xy, get_layout, open_cells, xy_to_cell
-from .pushobj import IMAGE_SIZE_RANGE, RESET_OPTIONS
+from .pushobj import IMAGE_SIZE_RANGE
 
 TIMESTEP = 0.01
 FRAME_SKIP = 5
@@ -98,7 +98,7 @@ def maze_xml(layout: Layout) -> str:
 </mujoco>"""
 
 
-class PointMazeEnv(gym.Env):
+class PointMazeEnv(GoalEnv):
     """Drive a ball through a maze with 2-D force actions; pixel + proprio observations.
 
     Args:
@@ -114,6 +114,7 @@ class PointMazeEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": round(1 / (TIMESTEP * FRAME_SKIP))}
+    success = staticmethod(success)
 
     def __init__(self, maze: object = "medium", mass_scale: float = 1.0, damping_scale: float = 1.0,
                  image_size: int = 64, render_mode: str | None = None):
@@ -156,17 +157,9 @@ class PointMazeEnv(gym.Env):
     def check_state(self, state: object, option: str = "state") -> np.ndarray:
         """A float64 (4,) copy of ``state`` if it is 4 finite numbers (x, y, vx, vy) with the ball
         overlapping the maze's free space and |v| <= :data:`MAX_SPEED` per axis, else a ValueError."""
-        try:
-            arr = np.array(state, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"{option} must be 4 numbers ({', '.join(STATE_FIELDS)}), got {state!r}") from None
-        if arr.shape != (4,):
-            raise ValueError(f"{option} must have shape (4,) ({', '.join(STATE_FIELDS)}), got shape {arr.shape}")
         h, w = len(self.layout), len(self.layout[0])
         bounds = ((-w / 2, w / 2), (-h / 2, h / 2), (-MAX_SPEED, MAX_SPEED), (-MAX_SPEED, MAX_SPEED))
-        for name, v, (lo, hi) in zip(STATE_FIELDS, arr.tolist(), bounds):
-            if not lo <= v <= hi:  # NaN fails too
-                raise ValueError(f"{option}: {name} must be a finite number in [{lo:g}, {hi:g}], got {v!r}")
+        arr = check_vector(option, state, STATE_FIELDS, bounds)
         if not self._in_free_space(arr[0], arr[1]):
             r, c = xy_to_cell(self.layout, arr[0], arr[1])
             raise ValueError(f"{option}: position ({arr[0]:g}, {arr[1]:g}) is inside a wall (cell row {r}, col {c}); "
@@ -197,10 +190,11 @@ class PointMazeEnv(gym.Env):
         self.data.time = 0.0
         mujoco.mj_forward(self.model, self.data)
 
-    def _random_state(self) -> np.ndarray:
+    def reset_randomly(self) -> None:
+        """Place the ball in a random open cell, jittered by +-0.25 (as gymnasium-robotics), at rest."""
         r, c = self._open[self.np_random.integers(len(self._open))]
         xy = cell_to_xy(self.layout, r, c) + self.np_random.uniform(-MEDIUM_JITTER, MEDIUM_JITTER, 2)
-        return np.array([*xy, 0.0, 0.0])
+        self.set_state(np.array([*xy, 0.0, 0.0]))
 
     def simulate(self, action) -> int:
         """Advance the physics by one env step without rendering; returns the physics steps (of 5) in
@@ -260,38 +254,6 @@ class PointMazeEnv(gym.Env):
         img[i0:i1, j0:j1] = (patch + cover * (self._ball_rgb - patch) + 0.5).astype(np.uint8)
         return img
 
-    def render(self) -> np.ndarray | None:
-        if self.render_mode == "rgb_array":
-            return self.render_state(self.get_state())
-        return None
-
-    # --------------------------------------------------------------------- API
-    def _obs(self, state: np.ndarray) -> dict[str, np.ndarray]:
+    def observe(self, state: np.ndarray) -> dict[str, np.ndarray]:
+        """The observation of a state: its frame and (x, y, vx, vy) as float32."""
         return {"pixels": self.render_state(state), "proprio": state.astype(np.float32)}
-
-    def _info(self, state: np.ndarray, contacts: int) -> dict[str, Any]:
-        info: dict[str, Any] = {"state": state, "contacts": contacts}
-        if self.goal_state is not None:
-            info["is_success"] = bool(success(state, self.goal_state))
-        return info
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """Reset to a random open cell (jittered +-0.25, at rest), or to ``options["state"]``;
-        ``options["goal_state"]`` sets a goal. Both are checked (:meth:`check_state`) before anything
-        changes; other option keys are refused."""
-        options = check_reset_options(options, RESET_OPTIONS)
-        start, goal = options.get("state"), options.get("goal_state")
-        start = None if start is None else self.check_state(start, "reset option 'state'")
-        goal = None if goal is None else self.check_state(goal, "reset option 'goal_state'")
-        super().reset(seed=seed)
-        self.set_state(self._random_state() if start is None else start)
-        self.goal_state = goal
-        state = self.get_state()
-        return self._obs(state), self._info(state, 0)
-
-    def step(self, action):
-        contacts = self.simulate(action)
-        state = self.get_state()
-        info = self._info(state, contacts)
-        terminated = bool(info.get("is_success", False))
-        return self._obs(state), float(terminated), terminated, False, info

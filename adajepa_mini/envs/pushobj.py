@@ -25,7 +25,8 @@ import numpy as np
 import pymunk
 from PIL import Image, ImageDraw
 
-from ..validation import check_action, check_number, check_reset_options
+from ..validation import check_action, check_number, check_vector
+from .goal_env import RESET_OPTIONS, GoalEnv  # noqa: F401  (RESET_OPTIONS: kept importable here)
 from .shapes import Shape, get_shape
 from .shifts import COLOUR_SHIFTS, apply_pixel_shift, check_shift
 
@@ -59,8 +60,6 @@ AGENT_COLOUR = (65, 105, 225)    # RoyalBlue
 ANCHOR_COLOUR = (144, 238, 144)  # LightGreen
 RED = (255, 0, 0)
 
-RESET_OPTIONS = ("state", "goal_state")
-
 _AGENT_CT, _BLOCK_CT, _WALL_CT = 1, 2, 3
 
 
@@ -72,16 +71,7 @@ def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
 def check_state(state: object, option: str = "state") -> np.ndarray:
     """A float64 (7,) copy of ``state`` if it is 7 finite numbers inside :data:`STATE_RANGES`, else a
     ValueError naming ``option``, the field, its value and its range."""
-    try:
-        arr = np.array(state, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"{option} must be 7 numbers ({', '.join(STATE_FIELDS)}), got {state!r}") from None
-    if arr.shape != (7,):
-        raise ValueError(f"{option} must have shape (7,) ({', '.join(STATE_FIELDS)}), got shape {arr.shape}")
-    for name, v, (lo, hi) in zip(STATE_FIELDS, arr.tolist(), _STATE_BOUNDS):
-        if not lo <= v <= hi:  # NaN fails too
-            raise ValueError(f"{option}: {name} must be a finite number in [{lo:g}, {hi:g}], got {v!r}")
-    return arr
+    return check_vector(option, state, STATE_FIELDS, _STATE_BOUNDS)
 
 
 def success(state: np.ndarray, goal: np.ndarray) -> np.ndarray | bool:
@@ -96,7 +86,7 @@ def success(state: np.ndarray, goal: np.ndarray) -> np.ndarray | bool:
     return bool(out) if out.ndim == 0 else out
 
 
-class PushObjEnv(gym.Env):
+class PushObjEnv(GoalEnv):
     """Push a rigid block of a chosen shape with a round pusher; pixel + proprio observations.
 
     Args:
@@ -112,6 +102,8 @@ class PushObjEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
+    check_state = staticmethod(check_state)
+    success = staticmethod(success)
 
     def __init__(self, shape: str = "T", shift: str | None = None, shift_level: float | None = None,
                  image_size: int = 64, render_mode: str | None = None):
@@ -190,7 +182,8 @@ class PushObjEnv(gym.Env):
         self.space.reindex_shapes_for_body(self.block)
         self.space.reindex_shapes_for_body(self.agent)
 
-    def _random_state(self) -> np.ndarray:
+    def reset_randomly(self) -> np.ndarray:
+        """Place agent and block at random, the agent off the block, at rest (reference ranges)."""
         rng = self.np_random
         while True:
             s = np.array([*rng.uniform(50, 450, 2), *rng.uniform(100, 400, 2),
@@ -234,39 +227,11 @@ class PushObjEnv(gym.Env):
             return pixels
         return apply_pixel_shift(pixels, self.shift, self.shift_level, self.np_random)
 
-    def render(self) -> np.ndarray | None:
-        if self.render_mode == "rgb_array":
-            return self.render_state(self.get_state(), clean=True)
-        return None
-
     # --------------------------------------------------------------------- API
-    def _obs(self, state: np.ndarray) -> dict[str, np.ndarray]:
+    def observe(self, state: np.ndarray) -> dict[str, np.ndarray]:
+        """The observation of a state: its (shifted) frame and the agent's x, y, vx, vy."""
         return {"pixels": self.render_state(state),
                 "proprio": np.array([state[0], state[1], state[5], state[6]], dtype=np.float32)}
-
-    def _info(self, state: np.ndarray, contacts: int) -> dict[str, Any]:
-        info: dict[str, Any] = {"state": state, "contacts": contacts}
-        if self.goal_state is not None:
-            info["is_success"] = bool(success(state, self.goal_state))
-        return info
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """Reset to a random state, or to ``options["state"]``; ``options["goal_state"]`` sets a goal.
-
-        Both states are checked (:func:`check_state`) before anything changes; other option keys are refused.
-        """
-        options = check_reset_options(options, RESET_OPTIONS)
-        start, goal = options.get("state"), options.get("goal_state")
-        start = None if start is None else check_state(start, "reset option 'state'")
-        goal = None if goal is None else check_state(goal, "reset option 'goal_state'")
-        super().reset(seed=seed)
-        if start is not None:
-            self.set_state(start)
-        else:
-            self._random_state()
-        self.goal_state = goal
-        state = self.get_state()
-        return self._obs(state), self._info(state, 0)
 
     def simulate(self, action) -> int:
         """Advance the physics by one env step (10 substeps) without rendering; returns contact substeps.
@@ -296,10 +261,3 @@ class PushObjEnv(gym.Env):
             px, py = agent.position
             contacts += self._touching
         return contacts
-
-    def step(self, action):
-        contacts = self.simulate(action)
-        state = self.get_state()
-        info = self._info(state, contacts)
-        terminated = bool(info.get("is_success", False))
-        return self._obs(state), float(terminated), terminated, False, info
