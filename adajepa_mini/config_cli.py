@@ -13,12 +13,21 @@ import ast
 import dataclasses
 import inspect
 import math
+import re
 import textwrap
 import types
 import typing
 from typing import Any, Callable
 
 NONE_TEXT = ("none", "null")
+
+
+class OneLineErrorParser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors are one line on stderr (``error: argument --x: ...``), exit code 2
+    (its subparsers are of the same class)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"error: {message}\n")
 
 
 def field_docs(cls: type) -> dict[str, str]:
@@ -98,33 +107,55 @@ def _parser_for(hint: Any) -> tuple[Callable[[str], Any] | None, bool]:
     raise TypeError(f"unsupported config field type {hint!r}")
 
 
+def value_parser(hint: Any) -> Callable[[str], Any]:
+    """The string -> value parser ``add_config_args`` uses for a field of type ``hint`` (finite numbers,
+    ``none`` for optionals, comma-separated non-empty duplicate-free lists); for hand-written flags."""
+    parse, is_bool = _parser_for(hint)
+    if is_bool:
+        raise TypeError("booleans are flags (--x / --no-x), not values")
+    return parse
+
+
 def _show(value: Any) -> str:
     return ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
 
 
 def add_config_args(parser: argparse.ArgumentParser, cls: type, prefix: str = "",
                     rename: dict[str, str] | None = None, skip: tuple[str, ...] = (),
-                    defaults: dict[str, Any] | None = None) -> None:
-    """Add a flag per field of dataclass ``cls`` (recursing into nested dataclass fields).
+                    defaults: dict[str, Any] | None = None, choices: dict[str, Any] | None = None,
+                    flag_prefix: str | None = None) -> dict[str, str]:
+    """Add a flag per field of dataclass ``cls`` (recursing into nested dataclass fields); returns
+    {field path: flag} for the flags added (to name the flag in a config's validation error).
 
-    ``rename`` maps a field path (``"steps"``, ``"policy.push_prob"``) to a flag name without dashes;
-    ``skip`` lists field paths to leave out; ``defaults`` replaces a field's default on this parser only.
-    Fields without a default become required flags.
+    A field's path is ``prefix`` + its name (``"policy.push_prob"``); its flag is ``--`` + the path with
+    dashes (``--policy-push-prob``). ``rename`` maps a field path to a flag name without dashes, or the
+    path of a nested config to the flag prefix of its fields (``{"mpc": ""}`` makes ``mpc.alpha``
+    ``--alpha``, ``{"mpc.cem": "cem"}`` makes ``mpc.cem.samples`` ``--cem-samples``). ``skip`` lists field
+    paths to leave out; ``defaults`` replaces a field's default on this parser only; ``choices`` maps a field
+    path to its valid values, listed in the help (the config's ``validate`` still checks them, so the
+    library and the CLI give the same message). Fields without a default become required flags.
     """
-    rename, defaults, hints, docs = rename or {}, defaults or {}, typing.get_type_hints(cls), field_docs(cls)
+    rename, defaults, choices = rename or {}, defaults or {}, choices or {}
+    hints, docs = typing.get_type_hints(cls), field_docs(cls)
+    if flag_prefix is None:
+        flag_prefix = prefix.rstrip(".").replace(".", "-")
+    flags: dict[str, str] = {}
     for f in dataclasses.fields(cls):
         path = prefix + f.name
         if path in skip or not f.init:
             continue
         hint = hints[f.name]
+        own = rename.get(path, f"{flag_prefix}-{f.name}" if flag_prefix else f.name)
         if dataclasses.is_dataclass(hint):
-            add_config_args(parser, hint, path + ".", rename, skip, defaults)
+            flags.update(add_config_args(parser, hint, path + ".", rename, skip, defaults, choices, own))
             continue
-        flag = "--" + rename.get(path, path.replace(".", "-")).replace("_", "-")
+        flag = "--" + own.replace("_", "-")
         has_default = path in defaults or f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
         default = defaults.get(path, f.default if f.default is not dataclasses.MISSING else
                                (f.default_factory() if f.default_factory is not dataclasses.MISSING else None))
-        help_text = (docs.get(f.name, "") + (f" (default: {_show(default)})" if has_default else "")).replace("%", "%%")
+        valid = f" (one of: {', '.join(map(str, choices[path]))})" if path in choices else ""
+        help_text = (docs.get(f.name, "") + valid + (f" (default: {_show(default)})" if has_default else "")
+                     ).replace("%", "%%")
         parse, is_bool = _parser_for(hint)
         dest = path.replace(".", "__")
         if is_bool:
@@ -133,6 +164,19 @@ def add_config_args(parser: argparse.ArgumentParser, cls: type, prefix: str = ""
         else:
             parser.add_argument(flag, dest=dest, type=parse, default=default, required=not has_default,
                                 help=help_text, metavar=f.name.upper())
+        flags[path] = flag
+    return flags
+
+
+def flag_of_message(message: str, flags: dict[str, str]) -> str | None:
+    """The flag of the field a validation message is about: the field path (a key of ``flags``) that the
+    message names first, as a whole word (``"mpc.alpha must be ..."`` -> ``--alpha``); None if none."""
+    best = None
+    for path, flag in flags.items():
+        m = re.search(rf"(?<![\w.-]){re.escape(path)}(?![\w-])", message)
+        if m and (best is None or m.start() < best[0]):
+            best = (m.start(), flag)
+    return best[1] if best else None
 
 
 def config_from_args(cls: type, args: argparse.Namespace, prefix: str = "", skip: tuple[str, ...] = (),

@@ -10,6 +10,7 @@ import hashlib
 import io
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -17,10 +18,11 @@ import torch
 import torch.nn.functional as F
 from tqdm.auto import tqdm
 
-from .checkpoint import CheckpointError, load_checkpoint
+from .checkpoint import CheckpointError, load_checkpoint, load_verified, torch_file_format
 from .data import load_dataset
 from .model import Decoder, ModelConfig, WorldModel
-from .storage import atomic_write_bytes
+from .storage import atomic_write_bytes, check_writable_output
+from .validation import SEED_RANGE, check_number
 
 DECODER_FORMAT = "adajepa_mini.decoder"
 DECODER_FILE = "decoder.pt"
@@ -43,25 +45,79 @@ def init_decoder_bias(dec: Decoder, frames: np.ndarray) -> None:
         dec.out.bias.copy_(torch.atanh(mean.clamp(-0.95, 0.95)))
 
 
-def train_decoder(checkpoint: str, data: str | None = None, out: str | None = None, epochs: int = 1,
-                  minutes: float | None = None, batch_size: int = 64, lr: float = 1e-3, seed: int = 0,
-                  progress: bool = True) -> dict:
-    """Train a decoder from frozen visual latents to 64 px frames; saves ``decoder.pt`` beside the checkpoint."""
-    model, payload = load_checkpoint(checkpoint)
-    ds = load_dataset(data or payload["dataset"]["path"])
-    torch.manual_seed(seed)
+DECODER_RANGES: dict[str, tuple[float, float, bool]] = {
+    "epochs": (1, 10_000, False), "minutes": (0.0, 7 * 24 * 60.0, True), "batch_size": (1, 4096, False),
+    "lr": (0.0, 1.0, True), "seed": (*SEED_RANGE, False)}
+"""(low, high, low end excluded) of each numeric decoder-training option (``minutes`` may be None)"""
+
+
+@dataclass
+class DecoderConfig:
+    """Arguments of ``python -m adajepa_mini train-decoder``."""
+
+    checkpoint: str
+    """world-model checkpoint (model.pt) whose frozen visual latents are decoded"""
+    data: str | None = None
+    """dataset of the training frames (default: the one the model was trained on)"""
+    out: str | None = None
+    """output decoder file (default: decoder.pt beside the checkpoint)"""
+    epochs: int = 1
+    """passes over the training frames"""
+    minutes: float | None = None
+    """wall-clock budget (None: no budget; training stops at whichever comes first)"""
+    batch_size: int = 64
+    """frames per step"""
+    lr: float = 1e-3
+    """Adam learning rate"""
+    seed: int = 0
+    """seed for initialisation and frame order"""
+    overwrite: bool = False
+    """replace an existing decoder file (only a decoder; atomically)"""
+
+    def validate(self) -> "DecoderConfig":
+        """Check every option before any work (one ValueError naming it); returns self."""
+        for name, (lo, hi, lo_open) in DECODER_RANGES.items():
+            value = getattr(self, name)
+            if value is not None or name != "minutes":
+                check_number(name, value, lo, hi, lo_open=lo_open, integer=isinstance(lo, int))
+        if not isinstance(self.checkpoint, (str, Path)) or not str(self.checkpoint).strip():
+            raise ValueError(f"checkpoint must be a path to a world-model checkpoint, got {self.checkpoint!r}")
+        return self
+
+    def output(self) -> Path:
+        """Where the decoder goes."""
+        return Path(self.out) if self.out else Path(self.checkpoint).with_name(DECODER_FILE)
+
+
+def is_decoder_file(path: str | Path) -> bool:
+    """A decoder file written by adajepa-mini (what ``train-decoder --overwrite`` may replace)."""
+    return torch_file_format(path) == DECODER_FORMAT
+
+
+def train_decoder(cfg: DecoderConfig | str, progress: bool = True, **options) -> dict:
+    """Train a decoder from frozen visual latents to 64 px frames; saves it to ``cfg.output()``.
+
+    ``cfg`` is a :class:`DecoderConfig`, or a checkpoint path with the other fields as ``options``
+    (``train_decoder("RUN/model.pt", epochs=5)``). Options and the output are checked before any work.
+    """
+    cfg = cfg if isinstance(cfg, DecoderConfig) else DecoderConfig(checkpoint=str(cfg), **options)
+    cfg.validate()
+    path = check_writable_output(cfg.output(), "file", cfg.overwrite, is_ours=is_decoder_file, what="decoder")
+    model, payload = load_checkpoint(cfg.checkpoint)
+    ds = load_dataset(cfg.data or payload["dataset"]["path"])
+    torch.manual_seed(cfg.seed)
     dec = Decoder(model.cfg)
-    opt = torch.optim.Adam(dec.parameters(), lr=lr)
+    opt = torch.optim.Adam(dec.parameters(), lr=cfg.lr)
     frames = ds["train"].frames.reshape(-1, *ds["train"].frames.shape[2:])
     test = ds["test"].frames.reshape(-1, *ds["test"].frames.shape[2:])
     init_decoder_bias(dec, frames[::97])
-    deadline = time.perf_counter() + 60 * minutes if minutes else math.inf
-    rng = np.random.default_rng(seed)
-    bar = tqdm(total=epochs * math.ceil(len(frames) / batch_size), desc="decoder", unit="step", disable=not progress)
-    for _ in range(epochs):
+    deadline = time.perf_counter() + 60 * cfg.minutes if cfg.minutes else math.inf
+    rng = np.random.default_rng(cfg.seed)
+    bar = tqdm(total=cfg.epochs * math.ceil(len(frames) / cfg.batch_size), desc="decoder", unit="step", disable=not progress)
+    for _ in range(cfg.epochs):
         order = rng.permutation(len(frames))
-        for i in range(0, len(order), batch_size):
-            pix = torch.from_numpy(frames[np.sort(order[i:i + batch_size])])
+        for i in range(0, len(order), cfg.batch_size):
+            pix = torch.from_numpy(frames[np.sort(order[i:i + cfg.batch_size])])
             with torch.no_grad():
                 z = model.encode_visual(pix)
             target = pix.permute(0, 3, 1, 2).float() / 127.5 - 1
@@ -77,7 +133,6 @@ def train_decoder(checkpoint: str, data: str | None = None, out: str | None = No
             break
     bar.close()
     metrics = decoder_quality(model, dec, frames, test)
-    path = Path(out) if out else Path(checkpoint).with_name(DECODER_FILE)
     save_decoder(path, dec, model, metrics)
     return {"decoder": str(path), **metrics}
 
@@ -103,11 +158,9 @@ def save_decoder(path: str | Path, dec: Decoder, model: WorldModel, metrics: dic
 
 
 def load_decoder(path: str | Path, model: WorldModel) -> Decoder:
-    """Load a decoder and check it was trained on this world model."""
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:
-        raise CheckpointError(f"decoder {path} is missing or corrupt: {e}") from e
+    """Load a decoder (verified: :func:`~adajepa_mini.checkpoint.load_verified`) and check it was trained on
+    this world model."""
+    payload = load_verified(path, "decoder")  # CRC-32 and finiteness checks
     if not isinstance(payload, dict) or payload.get("format") != DECODER_FORMAT:
         raise CheckpointError(f"{path} is not an adajepa-mini decoder")
     if payload["world_model"] != weights_fingerprint(model):

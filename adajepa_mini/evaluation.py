@@ -9,31 +9,41 @@ from __future__ import annotations
 import math
 import statistics
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterator, Sequence
 
 import numpy as np
 from tqdm.auto import tqdm
 
 from .checkpoint import load_checkpoint
-from .data import load_goal_split, sample_goals
-from .envs import PushObjEnv, get_shape, success, wrap_angle
+from .data import ENVS, load_goal_split, sample_goals
+from .envs import SHAPES, PushObjEnv, success, wrap_angle
 from .envs.shifts import check_shift
 from .mpc import EpisodeRecord, MPCConfig, Problem, StepEvent, run_episodes
 from .oracle import OracleConfig, run_oracle
 from .reports import save_cumulative_plot
+from .result_files import check_result_output, write_result
 from .shipped import default_goal_source
-from .storage import atomic_write_json
+from .validation import SEED_RANGE, check_choice, check_number, check_unused
 
 PLANNERS = ("cem", "gd", "oracle")
+DEFAULT_ADAPT = "frozen"
+"""the adaptation preset ``evaluate`` runs unless told otherwise (``compare`` runs frozen and the listed presets)"""
+EVAL_RANGES = {"episodes": (1, 1000), "batch": (1, 1000), "goal_offset": (1, 1000)}
+"""closed ranges of the evaluation sizes (each seed is in ``validation.SEED_RANGE``)"""
+MAX_SEEDS = 100
+"""most evaluation seeds in one run"""
+MAX_PLAN_ROWS = 100_000
+"""largest batch x CEM samples: the rollouts of one CEM iteration (the default 50 x 200 is 10,000 rows, about
+1 GB at peak on the default model), so an evaluation never asks for more than ~10 GB"""
 
 
 @dataclass
 class EvalConfig:
     """Arguments of ``python -m adajepa_mini evaluate``."""
 
-    checkpoint: str | None
+    checkpoint: str | None = None
     """world-model checkpoint (not needed for the oracle)"""
     data: str | None = None
     """dataset whose test split provides the goals (default: the checkpoint's training data)"""
@@ -45,36 +55,60 @@ class EvalConfig:
     """visual shift of the evaluation env"""
     shift_level: float | None = None
     """shift strength (None: the paper's level)"""
-    planner: str = "cem"
-    """cem, gd or oracle (CEM on the true simulator)"""
+    mpc: MPCConfig = field(default_factory=MPCConfig)
+    """receding-horizon control: planner, MPC iterations, latent cost and the planners' sizes"""
     episodes: int = 50
     """episodes per seed"""
     seeds: tuple[int, ...] = (0, 1, 2)
     """evaluation seeds (each fixes its own start/goal pairs); tune on seeds >= 100"""
-    max_steps: int = 20
-    """MPC iterations per episode"""
     batch: int = 50
     """episodes planned together in one batch"""
     goal_offset: int = 25
     """env steps between start and goal along the held-out trajectory"""
-    cost_mode: str = "staged"
-    """latent cost mode"""
-    alpha: float = 1.0
-    """proprio weight of the latent cost"""
     out: str | None = None
-    """output JSON path (a PNG of cumulative success is written beside it)"""
+    """output JSON path (a summary; the episode records and a PNG of cumulative success go beside it)"""
 
-    def validate(self) -> None:
-        if self.env != "pushobj":
-            raise ValueError(f"unknown env {self.env!r}; valid envs: pushobj")
-        get_shape(self.shape)
+    def validate(self) -> "EvalConfig":
+        """Check every option before any work (one ValueError naming the option, the value and what is
+        allowed), including options the planner ignores; returns self."""
+        check_choice("env", self.env, ENVS, kind="env")
+        check_choice("shape", self.shape, SHAPES, kind="shape")
         check_shift(self.shift, self.shift_level)
-        if self.planner not in PLANNERS:
-            raise ValueError(f"unknown planner {self.planner!r}; valid planners: {', '.join(PLANNERS)}")
-        if self.planner != "oracle" and not self.checkpoint:
-            raise ValueError("a --checkpoint is needed for the cem and gd planners")
-        if self.episodes < 1 or self.max_steps < 1 or self.batch < 1:
-            raise ValueError("episodes, max_steps and batch must be >= 1")
+        self.mpc.validate("mpc.", planners=PLANNERS)
+        planner = self.mpc.planner
+        if planner != "oracle" and not self.checkpoint:
+            raise ValueError(f"checkpoint: a world-model checkpoint is needed for the {planner} planner (only "
+                             "the oracle plans without one)")
+        for name, (lo, hi) in EVAL_RANGES.items():
+            check_number(name, getattr(self, name), lo, hi, integer=True)
+        if isinstance(self.seeds, (str, bytes)) or not isinstance(self.seeds, Sequence) \
+                or not 1 <= len(self.seeds) <= MAX_SEEDS:
+            raise ValueError(f"seeds must be a list of 1 to {MAX_SEEDS} seeds, got {self.seeds!r}")
+        self.seeds = tuple(check_number("seeds", s, *SEED_RANGE, integer=True) for s in self.seeds)
+        if len(set(self.seeds)) != len(self.seeds):
+            raise ValueError(f"seeds lists {sorted({s for s in self.seeds if self.seeds.count(s) > 1})} more than "
+                             f"once (the same episodes would count twice): {list(self.seeds)}")
+        if planner == "cem" and self.batch * self.mpc.cem.samples > MAX_PLAN_ROWS:
+            raise ValueError(f"batch x mpc.cem.samples = {self.batch} x {self.mpc.cem.samples} rollouts per CEM "
+                             f"iteration exceeds {MAX_PLAN_ROWS:,}; lower batch or mpc.cem.samples")
+        if planner == "oracle":
+            check_unused(self, ["batch"], "with planner 'oracle' (it plans one episode at a time)")
+            check_unused(self.mpc, ["cost_mode", "alpha", "cem", "gd"],
+                         "with planner 'oracle' (it plans with the simulator, not the latent cost)", "mpc.")
+        else:
+            check_unused(self.mpc, ["gd" if planner == "cem" else "cem"], f"with planner {planner!r}", "mpc.")
+        if self.out is not None and (not isinstance(self.out, (str, Path)) or Path(self.out).suffix != ".json"):
+            raise ValueError(f"out must be a .json path (the episode records and the PNG go beside it), "
+                             f"got {self.out!r}")
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``config`` of a result file: the fields, with the MPC settings flattened into it (``planner``,
+        ``max_steps``, ``cost_mode``, ``alpha``, ``cem``, ``gd``) where the table readers look for them."""
+        out: dict[str, Any] = {}
+        for k, v in asdict(self).items():
+            out.update(v if k == "mpc" else {k: v})
+        return out
 
 
 def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -155,30 +189,36 @@ def cumulative_success(records: list[EpisodeRecord], max_steps: int) -> np.ndarr
 
 def evaluate(cfg: EvalConfig, model: Any = None, adapter_factory: Any = None, label: str | None = None,
              progress: bool = True, extra_config: dict | None = None) -> dict[str, Any]:
-    """Run the evaluation; returns the result dict (also written to ``cfg.out`` with a PNG beside it)."""
+    """Run the evaluation; returns the result dict (also written to ``cfg.out``: summary + episode records,
+    with a PNG beside it). Options and the output are checked before any episode runs."""
     cfg.validate()
-    label = label or ("oracle" if cfg.planner == "oracle" else "frozen")
+    planner = cfg.mpc.planner
+    if planner == "oracle" and adapter_factory is not None:
+        raise ValueError("adapt.preset: test-time adaptation needs a world-model planner (cem or gd); the oracle "
+                         "plans with the simulator")
+    if cfg.out:
+        check_result_output(cfg.out, companions=(".png",))
+    label = label or ("oracle" if planner == "oracle" else "frozen")
     t0 = time.perf_counter()
     payload = None
-    if cfg.planner != "oracle" and model is None:
+    if planner != "oracle" and model is None:
         model, payload = load_checkpoint(cfg.checkpoint)
     data = cfg.data or default_goal_source(cfg.checkpoint, payload)
     if data is None:
         raise ValueError("--data is needed to draw goals (no checkpoint to take it from)")
     problems = make_problems(cfg, data)
     bar = tqdm(total=len(problems), desc=f"evaluate {label}", unit="ep", disable=not progress)
-    if cfg.planner == "oracle":
+    if planner == "oracle":
         records = []
         for p in problems:
-            records += run_oracle([p], OracleConfig(max_steps=cfg.max_steps))
+            records += run_oracle([p], OracleConfig(max_steps=cfg.mpc.max_steps))
             bar.update(1)
             bar.set_postfix(success=f"{np.mean([r.success for r in records]):.2f}")
     else:
-        mpc = MPCConfig(planner=cfg.planner, max_steps=cfg.max_steps, cost_mode=cfg.cost_mode, alpha=cfg.alpha)
         done: dict[tuple[int, int], EpisodeRecord] = {}
-        for ev in iterate_evaluation(model, problems, mpc, cfg.batch, adapter_factory):
+        for ev in iterate_evaluation(model, problems, cfg.mpc, cfg.batch, adapter_factory):
             for r in ev.episodes:
-                if (r.success or r.mpc_steps >= cfg.max_steps) and (r.seed, r.index) not in done:
+                if (r.success or r.mpc_steps >= cfg.mpc.max_steps) and (r.seed, r.index) not in done:
                     done[(r.seed, r.index)] = r
                     bar.update(1)
             bar.set_postfix(step=ev.step, success=f"{np.mean([r.success for r in done.values()] or [0]):.2f}")
@@ -188,12 +228,12 @@ def evaluate(cfg: EvalConfig, model: Any = None, adapter_factory: Any = None, la
     result = {"label": label, **summarise(records, cfg.seeds), "noop_success_rate": noop,
               "goal_stats": goal_statistics(problems),
               "wall_s": round(time.perf_counter() - t0, 1),
-              "cumulative_success": cumulative_success(records, cfg.max_steps).tolist(),
-              "config": {**asdict(cfg), **(extra_config or {})},
+              "cumulative_success": cumulative_success(records, cfg.mpc.max_steps).tolist(),
+              "config": {**cfg.to_dict(), **(extra_config or {})},
               "episodes": [r.to_dict() for r in records]}
     if cfg.out:
         out = Path(cfg.out)
-        atomic_write_json(out, result, digits=6, indent=1)
+        write_result(out, result)
         save_cumulative_plot({label: np.array(result["cumulative_success"])}, out.with_suffix(".png"),
-                             f"{cfg.shape}{' / ' + cfg.shift if cfg.shift else ''}, {cfg.planner.upper()}")
+                             f"{cfg.shape}{' / ' + cfg.shift if cfg.shift else ''}, {planner.upper()}")
     return result

@@ -10,14 +10,19 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass, field
-from typing import Any, Iterator, Protocol
+from typing import Any, Iterator, Protocol, get_type_hints
 
 import numpy as np
 import torch
 
 from .data import FRAMESKIP, Goal, proprio_from_states
 from .envs import PushObjEnv, success, wrap_angle
-from .planning import CEMConfig, GDConfig, LatentCost, PlanResult, make_planner, warm_start
+from .planning import (CEM_RANGES, COST_MODES, GD_RANGES, PLANNERS, CEMConfig, GDConfig, LatentCost, PlanResult,
+                       make_planner, warm_start)
+from .validation import check_choice, check_number
+
+MPC_RANGES = {"max_steps": (1, 1000), "alpha": (0.0, 1000.0)}
+"""closed ranges of the MPC settings (the planners' own: ``planning.CEM_RANGES``, ``planning.GD_RANGES``)"""
 
 
 @dataclass
@@ -25,7 +30,7 @@ class MPCConfig:
     """Receding-horizon control settings."""
 
     planner: str = "cem"
-    """cem or gd"""
+    """cem or gd (``evaluate`` also takes oracle: CEM on the true simulator, no world model)"""
     max_steps: int = 20
     """MPC iterations per episode (each executes 5 env actions)"""
     cost_mode: str = "staged"
@@ -36,6 +41,26 @@ class MPCConfig:
     """CEM sizes (200 samples, top 30, 10 iterations, horizon 5)"""
     gd: GDConfig = field(default_factory=GDConfig)
     """gradient-descent planner (Adam lr 0.1, 100 steps, horizon 5)"""
+
+    def validate(self, prefix: str = "", planners: tuple[str, ...] = tuple(PLANNERS)) -> "MPCConfig":
+        """Check every setting, the planners' included (one ValueError naming ``prefix`` + the field, e.g.
+        ``mpc.cem.samples``); returns self. ``planners``: the planner names accepted."""
+        check_choice(f"{prefix}planner", self.planner, planners, kind="planner")
+        check_number(f"{prefix}max_steps", self.max_steps, *MPC_RANGES["max_steps"], integer=True)
+        check_choice(f"{prefix}cost_mode", self.cost_mode, COST_MODES, kind="cost mode")
+        check_number(f"{prefix}alpha", self.alpha, *MPC_RANGES["alpha"])
+        for name, sub, cls, ranges in (("cem", self.cem, CEMConfig, CEM_RANGES), ("gd", self.gd, GDConfig, GD_RANGES)):
+            if not isinstance(sub, cls):
+                raise ValueError(f"{prefix}{name} must be a {cls.__name__}, got {sub!r}")
+            for field_name, (lo, hi, lo_open) in ranges.items():
+                value = getattr(sub, field_name)
+                if value is not None or field_name != "action_clamp":
+                    check_number(f"{prefix}{name}.{field_name}", value, lo, hi, lo_open=lo_open,
+                                 integer=get_type_hints(cls)[field_name] is int)
+        if self.cem.topk > self.cem.samples:
+            raise ValueError(f"{prefix}cem.topk must be at most {prefix}cem.samples ({self.cem.samples}), "
+                             f"got {self.cem.topk}")
+        return self
 
     def make_planner(self):
         if self.planner == "cem":
@@ -180,7 +205,7 @@ def run_episodes(model: Any, problems: list[Problem], cfg: MPCConfig, adapter: A
     ``adapter.model_for(ids)`` and every executed transition is passed to ``adapter.observe``.
     ``stop`` (optional, e.g. a ``threading.Event``) ends the episodes early when set.
     """
-    planner = cfg.make_planner()
+    planner = cfg.validate().make_planner()
     device = next(model.parameters()).device
     history = model.cfg.history
     live = [start_episode(p) for p in problems]

@@ -197,6 +197,14 @@ class CEMConfig:
     """Clamp candidates to [-c, c] in normalised space (None: no clamp)."""
 
 
+CEM_RANGES: dict[str, tuple[float, float, bool]] = {
+    "horizon": (1, 50, False), "samples": (1, 10_000, False), "topk": (1, 10_000, False),
+    "iterations": (1, 1000, False), "init_std": (0.0, 10.0, True), "min_std": (0.0, 10.0, False),
+    "action_clamp": (0.0, 10.0, True)}
+"""(low, high, low end excluded) of each CEM setting, checked by ``mpc.MPCConfig.validate`` so a planning
+call's work stays bounded; ``topk`` is also at most ``samples``, ``action_clamp`` may be None"""
+
+
 class CEMPlanner:
     """Batched CEM: each episode draws its noise from its own generator, so batching is exact."""
 
@@ -261,6 +269,12 @@ class GDConfig:
     """Initial Adam learning rate; decays to 0 over the steps with a cosine schedule."""
     action_clamp: float | None = None
     """Clamp actions to [-c, c] after every step (None: no clamp)."""
+
+
+GD_RANGES: dict[str, tuple[float, float, bool]] = {
+    "horizon": (1, 50, False), "steps": (1, 10_000, False), "lr": (0.0, 10.0, True), "action_clamp": (0.0, 10.0, True)}
+"""(low, high, low end excluded) of each GD setting, checked by ``mpc.MPCConfig.validate``; ``action_clamp``
+may be None"""
 
 
 def cosine_lr(base_lr: float, step: int, total: int) -> float:

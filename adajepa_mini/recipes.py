@@ -7,17 +7,19 @@
 """
 from __future__ import annotations
 
-import json
 import shutil
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 from .checkpoint import load_checkpoint, save_checkpoint
-from .data import CollectConfig, collect, concat_splits, load_dataset, save_states_split
+from .data import CollectConfig, collect, concat_splits, is_dataset_dir, load_dataset, save_states_split
 from .decoder import DECODER_FILE, train_decoder
+from .envs import SHAPES
 from .shipped import ShippedBundle, shipped_dir
-from .train import TrainConfig, train
+from .storage import atomic_write_json, check_writable_output
+from .train import TrainConfig, is_run_dir, train
+from .validation import SEED_RANGE, check_names, check_number
 
 
 @dataclass(frozen=True)
@@ -48,52 +50,125 @@ class Recipe:
     """highest moment order of that read-out (see TrainConfig)"""
     ship_as: str | None = None
     """file stem under adajepa_mini/checkpoints/ when the result is shipped"""
+    about: str = ""
+    """one line for ``recipe --help``"""
+
+    def collect_config(self, out: str | Path, seed: int) -> CollectConfig:
+        """The dataset this recipe collects."""
+        return CollectConfig(out=str(out), shapes=self.shapes, trajectories=self.trajectories, steps=STEPS,
+                             seed=seed, overwrite=True)
+
+    def train_config(self, data: str | Path, run: str | Path, seed: int) -> TrainConfig:
+        """The world-model training this recipe runs (it replaces an earlier run of the recipe)."""
+        return TrainConfig(data=str(data), out=str(run), steps=self.train_steps, minutes=self.train_minutes,
+                           seed=seed, covariance_weight=self.covariance_weight,
+                           reconstruction_weight=self.reconstruction_weight, shape_weight=self.shape_weight,
+                           shape_order=self.shape_order, overwrite=True)
+
+    def validate(self, name: str = "recipe") -> "Recipe":
+        """Check the recipe's settings through the configs it runs (a ValueError naming ``name``)."""
+        try:
+            self.collect_config("x", 0).validate()
+            self.train_config("x", "x", 0).validate()
+            if self.unseen_shapes:
+                check_names("unseen_shapes", self.unseen_shapes, SHAPES, kind="shape")
+            check_number("decoder_minutes", self.decoder_minutes, 0.0, 7 * 24 * 60.0, lo_open=True)
+        except ValueError as e:
+            raise ValueError(f"recipe {name!r}: {e}") from e
+        return self
 
 
+STEPS = 100
+"""env steps per collected trajectory"""
 RECIPES: dict[str, Recipe] = {
     "quick": Recipe(shapes=("T",), trajectories=1000, train_steps=1800, train_minutes=8.0, decoder_minutes=1.0,
-                    reconstruction_weight=1.0),
+                    reconstruction_weight=1.0, about="a PushT (T, 64 px) model in <= 10 minutes on 2 CPU cores"),
     "pusht": Recipe(shapes=("T",), trajectories=1000, train_steps=5000, train_minutes=85.0, decoder_minutes=5.0,
-                    reconstruction_weight=1.0, ship_as="pusht"),
+                    reconstruction_weight=1.0, ship_as="pusht",
+                    about="the shipped default PushT checkpoint (<= 90 minutes)"),
     "pushobj": Recipe(shapes=("T", "L", "Z", "+"), trajectories=2000, train_steps=5000, train_minutes=85.0,
                       decoder_minutes=5.0, reconstruction_weight=1.0, ship_as="pushobj",
-                      unseen_shapes=("I", "smallT", "square")),
+                      unseen_shapes=("I", "smallT", "square"),
+                      about="the shipped PushObj (T, L, Z, +) checkpoint, with goals of unseen shapes (<= 90 minutes)"),
 }
 # the same with the shape-moment read-out: latents that carry the block angle (probe R^2 >= 0.8)
-RECIPES["pusht_shape"] = replace(RECIPES["pusht"], shape_weight=0.3, ship_as="pusht_shape")
-RECIPES["pushobj_shape"] = replace(RECIPES["pushobj"], shape_weight=0.3, shape_order=4, ship_as="pushobj_shape")
+RECIPES["pusht_shape"] = replace(RECIPES["pusht"], shape_weight=0.3, ship_as="pusht_shape",
+                                 about="pusht + the shape-moment read-out (latents that carry the block angle)")
+RECIPES["pushobj_shape"] = replace(RECIPES["pushobj"], shape_weight=0.3, shape_order=4, ship_as="pushobj_shape",
+                                   about="pushobj + the shape-moment read-out (4th-order moments for the +)")
 
 
 def get_recipe(name: str) -> Recipe:
-    if name not in RECIPES:
-        raise ValueError(f"unknown recipe {name!r}; valid recipes: {', '.join(RECIPES)}")
+    if not isinstance(name, str) or name not in RECIPES:
+        raise ValueError(f"name: unknown recipe {name!r}; valid recipes: {', '.join(RECIPES)}")
     return RECIPES[name]
 
 
-def run_recipe(name: str, root: str = ".", seed: int = 0, ship: bool = False, progress: bool = True) -> dict:
-    """Run a recipe under ``root`` (data/<name>, runs/<name>); optionally copy the result into the package."""
+@dataclass
+class RecipeRun:
+    """Arguments of ``python -m adajepa_mini recipe``."""
+
+    name: str
+    """which recipe (see RECIPES)"""
+    root: str = "."
+    """where data/<name> and runs/<name> go"""
+    seed: int = 0
+    """seed of the data (the unseen-shape goals use seed + 1) and of training"""
+    ship: bool = False
+    """copy the result into adajepa_mini/checkpoints/ (shipped recipes only)"""
+
+    def validate(self) -> "RecipeRun":
+        """Check the arguments and the outputs before any work: every output of the recipe is either absent
+        or one it may replace (a dataset, a run); returns self."""
+        r = get_recipe(self.name).validate(self.name)
+        check_number("seed", self.seed, SEED_RANGE[0], SEED_RANGE[1] - 1, integer=True)
+        if self.ship and r.ship_as is None:
+            raise ValueError(f"ship: recipe {self.name!r} is not shipped; shipped recipes: "
+                             + ", ".join(k for k, v in RECIPES.items() if v.ship_as))
+        data, run = self.paths()
+        check_writable_output(data, "directory", True, is_ours=is_dataset_dir, what="dataset", option="root")
+        if r.unseen_shapes:
+            check_writable_output(unseen_dir(self.name, self.root), "directory", True, is_ours=is_dataset_dir,
+                                  what="dataset", option="root")
+        check_writable_output(run, "directory", True, is_ours=is_run_dir, what="run", option="root")
+        return self
+
+    def paths(self) -> tuple[Path, Path]:
+        """(data/<name>, runs/<name>) under the root."""
+        return Path(self.root) / "data" / self.name, Path(self.root) / "runs" / self.name
+
+
+def unseen_dir(name: str, root: str | Path = ".") -> Path:
+    """Where a recipe's unseen-shape goal trajectories go."""
+    return Path(root) / "data" / f"{name}_unseen"
+
+
+def run_recipe(run: RecipeRun | str, progress: bool = True, **options) -> dict:
+    """Run a recipe under ``root`` (data/<name>, runs/<name>); optionally copy the result into the package.
+
+    ``run`` is a :class:`RecipeRun`, or a recipe name with the other fields as ``options``
+    (``run_recipe("quick", root="tmp")``). Arguments and outputs are checked before any work.
+    """
+    run = run if isinstance(run, RecipeRun) else RecipeRun(name=run, **options)
+    run.validate()
+    name, root, seed, ship = run.name, run.root, run.seed, run.ship
     r = get_recipe(name)
     t0 = time.perf_counter()
-    data, run = Path(root) / "data" / name, Path(root) / "runs" / name
-    want = CollectConfig(out=str(data), shapes=r.shapes, trajectories=r.trajectories, steps=100, seed=seed,
-                         overwrite=True)
+    data, run_dir = run.paths()
+    want = r.collect_config(data, seed)
     try:  # reuse data/<name> only if it is exactly what this recipe collects
         have = load_dataset(data, mmap=True).meta["config"]
         reuse = all(have[k] == v for k, v in (("shapes", list(r.shapes)), ("trajectories", r.trajectories),
-                                               ("steps", 100), ("seed", seed)))
+                                               ("steps", STEPS), ("seed", seed)))
     except ValueError:
         reuse = False
     if not reuse:
         collect(want, progress=progress)
     if r.unseen_shapes:
         collect_unseen(name, root, seed, progress)
-    metrics = train(TrainConfig(data=str(data), out=str(run), steps=r.train_steps, minutes=r.train_minutes, seed=seed,
-                                covariance_weight=r.covariance_weight,
-                                reconstruction_weight=r.reconstruction_weight, shape_weight=r.shape_weight,
-                                shape_order=r.shape_order),
-                   progress=progress)
-    dec = train_decoder(str(run / "model.pt"), data=str(data), epochs=100, minutes=r.decoder_minutes, seed=seed,
-                        progress=progress)
+    metrics = train(r.train_config(data, run_dir, seed), progress=progress)
+    dec = train_decoder(str(run_dir / "model.pt"), data=str(data), epochs=100, minutes=r.decoder_minutes, seed=seed,
+                        overwrite=True, progress=progress)
     summary = {"recipe": name, "command": f"python -m adajepa_mini recipe {name}" + (" --ship" if ship else ""),
                "minutes_total": round((time.perf_counter() - t0) / 60, 2), "steps": metrics["steps"],
                "stopped_by": metrics["stopped_by"], "best_step": metrics["best_step"],
@@ -101,7 +176,7 @@ def run_recipe(name: str, root: str = ".", seed: int = 0, ship: bool = False, pr
                "final": metrics["epochs"][-1], "probe_r2": metrics.get("probe_r2"), "decoder": dec}
     if "probe_r2_by_shape" in metrics:
         summary["probe_r2_by_shape"] = metrics["probe_r2_by_shape"]
-    (run / "recipe.json").write_text(json.dumps(summary, indent=2))
+    atomic_write_json(run_dir / "recipe.json", summary)
     if ship:
         ship_run(name, root)
     return summary
@@ -110,8 +185,8 @@ def run_recipe(name: str, root: str = ".", seed: int = 0, ship: bool = False, pr
 def collect_unseen(name: str, root: str = ".", seed: int = 0, progress: bool = True) -> Path:
     """Goal trajectories of the recipe's unseen shapes under ``data/<name>_unseen`` (another seed)."""
     r = get_recipe(name)
-    return collect(CollectConfig(out=str(Path(root) / "data" / f"{name}_unseen"), shapes=r.unseen_shapes,
-                                 trajectories=r.unseen_trajectories * len(r.unseen_shapes), steps=100,
+    return collect(CollectConfig(out=str(unseen_dir(name, root)), shapes=r.unseen_shapes,
+                                 trajectories=r.unseen_trajectories * len(r.unseen_shapes), steps=STEPS,
                                  seed=seed + 1, test_fraction=0.5, overwrite=True), progress=progress)
 
 
@@ -132,7 +207,7 @@ def ship_run(name: str, root: str = ".") -> Path:
     ds = load_dataset(data, mmap=True)
     test, meta = ds["test"], {**ds.meta["config"]}
     if r.unseen_shapes:  # goals of the shapes never trained on, for the shape-shift evaluation
-        unseen = load_dataset(Path(root) / "data" / f"{name}_unseen", mmap=True)
+        unseen = load_dataset(unseen_dir(name, root), mmap=True)
         test, meta["unseen"] = concat_splits([test, unseen["test"]]), unseen.meta["config"]
     save_states_split(test, bundle.goals, meta=meta)
     shutil.copyfile(run / "recipe.json", bundle.summary)

@@ -21,7 +21,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from .storage import atomic_write_bytes, atomic_write_json, round_floats
+from .storage import atomic_write_bytes, atomic_write_json, check_writable_output, round_floats
 
 EPISODES_SUFFIX = ".episodes.json.gz"
 DIGITS = 6
@@ -56,6 +56,46 @@ def split_result(result: dict) -> tuple[dict, dict[str, list] | None]:
     if episodes is not None:
         episodes = {name: [episode_record(e) for e in eps] for name, eps in episodes.items()}
     return summary, episodes
+
+
+def is_result_file(path: str | Path) -> bool:
+    """A result summary (or old single-file result) that ``evaluate`` or ``compare`` wrote."""
+    try:
+        whole = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    return isinstance(whole, dict) and isinstance(whole.get("config"), dict) and ("label" in whole or is_compare(whole))
+
+
+def is_episodes_file(path: str | Path) -> bool:
+    """An episode-record sidecar (gzip JSON object) that ``write_result`` wrote."""
+    try:
+        return isinstance(json.loads(gzip.decompress(Path(path).read_bytes())), dict)
+    except (OSError, EOFError, UnicodeDecodeError, ValueError):
+        return False
+
+
+COMPANIONS = {".png": lambda p: Path(p).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n",
+              ".md": lambda p: Path(p).read_text(errors="replace").startswith("| method |")}
+"""files written beside a result (its plot; a compare's table) and how each is recognised as ours"""
+
+
+def check_result_output(path: str | Path, companions: tuple[str, ...] = (), option: str = "out") -> Path:
+    """Refuse, before any episode runs, a result ``path`` that cannot be written or that would replace
+    something adajepa-mini did not write there; returns it as a Path.
+
+    Results are regenerated often (every committed result records the command that remakes it), so an
+    existing result summary, its episode sidecar and its ``companions`` (suffixes of :data:`COMPANIONS`)
+    are replaced, atomically, without asking; any other file at those paths, a directory, a path under a
+    plain file or in a read-only place is refused (:func:`~adajepa_mini.storage.check_writable_output`).
+    """
+    path = check_writable_output(path, "file", True, is_ours=is_result_file, what="result summary", option=option)
+    check_writable_output(episodes_path(path), "file", True, is_ours=is_episodes_file, what="episode-record file",
+                          option=option)
+    for suffix in companions:
+        check_writable_output(path.with_suffix(suffix), "file", True, is_ours=COMPANIONS[suffix],
+                              what=f"result {suffix} file", option=option)
+    return path
 
 
 def write_result(path: str | Path, result: dict) -> None:

@@ -10,15 +10,23 @@ import os
 
 import torch
 
+from .validation import check_number
+
 DEFAULT_THREADS = 1
+THREADS_ENV = "ADAJEPA_THREADS"
+MAX_THREADS = 1024
 
 
 def set_threads(n: int | None = None) -> int:
     """Set torch's intra-op thread count (``None``: ``$ADAJEPA_THREADS`` or 1). Returns it."""
+    option = "threads"
     if n is None:
-        n = int(os.environ.get("ADAJEPA_THREADS", DEFAULT_THREADS))
-    if n < 1:
-        raise ValueError(f"thread count must be >= 1, got {n}")
+        text, option = os.environ.get(THREADS_ENV, str(DEFAULT_THREADS)), f"${THREADS_ENV}"
+        try:
+            n = int(text)
+        except ValueError:
+            raise ValueError(f"{option} must be an integer in [1, {MAX_THREADS}], got {text!r}") from None
+    n = check_number(option, n, 1, MAX_THREADS, integer=True)
     torch.set_num_threads(n)
     return n
 

@@ -65,7 +65,7 @@ def start_goal_line(r: dict) -> list[str]:
     stats = r.get("goal_stats")
     if stats is None and c.get("data") and Path(c["data"]).exists():
         cfg = EvalConfig(checkpoint=None, data=c["data"], shape=c["shape"], episodes=c["episodes"],
-                         seeds=tuple(c["seeds"]), planner="oracle", goal_offset=c.get("goal_offset", EvalConfig.goal_offset))
+                         seeds=tuple(c["seeds"]), goal_offset=c.get("goal_offset", EvalConfig.goal_offset))
         stats = goal_statistics(make_problems(cfg, c["data"]))
     if stats is None:
         return []

@@ -17,7 +17,9 @@ import torch
 import torch.nn.functional as F
 from tqdm.auto import tqdm
 
-from .checkpoint import CheckpointError, config_mismatch, load_checkpoint, read_checkpoint, save_checkpoint
+from .checkpoint import FORMAT as CHECKPOINT_FORMAT
+from .checkpoint import (CheckpointError, config_mismatch, load_checkpoint, read_checkpoint, save_checkpoint,
+                         torch_file_format)
 from .data import OfflineDataset, WindowDataset, load_dataset
 from .decoder import init_decoder_bias
 from .model import Decoder, WorldModel, model_preset, parameter_groups
@@ -25,7 +27,8 @@ from .objectives import LOSS_WEIGHTS, MOMENT_ORDERS, ShapeHead, curvature, jepa_
 from .probe import linear_probe, shape_probe
 from .reports import save_loss_plot
 from .settings import resolve_device
-from .storage import atomic_write_json
+from .storage import atomic_directory, atomic_write_json, check_writable_output
+from .validation import SEED_RANGE, check_choice, check_number, check_unused
 
 
 @dataclass
@@ -87,29 +90,34 @@ class TrainConfig:
     """checkpoint to continue from (its model config must match ``preset``)"""
     probe: bool = True
     """fit linear probes of the state at the end"""
+    overwrite: bool = False
+    """replace an existing run directory written by adajepa-mini (only once the new run is complete)"""
 
-    def validate(self) -> None:
+    def validate(self) -> "TrainConfig":
+        """Check every option before any work (one ValueError naming the option, the value and what is
+        allowed), including options that another makes ineffective; returns self."""
         model_preset(self.preset)
-        for name in LOSS_WEIGHTS:
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
-        for name in ("lr_encoder", "lr_predictor", "lr_action_proprio"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-        if self.minutes is not None and self.minutes <= 0:
-            raise ValueError(f"minutes must be > 0, got {self.minutes}")
-        if self.steps is not None and self.steps < 1:
-            raise ValueError(f"steps must be >= 1, got {self.steps}")
+        check_choice("lr_schedule", self.lr_schedule, LR_SCHEDULES, kind="lr schedule")
         if self.shape_order not in MOMENT_ORDERS:
             raise ValueError(f"shape_order must be one of {MOMENT_ORDERS}, got {self.shape_order!r}")
-        if self.lr_schedule not in LR_SCHEDULES:
-            raise ValueError(f"unknown lr_schedule {self.lr_schedule!r}; valid: {', '.join(LR_SCHEDULES)}")
-        if self.epochs is not None and self.epochs < 1:
-            raise ValueError(f"epochs must be >= 1, got {self.epochs}")
-        if self.batch_size < 2:
-            raise ValueError("batch_size must be >= 2 (the variance hinge needs a batch)")
+        for name, (lo, hi, lo_open) in TRAIN_RANGES.items():
+            value = getattr(self, name)
+            if value is not None or name not in OPTIONAL_FIELDS:
+                check_number(name, value, lo, hi, lo_open=lo_open, integer=isinstance(lo, int))
+        resolve_device(self.device)
+        if self.epochs is not None and self.steps is not None:
+            raise ValueError(f"epochs ({self.epochs}) and steps ({self.steps}) both set the run's length; give one "
+                             "(minutes may cap either)")
+        if self.shape_weight == 0:
+            check_unused(self, ["shape_order"], "with shape_weight 0 (no shape read-out)")
+        if self.lr_schedule == "constant":
+            check_unused(self, ["warmup_steps", "min_lr_ratio"], "with lr_schedule 'constant'")
+        for name in ("data", "out"):
+            if not isinstance(getattr(self, name), (str, Path)) or not str(getattr(self, name)).strip():
+                raise ValueError(f"{name} must be a directory path, got {getattr(self, name)!r}")
+        if self.resume is not None and (not isinstance(self.resume, (str, Path)) or not str(self.resume).strip()):
+            raise ValueError(f"resume must be a checkpoint path or None, got {self.resume!r}")
+        return self
 
     def loss_weights(self) -> dict[str, float]:
         """The weights of :func:`adajepa_mini.objectives.jepa_loss`, as its keyword arguments."""
@@ -117,6 +125,16 @@ class TrainConfig:
 
 
 LR_SCHEDULES = ("cosine", "constant")
+TRAIN_RANGES: dict[str, tuple[float, float, bool]] = {
+    "minutes": (0.0, 7 * 24 * 60.0, True), "epochs": (1, 100_000, False), "steps": (1, 10_000_000, False),
+    "batch_size": (2, 2048, False), "lr_encoder": (0.0, 1.0, True), "lr_predictor": (0.0, 1.0, True),
+    "lr_action_proprio": (0.0, 1.0, True), "warmup_steps": (0, 1_000_000, False), "min_lr_ratio": (0.0, 1.0, False),
+    "weight_decay": (0.0, 1.0, False), **{name: (0.0, 1000.0, False) for name in LOSS_WEIGHTS},
+    "seed": (*SEED_RANGE, False), "val_windows": (1, 100_000, False), "log_every": (1, 1_000_000, False)}
+"""(low, high, low end excluded) of each numeric training option (``batch_size`` >= 2: the variance hinge
+needs a batch; at most a week of ``minutes``)"""
+OPTIONAL_FIELDS = ("minutes", "epochs", "steps")
+"""options where None means: not set"""
 
 
 def lr_factor(cfg: TrainConfig, step: int, progress: float, warmup: int | None = None) -> float:
@@ -185,13 +203,75 @@ def validate(model: WorldModel, windows: WindowDataset, rollouts: WindowDataset,
             "latent_std_mean": float(std.mean()), "latent_std_min": float(std.min())}
 
 
-def train(cfg: TrainConfig, progress: bool = True) -> dict:
-    """Train a world model as configured; returns the metrics dict (also written to RUN/metrics.json)."""
-    cfg.validate()
-    device = resolve_device(cfg.device)
+RUN_CHECKPOINTS = ("model.pt", "last.pt")
+"""the checkpoints that mark a directory as a training run (see :func:`is_run_dir`)"""
+
+
+def is_run_dir(path: str | Path) -> bool:
+    """A run directory that ``train`` wrote: it holds an adajepa-mini checkpoint as model.pt or last.pt."""
+    path = Path(path)
+    return path.is_dir() and any(torch_file_format(path / name) == CHECKPOINT_FORMAT for name in RUN_CHECKPOINTS)
+
+
+def resumes_in_place(cfg: TrainConfig) -> bool:
+    """Whether ``cfg`` continues the run it resumes from (``--resume RUN/last.pt --out RUN``)."""
+    return cfg.resume is not None and Path(cfg.resume).resolve().parent == Path(cfg.out).resolve()
+
+
+def check_run_output(cfg: TrainConfig) -> bool:
+    """Refuse an unusable ``out`` before any work; returns whether an existing run is to be replaced.
+
+    A new or empty directory is written in place, as is the run being resumed in place. Anything else that
+    exists is replaced only with ``overwrite`` and only if it is a run (:func:`is_run_dir`); the new run is
+    then built in a hidden sibling and swapped in at the end, so the old one survives a crash.
+    """
     out = Path(cfg.out)
+    if resumes_in_place(cfg) or (out.is_dir() and not out.is_symlink() and not any(out.iterdir())):
+        check_writable_output(out / RUN_CHECKPOINTS[0], "file", True, is_ours=lambda p: True, what="checkpoint")
+        return False
+    check_writable_output(out, "directory", cfg.overwrite, is_ours=is_run_dir, what="run")
+    return out.exists()
+
+
+def check_resume(cfg: TrainConfig, payload: dict, mcfg) -> None:
+    """Refuse, before any step, a checkpoint that this config cannot continue: another model config, no
+    optimizer state, or auxiliary heads (reconstruction decoder, shape read-out) that do not match."""
+    where = f"cannot resume from {cfg.resume}"
+    diff = config_mismatch(payload["model_config"], mcfg)
+    if diff:
+        raise CheckpointError(f"{where}: another model config ({'; '.join(diff)})")
+    if payload.get("optimizer") is None:
+        raise CheckpointError(f"{where}: it holds no optimizer state (a shipped checkpoint); resume from RUN/last.pt")
+    stored = payload.get("train_config", {})
+    for name, head in (("reconstruction_weight", "aux_decoder"), ("shape_weight", "aux_shape")):
+        if (getattr(cfg, name) > 0) != (payload.get(head) is not None):
+            raise CheckpointError(f"{where}: it was trained with {name} {stored.get(name)!r}, this run has "
+                                  f"{getattr(cfg, name)!r}; both must be 0 or both > 0")
+    if cfg.shape_weight > 0 and stored.get("shape_order", cfg.shape_order) != cfg.shape_order:
+        raise CheckpointError(f"{where}: its shape read-out has shape_order {stored['shape_order']}, this run "
+                              f"asks for {cfg.shape_order}")
+
+
+def train(cfg: TrainConfig, progress: bool = True) -> dict:
+    """Train a world model as configured; returns the metrics dict (also written to RUN/metrics.json).
+
+    Options and the output are checked before any work (:meth:`TrainConfig.validate`, :func:`check_run_output`).
+    """
+    cfg.validate()
+    if check_run_output(cfg):
+        with atomic_directory(cfg.out, overwrite=True, is_ours=is_run_dir, what="run") as tmp:
+            return _train(cfg, tmp, progress)
+    return _train(cfg, Path(cfg.out), progress)
+
+
+def _train(cfg: TrainConfig, out: Path, progress: bool) -> dict:
+    """The training run of :func:`train`, writing to ``out``."""
+    device = resolve_device(cfg.device)
     ds: OfflineDataset = load_dataset(cfg.data)
     mcfg = replace(model_preset(cfg.preset), image_size=ds.image_size)
+    payload = read_checkpoint(cfg.resume) if cfg.resume else None
+    if payload is not None:
+        check_resume(cfg, payload, mcfg)
     torch.manual_seed(cfg.seed)
     model = WorldModel(mcfg).to(device)
     s = ds.stats
@@ -211,14 +291,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
         g["base_lr"] = g["lr"]
     step, epoch, metrics = 0, 0, {"epochs": [], "train_log": []}
     best = math.inf
-    if cfg.resume:
-        payload = read_checkpoint(cfg.resume)
-        diff = config_mismatch(payload["model_config"], mcfg)
-        if diff:
-            raise CheckpointError(f"cannot resume from {cfg.resume}: another model config ({'; '.join(diff)})")
-        if payload.get("optimizer") is None:
-            raise CheckpointError(f"cannot resume from {cfg.resume}: it holds no optimizer state (a shipped "
-                                  "checkpoint); resume from RUN/last.pt")
+    if payload is not None:
         model.load_state_dict(payload["state_dict"])
         if aux is not None:
             aux.load_state_dict(payload["aux_decoder"])

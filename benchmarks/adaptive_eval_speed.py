@@ -13,6 +13,7 @@ import argparse
 from adajepa_mini.adaptation import AdaptConfig, make_adapter_factory
 from adajepa_mini.checkpoint import load_checkpoint
 from adajepa_mini.evaluation import EvalConfig, evaluate
+from adajepa_mini.mpc import MPCConfig
 from adajepa_mini.settings import set_threads
 from adajepa_mini.shipped import ShippedBundle, default_goal_source
 from common import report
@@ -29,7 +30,7 @@ def main() -> None:
     args = p.parse_args()
     model, payload = load_checkpoint(args.checkpoint)
     cfg = EvalConfig(checkpoint=args.checkpoint, data=default_goal_source(args.checkpoint, payload),
-                     episodes=args.episodes, seeds=(100,), shift=args.shift, max_steps=args.max_steps,
+                     episodes=args.episodes, seeds=(100,), shift=args.shift, mpc=MPCConfig(max_steps=args.max_steps),
                      batch=args.episodes)
     runs = {"frozen": evaluate(cfg, model=model, progress=True),
             args.preset: evaluate(cfg, model=model, progress=True, label=args.preset,

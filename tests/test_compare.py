@@ -6,6 +6,7 @@ import pytest
 from adajepa_mini.checkpoint import save_checkpoint
 from adajepa_mini.compare import compare, mcnemar_p, paired
 from adajepa_mini.evaluation import EvalConfig
+from adajepa_mini.mpc import MPCConfig
 
 
 def test_mcnemar_and_paired_counts():
@@ -20,7 +21,7 @@ def test_mcnemar_and_paired_counts():
 def test_compare_runs_frozen_and_presets_on_the_same_episodes(tmp_path, tiny_world):
     _, model = tiny_world(tmp_path, seed=3)
     save_checkpoint(tmp_path / "m.pt", model, dataset={"path": str(tmp_path / "data")})
-    cfg = EvalConfig(checkpoint=str(tmp_path / "m.pt"), episodes=2, seeds=(0,), max_steps=2)
+    cfg = EvalConfig(checkpoint=str(tmp_path / "m.pt"), episodes=2, seeds=(0,), mpc=MPCConfig(max_steps=2))
     out = compare(cfg, ["predlast+enclast"], out=str(tmp_path / "cmp.json"), progress=False, command="test")
     res = out["results"]
     starts = lambda r: [(e["seed"], e["index"], tuple(e["start_state"])) for e in r["episodes"]]  # noqa: E731
@@ -51,5 +52,5 @@ def test_grid_expands_every_preset_and_types_the_values():
         parse_grid(["lora_rank=4"])
     with pytest.raises(ValueError, match="bad grid values"):
         parse_grid(["steps=one"])
-    with pytest.raises(ValueError, match="lr_scale must be a finite number > 0"):
-        variants(["predlast+enclast"], None, parse_grid(["lr_scale=1,-1"]))
+    with pytest.raises(ValueError, match=r"bad grid values in 'lr_scale=1,-1': lr_scale must be a finite number in \(0"):
+        parse_grid(["lr_scale=1,-1"])

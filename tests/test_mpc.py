@@ -86,7 +86,8 @@ def test_evaluate_writes_json_with_the_issue_keys(setup, tmp_path):
     ckpt = tmp_path / "m.pt"
     save_checkpoint(ckpt, model, dataset={"path": str(root / "data")})
     out = tmp_path / "ev.json"
-    r = evaluate(EvalConfig(checkpoint=str(ckpt), episodes=3, seeds=(0, 1), max_steps=2, out=str(out)), progress=False)
+    r = evaluate(EvalConfig(checkpoint=str(ckpt), episodes=3, seeds=(0, 1), mpc=MPCConfig(max_steps=2), out=str(out)),
+                 progress=False)
     for key in ("success_rate", "success_std", "per_seed", "plan_ms_median", "episodes", "config", "success_ci95"):
         assert key in r
     ep = r["episodes"][0]
@@ -98,7 +99,7 @@ def test_evaluate_writes_json_with_the_issue_keys(setup, tmp_path):
 
 def test_bad_evaluation_arguments_are_refused():
     with pytest.raises(ValueError, match="valid planners: cem, gd, oracle"):
-        EvalConfig(checkpoint="x", planner="mppi").validate()
+        EvalConfig(checkpoint="x", mpc=MPCConfig(planner="mppi")).validate()
     with pytest.raises(ValueError, match="valid shapes"):
         EvalConfig(checkpoint="x", shape="star").validate()
     with pytest.raises(ValueError, match="valid shifts"):

@@ -15,6 +15,7 @@ import pytest
 from adajepa_mini import tables
 from adajepa_mini.compare import compare
 from adajepa_mini.evaluation import EvalConfig
+from adajepa_mini.mpc import MPCConfig
 from adajepa_mini.reports import comparison_table
 from adajepa_mini.result_files import (EPISODES_SUFFIX, episodes_path, read_episodes, read_result, rerun_command,
                                        slim, write_result)
@@ -30,7 +31,7 @@ SUMMARIES = sorted(RESULTS.glob("*.json"))
 @pytest.fixture(scope="module")
 def small_compare(tmp_path_factory) -> dict:
     """A real compare result (frozen + one preset, 2 episodes of 2 MPC steps, shipped PushT model)."""
-    cfg = EvalConfig(checkpoint=str(SHIPPED_PUSHT), planner="gd", episodes=2, seeds=(0,), max_steps=2)
+    cfg = EvalConfig(checkpoint=str(SHIPPED_PUSHT), episodes=2, seeds=(0,), mpc=MPCConfig(planner="gd", max_steps=2))
     return compare(cfg, ["predlast+enclast"], progress=False, command="python -m adajepa_mini compare (test)")
 
 

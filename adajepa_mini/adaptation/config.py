@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import math
+import numbers
 import re
-from dataclasses import asdict, dataclass
+from dataclasses import MISSING, asdict, dataclass, fields
 from fnmatch import fnmatch
 
 import torch.nn as nn
@@ -14,6 +15,13 @@ PRESETS = ("frozen", "predlast+enclast", "predfirst+enclast", "predfirstlast+enc
 BUFFERS = ("recent", "hard", "none")
 OPTIMIZERS = ("adam", "sgd")
 GATE_SIGNALS = ("buffer", "newest")
+ADAPT_RANGES: dict[str, tuple[float, float, bool]] = {
+    "steps": (0, 100, False), "pred_lr": (0.0, 1.0, True), "enc_lr": (0.0, 1.0, True), "lr_scale": (0.0, 100.0, True),
+    "lr_decay": (0.0, 1.0, True), "buffer_size": (1, 1000, False), "every": (1, 1000, False),
+    "gate": (0.0, 1000.0, False), "lora_rank": (1, 256, False), "lora_alpha": (0.0, 10_000.0, True),
+    "chunk_rows": (1, 1_000_000, False)}
+"""(low, high, low end excluded) of each numeric knob: bounded work per MPC step (``steps`` gradient steps,
+``buffer_size`` transitions, ``lora_rank``)"""
 
 
 @dataclass
@@ -69,33 +77,48 @@ class AdaptConfig:
             self.buffer, self.buffer_size = m.group(1), int(m.group(2))
         self.custom = tuple(self.custom)
 
-    def validate(self) -> "AdaptConfig":
-        """Raise ValueError for any invalid knob (naming the valid choices); returns self."""
-        if self.preset not in PRESETS:
-            raise ValueError(f"unknown adaptation preset {self.preset!r}; valid presets: {', '.join(PRESETS)}")
-        if self.preset == "custom" and not self.custom:
-            raise ValueError("preset 'custom' needs parameter-name patterns in `custom`")
+    def validate(self, prefix: str = "") -> "AdaptConfig":
+        """Raise ValueError for any invalid knob, naming ``prefix`` + the field and the valid choices or range,
+        and for a knob the preset or another knob makes ineffective (e.g. ``steps`` with preset frozen);
+        returns self."""
+        choices = (("preset", PRESETS, "adaptation preset"), ("optimizer", OPTIMIZERS, "optimizer"),
+                   ("gate_on", GATE_SIGNALS, "gate signal"))
+        for name, valid, kind in choices:
+            if getattr(self, name) not in valid:
+                raise ValueError(f"{prefix}{name}: unknown {kind} {getattr(self, name)!r}; valid {kind}s: "
+                                 f"{', '.join(valid)}")
         if self.buffer not in BUFFERS:
-            raise ValueError(f"unknown buffer {self.buffer!r}; valid buffers: recentN, hardN, none")
-        if self.gate_on not in GATE_SIGNALS:
-            raise ValueError(f"unknown gate_on {self.gate_on!r}; valid choices: {', '.join(GATE_SIGNALS)}")
-        if self.optimizer not in OPTIMIZERS:
-            raise ValueError(f"unknown optimizer {self.optimizer!r}; valid optimizers: {', '.join(OPTIMIZERS)}")
-        if not isinstance(self.gate, (int, float)) or isinstance(self.gate, bool) or not math.isfinite(self.gate) \
-                or self.gate < 0:
-            raise ValueError(f"gate must be a finite number >= 0, got {self.gate!r}")
-        if not isinstance(self.lr_decay, (int, float)) or isinstance(self.lr_decay, bool) \
-                or not (0 < self.lr_decay <= 1):
-            raise ValueError(f"lr_decay must be a number in (0, 1], got {self.lr_decay!r}")
-        for name in ("pred_lr", "enc_lr", "lr_scale", "lora_alpha"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-        for name, lo in (("buffer_size", 1), ("steps", 0), ("every", 1), ("lora_rank", 1), ("chunk_rows", 1)):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < lo:
-                raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+            raise ValueError(f"{prefix}buffer: unknown buffer {self.buffer!r}; valid buffers: recentN, hardN, none "
+                             f"(N in [1, {ADAPT_RANGES['buffer_size'][1]}])")
+        for name, (lo, hi, lo_open) in ADAPT_RANGES.items():
+            v, integer = getattr(self, name), isinstance(lo, int)
+            ok = (not isinstance(v, bool) and isinstance(v, numbers.Integral if integer else numbers.Real)
+                  and math.isfinite(v) and (lo < v if lo_open else lo <= v) and v <= hi)
+            if not ok:
+                raise ValueError(f"{prefix}{name} must be {'an integer' if integer else 'a finite number'} in "
+                                 f"{'(' if lo_open else '['}{lo}, {hi}], got {v!r}")
+        if self.preset == "custom" and not self.custom:
+            raise ValueError(f"{prefix}preset 'custom' needs parameter-name patterns in `custom`")
+        if self.preset == "frozen":
+            self._refuse_changed([f.name for f in fields(self) if f.name != "preset"], prefix,
+                                 "with preset 'frozen' (it adapts nothing)")
+        if self.preset != "custom":
+            self._refuse_changed(["custom"], prefix, f"with preset {self.preset!r} (patterns are for preset custom)")
+        if self.preset != "lora":
+            self._refuse_changed(["lora_rank", "lora_alpha"], prefix, f"with preset {self.preset!r} (LoRA only)")
+        if self.buffer == "none":
+            self._refuse_changed(["buffer_size"], prefix, "with buffer 'none'")
+        if self.gate == 0:
+            self._refuse_changed(["gate_on"], prefix, "with gate 0 (no gate)")
         return self
+
+    def _refuse_changed(self, names: list[str], prefix: str, why: str) -> None:
+        """A ValueError for the first of ``names`` whose value differs from its default (it would be ignored)."""
+        for f in fields(self):
+            default = f.default if f.default is not MISSING else f.default_factory()  # type: ignore[misc]
+            if f.name in names and getattr(self, f.name) != default:
+                raise ValueError(f"{prefix}{f.name}={getattr(self, f.name)!r} has no effect {why}; leave it at its "
+                                 f"default ({default!r}) or change what it depends on")
 
     def to_dict(self) -> dict:
         """JSON-friendly dict (the buffer written as e.g. "recent5")."""
