@@ -16,7 +16,7 @@ from typing import Any
 from . import settings
 from .adaptation import GATE_SIGNALS, OPTIMIZERS, PRESETS, AdaptConfig
 from .compare import GRID_KEYS
-from .config_cli import OneLineErrorParser, add_config_args, config_from_args, flag_of_message, value_parser
+from .config_cli import OneLineErrorParser, add_config_args, config_from_args, flag_message, value_parser
 from .data import ENVS, CollectConfig
 from .decoder import DecoderConfig
 from .envs import SHAPES, SHIFTS
@@ -120,6 +120,7 @@ def _config_args(p: argparse.ArgumentParser, cls: type, **kw: Any) -> None:
 def _eval_args(p: argparse.ArgumentParser, adapt_skip: tuple[str, ...] = (), **adapt_kw: Any) -> None:
     _config_args(p, EvalConfig, rename=EVAL_RENAMES)
     _config_args(p, AdaptConfig, prefix=ADAPT_PREFIX, rename=ADAPT_RENAMES, skip=ADAPT_SKIP + adapt_skip, **adapt_kw)
+    p.get_default("flags")[ADAPT_PREFIX + "buffer_size"] = "--buffer"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -196,8 +197,7 @@ def main(argv: list[str] | None = None) -> int:
                 return _exit_code(e)
         args.func(args)
     except (ValueError, FileExistsError) as e:
-        flag = flag_of_message(str(e), {"threads": "--threads", **args.flags})
-        print(f"error: {'argument ' + flag + ': ' if flag else ''}{e}", file=sys.stderr)
+        print(f"error: {flag_message(str(e), {'threads': '--threads', **args.flags})}", file=sys.stderr)
         return 2
     except OSError as e:
         print(f"error: {e}", file=sys.stderr)

@@ -118,8 +118,8 @@ def variants(presets: list[str], adapt_overrides: dict | None = None, grid: dict
     default = AdaptConfig()
     for key in grid:
         if key in overrides and overrides[key] != getattr(default, key):
-            raise ValueError(f"grid: {key} is swept by the grid, so its setting {overrides[key]!r} would be ignored; "
-                             "give it once")
+            raise ValueError(f"the grid sweeps {key}, so its setting {overrides[key]!r} would be ignored; give it "
+                             "once")
     out = {}
     for p in presets:
         for combo in itertools.product(*grid.values()):

@@ -168,15 +168,19 @@ def add_config_args(parser: argparse.ArgumentParser, cls: type, prefix: str = ""
     return flags
 
 
-def flag_of_message(message: str, flags: dict[str, str]) -> str | None:
-    """The flag of the field a validation message is about: the field path (a key of ``flags``) that the
-    message names first, as a whole word (``"mpc.alpha must be ..."`` -> ``--alpha``); None if none."""
+def flag_message(message: str, flags: dict[str, str]) -> str:
+    """A config's validation message for the CLI: ``argument --flag: ...`` for the field path (a key of
+    ``flags``) the message names first as a whole word (``"mpc.alpha must be ..."`` -> ``--alpha``), without
+    a leading ``path:``; the message unchanged when it names no field."""
     best = None
     for path, flag in flags.items():
         m = re.search(rf"(?<![\w.-]){re.escape(path)}(?![\w-])", message)
         if m and (best is None or m.start() < best[0]):
-            best = (m.start(), flag)
-    return best[1] if best else None
+            best = (m.start(), path, flag)
+    if best is None:
+        return message
+    _, path, flag = best
+    return f"argument {flag}: " + (message[len(path) + 2:] if message.startswith(path + ": ") else message)
 
 
 def config_from_args(cls: type, args: argparse.Namespace, prefix: str = "", skip: tuple[str, ...] = (),

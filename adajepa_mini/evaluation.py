@@ -35,8 +35,8 @@ EVAL_RANGES = {"episodes": (1, 1000), "batch": (1, 1000), "goal_offset": (1, 100
 MAX_SEEDS = 100
 """most evaluation seeds in one run"""
 MAX_PLAN_ROWS = 100_000
-"""largest batch x CEM samples: the rollouts of one CEM iteration (the default 50 x 200 is 10,000 rows, about
-1 GB at peak on the default model), so an evaluation never asks for more than ~10 GB"""
+"""largest batch x CEM samples, the rollouts of one CEM iteration: the default 50 x 200 = 10,000 rows take about
+0.25 GB at peak on the default model (measured), so planning stays within a few GB"""
 
 
 @dataclass
@@ -74,8 +74,14 @@ class EvalConfig:
         check_choice("env", self.env, ENVS, kind="env")
         check_choice("shape", self.shape, SHAPES, kind="shape")
         check_shift(self.shift, self.shift_level)
+        planner = check_choice("mpc.planner", self.mpc.planner, PLANNERS, kind="planner")
+        if planner == "oracle":  # knobs the planner ignores first: their own checks would mislead
+            check_unused(self, ["batch"], "with planner 'oracle' (it plans one episode at a time)")
+            check_unused(self.mpc, ["cost_mode", "alpha", "cem", "gd"],
+                         "with planner 'oracle' (it plans with the simulator, not the latent cost)", "mpc.")
+        else:
+            check_unused(self.mpc, ["gd" if planner == "cem" else "cem"], f"with planner {planner!r}", "mpc.")
         self.mpc.validate("mpc.", planners=PLANNERS)
-        planner = self.mpc.planner
         if planner != "oracle" and not self.checkpoint:
             raise ValueError(f"checkpoint: a world-model checkpoint is needed for the {planner} planner (only "
                              "the oracle plans without one)")
@@ -91,12 +97,6 @@ class EvalConfig:
         if planner == "cem" and self.batch * self.mpc.cem.samples > MAX_PLAN_ROWS:
             raise ValueError(f"batch x mpc.cem.samples = {self.batch} x {self.mpc.cem.samples} rollouts per CEM "
                              f"iteration exceeds {MAX_PLAN_ROWS:,}; lower batch or mpc.cem.samples")
-        if planner == "oracle":
-            check_unused(self, ["batch"], "with planner 'oracle' (it plans one episode at a time)")
-            check_unused(self.mpc, ["cost_mode", "alpha", "cem", "gd"],
-                         "with planner 'oracle' (it plans with the simulator, not the latent cost)", "mpc.")
-        else:
-            check_unused(self.mpc, ["gd" if planner == "cem" else "cem"], f"with planner {planner!r}", "mpc.")
         if self.out is not None and (not isinstance(self.out, (str, Path)) or Path(self.out).suffix != ".json"):
             raise ValueError(f"out must be a .json path (the episode records and the PNG go beside it), "
                              f"got {self.out!r}")

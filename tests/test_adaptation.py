@@ -77,7 +77,8 @@ EXPECTED = {
 @pytest.mark.parametrize("preset", sorted(EXPECTED) + ["lora", "custom"])
 def test_only_selected_parameters_change(setup, preset):
     _, _, model = setup
-    cfg = AdaptConfig(preset=preset, custom=("predictor.head.*", "action_encoder.*"), **FAST)
+    custom = ("predictor.head.*", "action_encoder.*") if preset == "custom" else ()  # patterns only for custom
+    cfg = AdaptConfig(preset=preset, custom=custom, **FAST)
     ad = Adapter(model, 2, cfg)
     ad.observe([0, 1], transitions(1) * 2)
     diff = changed(ad, model)
@@ -233,7 +234,7 @@ def test_invalid_knobs_raise_clear_errors(setup):
     with pytest.raises(ValueError, match="valid presets: frozen, predlast\\+enclast"):
         make_adapter_factory(AdaptConfig(preset="predall"))
     for bad in (dict(pred_lr=0.0), dict(enc_lr=-1e-5), dict(pred_lr=math.nan), dict(lr_scale=math.inf)):
-        with pytest.raises(ValueError, match="finite number > 0"):
+        with pytest.raises(ValueError, match=r"finite number in \(0, "):
             AdaptConfig(**bad).validate()
     for bad, what in ((dict(buffer="recent0"), "buffer_size"), (dict(buffer_size=0), "buffer_size"),
                       (dict(steps=-1), "steps"), (dict(every=0), "every")):
@@ -309,7 +310,7 @@ def test_surprise_gate_updates_only_surprised_episodes(setup):
     assert not surprised["gated"] and surprised["updated"] and changed(ad, model, 1)
     assert quiet["loss_after"] == quiet["loss_before"] and not quiet["skipped"]  # gating is not a skip
     for bad in (-0.1, math.nan, math.inf):
-        with pytest.raises(ValueError, match="gate must be a finite number >= 0"):
+        with pytest.raises(ValueError, match=r"gate must be a finite number in \[0, 1000\]"):
             AdaptConfig(gate=bad).validate()
     with pytest.raises(ValueError, match="valid choices: buffer, newest"):
         AdaptConfig(gate_on="max").validate()
@@ -334,6 +335,7 @@ def test_cli_evaluate_with_adaptation(setup, tmp_path, capsys):
     root, _, model = setup
     from adajepa_mini.checkpoint import save_checkpoint
     from adajepa_mini.cli import main
+    from adajepa_mini.result_files import read_result
     ckpt = tmp_path / "m.pt"
     save_checkpoint(ckpt, model, dataset={"path": str(root / "data")})
     assert main(["evaluate", "--checkpoint", str(ckpt), "--adapt", "everything", "--quiet"]) == 2
@@ -342,10 +344,10 @@ def test_cli_evaluate_with_adaptation(setup, tmp_path, capsys):
     assert main(["evaluate", "--checkpoint", str(ckpt), "--episodes", "2", "--seeds", "0", "--max-steps", "2",
                  "--adapt", "predlast+enclast", "--buffer", "hard3", "--adapt-steps", "2", "--lr-scale", "2",
                  "--out", str(out), "--quiet"]) == 0
-    r = json.loads(out.read_text())
+    r = read_result(out, episodes=True)  # the summary + its episode records (per-step traces are not kept)
     assert r["label"] == "predlast+enclast" and r["adapt_ms_median"] > 0
     assert r["config"]["adapt"] == {**r["config"]["adapt"], "buffer": "hard3", "steps": 2, "lr_scale": 2.0}
-    assert all(s["adapt"]["loss_before"] > 0 for ep in r["episodes"] for s in ep["steps"])
+    assert [e["index"] for e in r["episodes"]] == [0, 1]
 
 
 @pytest.mark.parametrize("optimizer", ["adam", "sgd"])
@@ -368,7 +370,7 @@ def test_lr_decay_shrinks_each_later_update_geometrically(setup, optimizer):
     for k in deltas[0]:
         torch.testing.assert_close(deltas[1][k], 0.5 * deltas[0][k], rtol=1e-4, atol=1e-7)
     for bad in (0.0, 1.5, math.nan, True):
-        with pytest.raises(ValueError, match="lr_decay must be a number in"):
+        with pytest.raises(ValueError, match=r"lr_decay must be a finite number in \(0, 1\]"):
             AdaptConfig(lr_decay=bad).validate()
 
 

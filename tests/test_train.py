@@ -109,7 +109,7 @@ def test_cosine_schedule_warms_up_and_decays():
     assert lr_factor(cfg, 1000, 1.0) == pytest.approx(0.05)
     assert lr_factor(replace(cfg, lr_schedule="constant"), 1000, 1.0) == 1.0
     assert lr_factor(cfg, 9, 0.1, warmup=10) == pytest.approx(0.05 + 0.95 * 0.5 * (1 + math.cos(0.1 * math.pi)))
-    with pytest.raises(ValueError, match="valid: cosine, constant"):
+    with pytest.raises(ValueError, match="valid lr schedules: cosine, constant"):
         replace(cfg, lr_schedule="step").validate()
 
 
@@ -176,7 +176,7 @@ def test_shape_term_is_in_the_loss_and_resumes(run, tmp_path):
     m2 = train(replace(sc, out=str(tmp_path / "shape2"), steps=30, resume=str(tmp_path / "shape" / "last.pt")),
                progress=False)
     assert m2["steps"] == 30
-    with pytest.raises(ValueError, match="shape_weight must be a finite number >= 0"):
+    with pytest.raises(ValueError, match=r"shape_weight must be a finite number in \[0, 1000\]"):
         train(replace(sc, shape_weight=-1.0), progress=False)
     with pytest.raises(ValueError, match="shape_order must be one of"):
         train(replace(sc, shape_order=1), progress=False)
@@ -205,7 +205,7 @@ def test_shape_probe_scores_each_shape_with_its_symmetry(tmp_path):
 def test_bad_learning_rate_is_refused(run):
     _, cfg, _ = run
     for bad in (0.0, -1e-3, float("nan")):
-        with pytest.raises(ValueError, match="lr_encoder must be a finite number > 0"):
+        with pytest.raises(ValueError, match=r"lr_encoder must be a finite number in \(0, 1\]"):
             train(replace(cfg, lr_encoder=bad), progress=False)
     with pytest.raises(ValueError, match="valid presets: default, tiny"):
         train(replace(cfg, preset="huge"), progress=False)
@@ -225,8 +225,6 @@ def test_decoder_beats_the_mean_image(run):
 
 
 def test_cli_train_help_and_errors(tmp_path, capsys):
-    with pytest.raises(SystemExit) as e:
-        cli_main(["train", "--help"])
-    assert e.value.code == 0 and "--minutes" in capsys.readouterr().out
+    assert cli_main(["train", "--help"]) == 0 and "--minutes" in capsys.readouterr().out
     assert cli_main(["train", "--data", str(tmp_path / "nope"), "--out", str(tmp_path / "r")]) == 2
     assert "not a directory" in capsys.readouterr().err

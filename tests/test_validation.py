@@ -511,10 +511,10 @@ CLI_BAD = [(["--trajectories", "0"], "trajectories must be an integer in [1, 100
            (["--steps", "100000"], "steps must be an integer in [15, 10000]"),
            (["--image-size", "5000"], "image_size must be an integer in [8, 1024]"),
            (["--seed", "-4"], "seed must be an integer in [0, "),
-           (["--test-fraction", "nan"], "test_fraction must be a finite number in [0, 1), got nan"),
+           (["--test-fraction", "nan"], "argument --test-fraction: 'nan' is not a finite number"),
            (["--test-fraction", "1"], "test_fraction must be a finite number in [0, 1)"),
-           (["--shapes", "T,T"], "shapes lists 'T' more than once"),
-           (["--shapes", ","], "shapes must name at least one shape"),
+           (["--shapes", "T,T"], "argument --shapes: 'T,T' lists T more than once"),
+           (["--shapes", ","], "argument --shapes: ',' is not a comma-separated list"),
            (["--shapes", "T,hexagon"], "unknown shape 'hexagon'; valid shapes: T, L"),
            (["--push-prob", "-0.5"], "policy.push_prob must be a finite number in [0, 1], got -0.5")]
 

@@ -81,11 +81,11 @@ class AdaptConfig:
         """Raise ValueError for any invalid knob, naming ``prefix`` + the field and the valid choices or range,
         and for a knob the preset or another knob makes ineffective (e.g. ``steps`` with preset frozen);
         returns self."""
-        choices = (("preset", PRESETS, "adaptation preset"), ("optimizer", OPTIMIZERS, "optimizer"),
-                   ("gate_on", GATE_SIGNALS, "gate signal"))
-        for name, valid, kind in choices:
+        choices = (("preset", PRESETS, "adaptation preset", "presets"), ("optimizer", OPTIMIZERS, "optimizer", "optimizers"),
+                   ("gate_on", GATE_SIGNALS, "gate signal", "choices"))
+        for name, valid, kind, kinds in choices:
             if getattr(self, name) not in valid:
-                raise ValueError(f"{prefix}{name}: unknown {kind} {getattr(self, name)!r}; valid {kind}s: "
+                raise ValueError(f"{prefix}{name}: unknown {kind} {getattr(self, name)!r}; valid {kinds}: "
                                  f"{', '.join(valid)}")
         if self.buffer not in BUFFERS:
             raise ValueError(f"{prefix}buffer: unknown buffer {self.buffer!r}; valid buffers: recentN, hardN, none "
@@ -96,7 +96,7 @@ class AdaptConfig:
                   and math.isfinite(v) and (lo < v if lo_open else lo <= v) and v <= hi)
             if not ok:
                 raise ValueError(f"{prefix}{name} must be {'an integer' if integer else 'a finite number'} in "
-                                 f"{'(' if lo_open else '['}{lo}, {hi}], got {v!r}")
+                                 f"{'(' if lo_open else '['}{lo:g}, {hi:g}], got {v!r}")
         if self.preset == "custom" and not self.custom:
             raise ValueError(f"{prefix}preset 'custom' needs parameter-name patterns in `custom`")
         if self.preset == "frozen":
