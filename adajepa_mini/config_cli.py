@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import ast
 import dataclasses
+import functools
 import inspect
 import math
 import re
@@ -32,6 +33,11 @@ class OneLineErrorParser(argparse.ArgumentParser):
 
 def field_docs(cls: type) -> dict[str, str]:
     """Map each field of dataclass ``cls`` to the docstring written under it (``""`` when there is none)."""
+    return dict(_field_docs(cls))
+
+
+@functools.lru_cache(maxsize=None)
+def _field_docs(cls: type) -> dict[str, str]:  # parsing the source takes ~10 ms a class: once per process
     docs: dict[str, str] = {}
     for klass in reversed(cls.__mro__):
         if not dataclasses.is_dataclass(klass):
