@@ -83,7 +83,7 @@ def notebook_model(quick: bool, name: str = DEFAULT_NAME, progress: bool = True)
             collect(CollectConfig(out=str(data), shapes=("T",), trajectories=24, test_fraction=0.2, seed=0,
                                   overwrite=True), progress=progress)
             train(TrainConfig(data=str(data), out=str(run), epochs=1, preset="tiny", val_windows=128,
-                              probe=False), progress=progress)
+                              probe=False, overwrite=True), progress=progress)
             train_decoder(str(run / "model.pt"), data=str(data), epochs=1, progress=progress)
         return NotebookModel(str(run / "model.pt"), str(run / DECODER_FILE), str(data), "quick-mode tiny model")
     shipped = ShippedBundle(name)

@@ -1,9 +1,9 @@
 """Named end-to-end recipes: collect data, train the world model, train the decoder, in one command.
 
-``python -m adajepa_mini recipe quick``  -> a PushT (T, 64 px) model in <= 10 minutes on 2 CPU cores.
-``python -m adajepa_mini recipe pusht``  -> the shipped default PushT checkpoint (<= 90 minutes).
-``python -m adajepa_mini recipe pushobj`` -> the shipped PushObj (T, L, Z, +) checkpoint (<= 90 minutes).
-``recipe pusht_shape`` / ``recipe pushobj_shape``: the same + the shape-moment read-out (angle-carrying latents).
+``python -m adajepa_mini recipe NAME``; ``recipe --help`` lists every recipe in :data:`RECIPES` with its
+one-line ``about`` (``quick``: a PushT model in <= 10 minutes on 2 CPU cores; ``pusht`` / ``pushobj``: the
+shipped checkpoints; ``*_shape``: the same with the shape-moment read-out). Arguments and every output
+are checked before any work (:class:`RecipeRun`).
 """
 from __future__ import annotations
 
