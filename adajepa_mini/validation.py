@@ -9,10 +9,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
-from typing import Any, Iterable, Sequence
-
-SEED_RANGE = (0, 2**63 - 1)
-"""the seeds an option accepts (NumPy's SeedSequence and torch take any non-negative 64-bit value)"""
+from typing import Iterable, Sequence
 
 
 def range_text(lo: float | None, hi: float | None, lo_open: bool = False, hi_open: bool = False) -> str:
@@ -55,6 +52,37 @@ def check_number(option: str, value: object, lo: float | None = None, hi: float 
     return value
 
 
+SEED_RANGE = (0, 2**63 - 1)
+"""the seeds an option accepts (NumPy's SeedSequence and torch take any non-negative 64-bit value)"""
+
+
+def check_choice(option: str, value: object, valid: Iterable[str], *, kind: str = "value") -> str:
+    """``value`` if it is one of the strings ``valid``, else a ValueError naming the option and listing them."""
+    valid = tuple(valid)
+    if not isinstance(value, str) or value not in valid:
+        raise ValueError(f"{option}: unknown {kind} {value!r}; valid {kind}s: {', '.join(valid)}")
+    return value
+
+
+def check_unused(cfg: object, names: Iterable[str], why: str, prefix: str = "") -> None:
+    """Refuse a knob that would be ignored: the first field of dataclass ``cfg`` among ``names`` whose value
+    differs from its default raises a ValueError naming it (``why``: why it has no effect, e.g. "with planner
+    'gd'"). A nested dataclass field is checked field by field."""
+    names = set(names)
+    for f in dataclasses.fields(cfg):
+        if f.name not in names:
+            continue
+        value = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(value):
+            check_unused(value, [g.name for g in dataclasses.fields(value)], why, f"{prefix}{f.name}.")
+            continue
+        default = f.default if f.default is not dataclasses.MISSING else (
+            f.default_factory() if f.default_factory is not dataclasses.MISSING else value)
+        if value != default:
+            raise ValueError(f"{prefix}{f.name}={value!r} has no effect {why}; leave it at its default "
+                             f"({default!r}) or change what it depends on")
+
+
 def check_names(option: str, values: object, valid: Iterable[str], *, kind: str = "name",
                 allow_empty: bool = False, allow_duplicates: bool = False) -> tuple[str, ...]:
     """A list of names as a tuple, refusing a bare string, an empty list, non-strings, unknown names
@@ -73,30 +101,3 @@ def check_names(option: str, values: object, valid: Iterable[str], *, kind: str 
     if dup and not allow_duplicates:
         raise ValueError(f"{option} lists {', '.join(map(repr, dup))} more than once: {list(values)}")
     return values
-
-
-def check_choice(option: str, value: object, valid: Iterable[str], *, kind: str = "value") -> str:
-    """``value`` if it is one of the strings ``valid``, else a ValueError naming the option and listing them."""
-    valid = tuple(valid)
-    if not isinstance(value, str) or value not in valid:
-        raise ValueError(f"{option}: unknown {kind} {value!r}; valid {kind}s: {', '.join(valid)}")
-    return value
-
-
-def check_unused(cfg: Any, names: Iterable[str], why: str, prefix: str = "") -> None:
-    """Refuse a knob that would be ignored: the first field of dataclass ``cfg`` among ``names`` whose value
-    differs from its default raises a ValueError naming it (``why``: why it has no effect, e.g. "with planner
-    'gd'"). A nested dataclass field is checked field by field."""
-    names = set(names)
-    for f in dataclasses.fields(cfg):
-        if f.name not in names:
-            continue
-        value = getattr(cfg, f.name)
-        if dataclasses.is_dataclass(value):
-            check_unused(value, [g.name for g in dataclasses.fields(value)], why, f"{prefix}{f.name}.")
-            continue
-        default = f.default if f.default is not dataclasses.MISSING else (
-            f.default_factory() if f.default_factory is not dataclasses.MISSING else value)
-        if value != default:
-            raise ValueError(f"{prefix}{f.name}={value!r} has no effect {why}; leave it at its default "
-                             f"({default!r}) or change what it depends on")
