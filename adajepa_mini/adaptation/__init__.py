@@ -29,11 +29,11 @@ This package imports nothing from the rest of the project. Its rooms:
 """
 from .adapter import AdaptedModel, Adapter, make_adapter_factory
 from .buffer import TransitionBuffer
-from .config import (BUFFERS, GATE_SIGNALS, OPTIMIZERS, PRESETS, AdaptConfig, lora_targets, preset_patterns,
-                     select_parameters)
+from .config import (ADAPT_RANGES, BUFFERS, GATE_SIGNALS, OPTIMIZERS, PRESETS, AdaptConfig, lora_targets,
+                     preset_patterns, select_parameters)
 from .store import EpisodeWeights, eval_mode
 from .update import ADAM_BETAS, ADAM_EPS, optimizer_step
 
-__all__ = ["ADAM_BETAS", "ADAM_EPS", "BUFFERS", "GATE_SIGNALS", "OPTIMIZERS", "PRESETS", "AdaptConfig", "AdaptedModel",
+__all__ = ["ADAM_BETAS", "ADAM_EPS", "ADAPT_RANGES", "BUFFERS", "GATE_SIGNALS", "OPTIMIZERS", "PRESETS", "AdaptConfig", "AdaptedModel",
            "Adapter", "EpisodeWeights", "TransitionBuffer", "eval_mode", "lora_targets", "make_adapter_factory",
            "optimizer_step", "preset_patterns", "select_parameters"]
