@@ -11,6 +11,7 @@ import shlex
 from pathlib import Path
 
 import pytest
+import torch
 
 from adajepa_mini import cli
 from adajepa_mini.adaptation import AdaptConfig
@@ -270,15 +271,29 @@ def test_recipe_help_lists_every_registered_recipe(capsys, monkeypatch):
         recipe.validate(name)
 
 
+def _code_commands(block: str) -> list[str]:
+    """The commands of a fenced code block: one a line (backslash continuations joined, comments cut), with
+    ``C="python -m adajepa_mini ..."`` / ``$C more args`` expanded."""
+    found, env = [], {}
+    for line in block.replace("\\\n", " ").splitlines():
+        line = re.sub(r"\s#.*", "", line).strip()
+        if m := re.fullmatch(r'(\w+)="python -m adajepa_mini ([^"]*)"', line):
+            env[m[1]] = m[2]
+        elif (m := re.match(r"\$(\w+)\b(.*)", line)) and m[1] in env:
+            found.append(env[m[1]] + m[2])
+        elif m := re.search(r"python -m adajepa_mini (.*)", line):
+            found.append(m[1])
+    return found
+
+
 def _documented_commands() -> list[str]:
-    """``python -m adajepa_mini ...`` commands in the README, the results' markdown and the result summaries,
-    without placeholders (CKPT, DIR, <command>, ...)."""
-    texts = [(REPO / "README.md").read_text()] + [p.read_text() for p in sorted((REPO / "results").glob("*.md"))]
+    """``python -m adajepa_mini ...`` commands in the README, docs/, the results' markdown and the result
+    summaries, without placeholders (CKPT, DIR, <command>, ...)."""
+    pages = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md")), *sorted((REPO / "results").glob("*.md"))]
     found = []
-    for text in texts:
-        blocks = re.findall(r"```[a-z]*\n(.*?)```", text, flags=re.S)
-        for block in blocks:  # fenced code: one command a line (backslash continuations joined)
-            found += re.findall(r"python -m adajepa_mini ([^\n#]*)", block.replace("\\\n", " "))
+    for text in (p.read_text() for p in pages if p.is_file()):
+        for block in re.findall(r"```[a-z]*\n(.*?)```", text, flags=re.S):
+            found += _code_commands(block)
         prose = re.sub(r"```.*?```", "", text, flags=re.S).replace("\n", " ")
         found += re.findall(r"`python -m adajepa_mini ([^`]*)`", prose)  # inline code, possibly wrapped
     for p in sorted((REPO / "results").glob("*.json")):
@@ -288,7 +303,8 @@ def _documented_commands() -> list[str]:
     keep = []
     for c in dict.fromkeys(c.strip() for c in found):
         words = shlex.split(c)
-        if len(words) > 1 and words[0] in BASES and not any(re.fullmatch(r"[A-Z]{2,}(/.*)?|[MN]|<.*>|\.\.\.?", w) for w in words[1:]):
+        if len(words) > 1 and words[0] in (*BASES, "tables") and not any(
+                re.fullmatch(r"[A-Z]{2,}(/.*)?|[MN]|<.*>|\.\.\.?", w) for w in words[1:]):
             keep.append(c)
     return keep
 
@@ -322,11 +338,17 @@ def test_documented_commands_still_parse_and_validate(command):
                          if k != "preset"}
             variants(list(args.presets), overrides, parse_grid(args.grid or []))
     elif name == "train":
-        config_from_args(TrainConfig, args).validate()
+        cfg = config_from_args(TrainConfig, args)
+        if cfg.device.startswith("cuda") and not torch.cuda.is_available():  # a GPU command, checked as on a GPU
+            cfg = dataclasses.replace(cfg, device="cpu")
+        cfg.validate()
     elif name == "collect":
         config_from_args(CollectConfig, args).validate()
     elif name == "recipe":
         assert args.name in RECIPES
+    elif name == "tables":
+        from adajepa_mini.tables import parser
+        parser().parse_args(args.rest)
 
 
 def test_tables_is_a_command(capsys):
