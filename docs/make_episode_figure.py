@@ -116,11 +116,11 @@ def main(argv: list[str] | None = None) -> Path:
     args = ap.parse_args(argv)
     set_threads()
     model, payload = load_checkpoint(args.checkpoint)
-    cfg = EvalConfig(checkpoint=args.checkpoint, shape=args.shape, shift=args.shift, planner=args.planner,
-                     episodes=50, seeds=(args.seed,), max_steps=args.max_steps)
+    mpc = MPCConfig(planner=args.planner, max_steps=args.max_steps)
+    cfg = EvalConfig(checkpoint=args.checkpoint, shape=args.shape, shift=args.shift, episodes=50,
+                     seeds=(args.seed,), mpc=mpc)
     cfg.validate()
     data = default_goal_source(args.checkpoint, payload)
-    mpc = MPCConfig(planner=args.planner, max_steps=args.max_steps)
     records = {}
     for name, factory in (("frozen", None), ("adaptive", make_adapter_factory(AdaptConfig()))):
         problems = make_problems(cfg, data)  # fresh envs per run, the same starts and goals

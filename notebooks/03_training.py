@@ -76,7 +76,7 @@ display(Markdown(reports.markdown_table([{"part": n, "parameters": count_paramet
 # %%
 collect(CollectConfig(out=str(DATA), shapes=R.shapes, trajectories=TRAJECTORIES, overwrite=True,
                       **({"test_fraction": 0.2} if QUICK else {})))  # quick: enough held-out trajectories
-metrics = train(TrainConfig(data=str(DATA), out=str(RUN), preset=PRESET, **TRAIN))
+metrics = train(TrainConfig(data=str(DATA), out=str(RUN), preset=PRESET, overwrite=True, **TRAIN))
 
 # %%
 figures.plot_training(metrics);
@@ -102,7 +102,7 @@ figures.plot_latent_spread(model, ds["test"], n=256 if QUICK else 1024);
 # let the predictor imagine 5 model steps (25 env steps) with the recorded actions, and decode.
 
 # %%
-train_decoder(str(RUN / "model.pt"), data=str(DATA), **DECODER)
+train_decoder(str(RUN / "model.pt"), data=str(DATA), overwrite=True, **DECODER)
 decoder = load_decoder(RUN / "decoder.pt", model)
 rollout = inspection.open_loop_rollout(model, decoder, ds["test"], traj=0, start=0, steps=5)
 figures.plot_rollout(rollout);

@@ -317,12 +317,7 @@ def test_the_documented_commands_were_found():
                                                                                    "compare", "recipe"}
 
 
-BLUR_ABOVE_RANGE = pytest.mark.xfail(strict=True, reason="envs.SHIFT_LEVEL_RANGES caps blur at 8, but the committed "
-                                     "results/shift_blur14_gd was made with --shift-level 14")
-
-
-@pytest.mark.parametrize("command", [pytest.param(c, marks=BLUR_ABOVE_RANGE) if "--shift-level 14" in c else c
-                                     for c in DOCUMENTED])
+@pytest.mark.parametrize("command", DOCUMENTED)
 def test_documented_commands_still_parse_and_validate(command):
     from adajepa_mini.compare import parse_grid, variants
 

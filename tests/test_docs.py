@@ -14,9 +14,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", ROOT / "results" / "README.md", ROOT / "notebooks" / "README.md",
          *sorted((ROOT / "docs").glob("*.md"))]
 DOC_PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), ROOT / "experiments" / "README.md"]
-NAME_PAGES = [p for p in PAGES + [ROOT / "experiments" / "README.md"] if p.name != "validation.md"]
-"""validation.md's "Left for the CLI" list still names train.load_decoder (now decoder.load_decoder); it
-is updated with that layer's checks"""
+NAME_PAGES = PAGES + [ROOT / "experiments" / "README.md"]
 README_MAX_BYTES = 15_000
 LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 CODE_PATH = re.compile(r"(?<![\w/.-])((?:adajepa_mini|viewer|benchmarks|experiments|docs|tests)/[\w./-]*?\.py)\b")

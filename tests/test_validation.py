@@ -40,8 +40,8 @@ BAD_KWARGS = [
     ({"image_size": 64.0}, r"image_size must be an integer in \[8, 1024\], got 64.0"),
     ({"image_size": True}, r"image_size must be an integer"),
     ({"image_size": NAN}, r"image_size must be an integer"),
-    ({"shift": "blur", "shift_level": 1e9}, r"shift_level for 'blur' must be a finite number in \[0, 8\], got 1000000000.0"),
-    ({"shift": "blur", "shift_level": -1.0}, r"shift_level for 'blur' .*\[0, 8\]"),
+    ({"shift": "blur", "shift_level": 1e9}, r"shift_level for 'blur' must be a finite number in \[0, 16\], got 1000000000.0"),
+    ({"shift": "blur", "shift_level": -1.0}, r"shift_level for 'blur' .*\[0, 16\]"),
     ({"shift": "blur", "shift_level": INF}, r"shift_level for 'blur' .*got inf"),
     ({"shift": "snp1", "shift_level": 0.6}, r"shift_level for 'snp1' .*\[0, 0.5\]"),
     ({"shift": "snp5", "shift_level": NAN}, r"shift_level for 'snp5' .*got nan"),
@@ -78,7 +78,7 @@ def test_image_size_range_ends_render(size):
 
 def test_cli_evaluate_refuses_an_absurd_blur_level_before_work(capsys):
     assert cli_main(["evaluate", "--planner", "oracle", "--shift", "blur", "--shift-level", "1e9"]) == 2
-    assert "shift_level for 'blur' must be a finite number in [0, 8]" in capsys.readouterr().err
+    assert "shift_level for 'blur' must be a finite number in [0, 16]" in capsys.readouterr().err
 
 
 # -------------------------------------------------------------------------------------- env: actions

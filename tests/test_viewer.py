@@ -301,7 +301,7 @@ def _number_cases():
             yield pytest.param(label, v, id=f"{label}={v:g}")
 
 
-TEXT_CASES = [("shift level", "blur", v) for v in ("1e9", "nan", "inf", "-1", "strong", "x" * 100_000, "10.5")] + \
+TEXT_CASES = [("shift level", "blur", v) for v in ("1e9", "nan", "inf", "-1", "strong", "x" * 100_000, "16.5")] + \
              [("shift level", "dark", "1.5"), ("shift level", "snp5", "0.6"), ("shift level", "none", "2"),
               ("shift level", "red_block", "0.3")] + \
              [("buffer", None, v) for v in ("lifo3", "recent0", "hard101", "recent-1", "", "recent5; rm", "y" * 100_000,

@@ -199,13 +199,9 @@ class RunSpec:
             if not isinstance(cfg, kind):
                 raise ValueError(f"{name} must be a {kind.__name__} or None, got {shown(cfg)}")
             for f in fields(cfg):
-                v = getattr(cfg, f.name)
-                if f.name in PLANNER_LIMITS:
-                    _check_int(f"{name}.{f.name}", v, PLANNER_LIMITS[f.name])
-                elif v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                    raise ValueError(f"{name}.{f.name} must be a finite number >= 0, got {shown(v)}")
-        if self.cem is not None and self.cem.topk > self.cem.samples:
-            raise ValueError(f"cem.topk must be <= cem.samples ({self.cem.samples}), got {self.cem.topk}")
+                if f.name in PLANNER_LIMITS:  # the viewer's tighter caps (Stop acts between MPC steps)
+                    _check_int(f"{name}.{f.name}", getattr(cfg, f.name), PLANNER_LIMITS[f.name])
+        MPCConfig(cem=self.cem or CEMConfig(), gd=self.gd or GDConfig()).validate()  # the library's checks
         return self
 
     @property

@@ -12,8 +12,8 @@ Colour shifts (the object is drawn red; they take no ``shift_level``): ``red_blo
 ``red_agent``.
 
 Valid levels are in :data:`SHIFT_LEVEL_RANGES` (closed intervals), checked before any work: the blur
-sigma is bounded so the kernel stays small (at most 8 at 224 px, i.e. 3.6% of the image side: a
-kernel of 2 * ceil(3 * 8 * size / 224) + 1 taps, 15 at 64 px), a salt-and-pepper density is at most
+sigma is bounded so the kernel stays small (at most 16 at 224 px, i.e. 7% of the image side: a
+kernel of 2 * ceil(3 * 16 * size / 224) + 1 taps, 29 at 64 px; results/ use up to 14), a salt-and-pepper density is at most
 0.5 (as many black pixels again), and ``dark`` multiplies the brightness by a factor in [0, 1].
 """
 from __future__ import annotations
@@ -28,7 +28,7 @@ PIXEL_SHIFTS = ("blur", "snp1", "snp5", "dark")
 COLOUR_SHIFTS = ("red_block", "red_anchor", "red_agent")
 SHIFTS = PIXEL_SHIFTS + COLOUR_SHIFTS
 DEFAULT_LEVELS = {"blur": 2.0, "snp1": 0.01, "snp5": 0.05, "dark": 0.5}
-SHIFT_LEVEL_RANGES = {"blur": (0.0, 8.0), "snp1": (0.0, 0.5), "snp5": (0.0, 0.5), "dark": (0.0, 1.0)}
+SHIFT_LEVEL_RANGES = {"blur": (0.0, 16.0), "snp1": (0.0, 0.5), "snp5": (0.0, 0.5), "dark": (0.0, 1.0)}
 """closed range of ``shift_level`` per pixel shift (blur: sigma at 224 px; snp: density; dark: factor)"""
 PAPER_RESOLUTION = 224
 
