@@ -13,6 +13,7 @@ import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -21,11 +22,13 @@ from tqdm.auto import tqdm
 from .dataset_files import (ARRAYS, FORMAT, SPLITS, VERSION, DatasetError, OfflineDataset, Split,  # noqa: F401
                             array_crc32, concat_splits, is_dataset_dir, load_dataset, load_goal_split,
                             save_states_split)
-from .envs import IMAGE_SIZE_RANGE, SHAPES, PushObjEnv, wrap_angle
+from .envs import IMAGE_SIZE_RANGE, MEDIUM_MAZE, SHAPES, PushObjEnv, diverse_layouts, wrap_angle
 from .storage import atomic_directory, atomic_write_json, check_writable_output
-from .validation import check_names, check_number
+from .validation import check_choice, check_names, check_number, check_unused
 
-ENVS = ("pushobj",)
+ENVS = ("pushobj", "pointmaze")
+MAZE_DATASETS = ("medium", "diverse")
+"""``collect --env pointmaze --maze``: the medium maze, or the 25 training 8x8 layouts round-robin"""
 FRAMESKIP = 5
 HISTORY = 3
 
@@ -114,9 +117,13 @@ class CollectConfig:
     out: str
     """output dataset directory (written atomically)"""
     env: str = "pushobj"
-    """environment family"""
+    """environment family: pushobj or pointmaze"""
     shapes: tuple[str, ...] = ("T",)
-    """block shapes, used round-robin over trajectories"""
+    """block shapes, used round-robin over trajectories (pushobj only)"""
+    maze: str = "medium"
+    """pointmaze only: medium (the medium maze) or diverse (the 25 training 8x8 layouts, round-robin, so
+    balanced); smooth random-force exploration (``maze_exploration``). CPU-sized: 1,000 trajectories x 100
+    steps (recipe pointmaze) collect in about 40 s on one core"""
     trajectories: int = 200
     """number of trajectories before the train/test split"""
     steps: int = 100
@@ -126,11 +133,12 @@ class CollectConfig:
     image_size: int = 64
     """rendered frame size in pixels"""
     test_fraction: float = 0.1
-    """fraction of trajectories held out for testing (kept only if they touch the block)"""
+    """fraction of trajectories held out for testing (pushobj: kept only if they touch the block; pointmaze:
+    all kept)"""
     overwrite: bool = False
     """replace an existing dataset directory (only once the new one is complete)"""
     policy: PolicyConfig = field(default_factory=PolicyConfig)
-    """exploration policy"""
+    """exploration policy (pushobj only; pointmaze uses maze_exploration.MazePolicyConfig)"""
 
     def validate(self) -> None:
         """Check every option before any work: one ValueError naming the option, the value and the range."""
@@ -138,6 +146,11 @@ class CollectConfig:
             raise ValueError(f"out must be a directory path, got {self.out!r}")
         if self.env not in ENVS:
             raise ValueError(f"unknown env {self.env!r}; valid envs: {', '.join(ENVS)}")
+        if self.env == "pointmaze":
+            check_choice("maze", self.maze, MAZE_DATASETS, kind="maze")
+            check_unused(self, ["shapes", "policy"], "with env 'pointmaze' (a ball in a maze: no block, no pushes)")
+        else:
+            check_unused(self, ["maze"], f"with env {self.env!r} (mazes are for pointmaze)")
         check_names("shapes", self.shapes, SHAPES, kind="shape")
         for name, (lo, hi) in COLLECT_RANGES.items():
             check_number(name, getattr(self, name), lo, hi, integer=True)
@@ -154,7 +167,9 @@ class CollectConfig:
         self.policy.validate()
 
 
-def _rollout(env: PushObjEnv, policy: ExplorationPolicy, steps: int, seed: int):
+def rollout(env: Any, policy: Callable[[np.ndarray], np.ndarray], steps: int, seed: int):
+    """One trajectory from ``env.reset(seed=seed)`` (PushObj or PointMaze), acting with ``policy(state)``:
+    (states, actions, frames, contacts) arrays."""
     obs, info = env.reset(seed=seed)
     states = [info["state"]]
     frames = [obs["pixels"]]
@@ -170,8 +185,27 @@ def _rollout(env: PushObjEnv, policy: ExplorationPolicy, steps: int, seed: int):
             np.array(contacts, dtype=np.uint8))
 
 
-def _trajectory_seed(seed: int, i: int) -> int:
+def trajectory_seed(seed: int, i: int) -> int:
+    """The seed of trajectory ``i`` of a collection with master seed ``seed``."""
     return int(np.random.SeedSequence([seed, i]).generate_state(1)[0])
+
+
+def maze_layouts(maze: str) -> tuple:
+    """The layouts a ``--maze`` dataset explores: (MEDIUM_MAZE,) or the 25 training layouts."""
+    check_choice("maze", maze, MAZE_DATASETS, kind="maze")
+    return (MEDIUM_MAZE,) if maze == "medium" else diverse_layouts()[0]
+
+
+def _collect_pushobj(cfg: CollectConfig, progress: bool) -> tuple[dict[str, np.ndarray], list[str]]:
+    envs = {s: PushObjEnv(shape=s, image_size=cfg.image_size) for s in cfg.shapes}
+    runs, shapes = [], []
+    for i in tqdm(range(cfg.trajectories), desc="collect", unit="traj", disable=not progress):
+        shape = cfg.shapes[i % len(cfg.shapes)]
+        seed = trajectory_seed(cfg.seed, i)
+        policy = ExplorationPolicy(cfg.policy, envs[shape], np.random.default_rng(seed))
+        runs.append(rollout(envs[shape], policy, cfg.steps, seed))
+        shapes.append(shape)
+    return {name: np.stack([r[k] for r in runs]) for k, name in enumerate(ARRAYS)}, shapes
 
 
 def collect(cfg: CollectConfig, progress: bool = True) -> Path:
@@ -179,47 +213,59 @@ def collect(cfg: CollectConfig, progress: bool = True) -> Path:
 
     The config and the output are checked first: an existing ``out`` is replaced only with ``overwrite``
     and only if it is a dataset (:func:`is_dataset_dir`), refused before any trajectory is collected.
+    PointMaze datasets hold 4-D states (x, y, vx, vy), no shape names and a ``layout_index`` array per
+    split (the index into ``meta["env_config"]["layouts"]``); their held-out split keeps every drawn
+    trajectory (there is no block to touch).
     """
     cfg.validate()
     check_writable_output(cfg.out, "directory", cfg.overwrite, is_ours=is_dataset_dir, what="dataset")
     t0 = time.perf_counter()
-    envs = {s: PushObjEnv(shape=s, image_size=cfg.image_size) for s in cfg.shapes}
-    runs, shapes = [], []
-    for i in tqdm(range(cfg.trajectories), desc="collect", unit="traj", disable=not progress):
-        shape = cfg.shapes[i % len(cfg.shapes)]
-        seed = _trajectory_seed(cfg.seed, i)
-        policy = ExplorationPolicy(cfg.policy, envs[shape], np.random.default_rng(seed))
-        runs.append(_rollout(envs[shape], policy, cfg.steps, seed))
-        shapes.append(shape)
+    env_config: dict[str, Any] = {"image_size": cfg.image_size}
+    if cfg.env == "pointmaze":
+        from .maze_exploration import collect_maze_rollouts
+        layouts = maze_layouts(cfg.maze)
+        arrays = collect_maze_rollouts(layouts, cfg.trajectories, cfg.steps, cfg.seed, cfg.image_size,
+                                       progress=progress)
+        labels: list[str] | None = None
+        touched = np.ones(cfg.trajectories, bool)
+        env_config.update(maze=cfg.maze, layouts=[layout_rows(x) for x in layouts])
+    else:
+        arrays, labels = _collect_pushobj(cfg, progress)
+        touched = arrays["contacts"].sum(1) > 0
+        env_config["shapes"] = list(cfg.shapes)
     n_test = int(round(cfg.test_fraction * cfg.trajectories))
     is_test = np.zeros(cfg.trajectories, bool)
     if n_test:
         is_test[np.random.default_rng(cfg.seed).choice(cfg.trajectories, n_test, replace=False)] = True
-    touched = np.array([r[3].sum() > 0 for r in runs])
     split_idx = {"train": np.flatnonzero(~is_test), "test": np.flatnonzero(is_test & touched)}
-    meta = {"format": FORMAT, "version": VERSION, "env": cfg.env,
-            "env_config": {"image_size": cfg.image_size, "shapes": list(cfg.shapes)},
+    meta = {"format": FORMAT, "version": VERSION, "env": cfg.env, "env_config": env_config,
             "config": asdict(cfg), "splits": {}, "files": {}}
     with atomic_directory(cfg.out, overwrite=cfg.overwrite, is_ours=is_dataset_dir, what="dataset") as tmp:
         for split, idx in split_idx.items():
-            arrays = {name: np.stack([runs[i][k] for i in idx]) if len(idx) else
-                      np.zeros((0,) + runs[0][k].shape, runs[0][k].dtype)
-                      for k, name in enumerate(ARRAYS)}
             for name, arr in arrays.items():
-                np.save(tmp / f"{split}_{name}.npy", arr)
-                meta["files"][f"{split}_{name}.npy"] = {"shape": list(arr.shape), "dtype": str(arr.dtype),
-                                                        "crc32": array_crc32(arr)}
-            meta["splits"][split] = {"trajectories": len(idx), "shapes": [shapes[i] for i in idx],
+                part = arr[idx]
+                np.save(tmp / f"{split}_{name}.npy", part)
+                meta["files"][f"{split}_{name}.npy"] = {"shape": list(part.shape), "dtype": str(part.dtype),
+                                                        "crc32": array_crc32(part)}
+            meta["splits"][split] = {"trajectories": len(idx), "shapes": [labels[i] for i in idx] if labels else [],
                                      "source_index": idx.tolist()}
-        train = [runs[i] for i in split_idx["train"]]
-        meta["stats"] = normalisation_stats(np.stack([r[0] for r in train]), np.stack([r[1] for r in train]))
-        meta["summary"] = summarise(runs, touched, split_idx, time.perf_counter() - t0)
+        train = split_idx["train"]
+        meta["stats"] = normalisation_stats(arrays["states"][train], arrays["actions"][train])
+        meta["summary"] = summarise(arrays, touched, split_idx, time.perf_counter() - t0)
         atomic_write_json(tmp / "meta.json", meta)  # written last: its presence marks completeness
     return Path(cfg.out)
 
 
+def layout_rows(layout: tuple) -> str:
+    """A layout as a string of rows of 0/1 joined by '/' (how a dataset's meta.json records it)."""
+    return "/".join("".join(map(str, row)) for row in layout)
+
+
 def proprio_from_states(states: np.ndarray) -> np.ndarray:
-    """Agent x, y, vx, vy (float32) from 7-D states."""
+    """Agent x, y, vx, vy (float32) from 7-D PushObj states; 4-D PointMaze states are that already."""
+    states = np.asarray(states)
+    if states.shape[-1] == 4:
+        return states.astype(np.float32)
     return states[..., [0, 1, 5, 6]].astype(np.float32)
 
 
@@ -240,23 +286,26 @@ def block_motion(states: np.ndarray, offset: int) -> tuple[np.ndarray, np.ndarra
     return d, a
 
 
-def summarise(runs, touched, split_idx, seconds: float) -> dict:
-    """Headline statistics of a collection: contact fraction, motion scale, action spread."""
-    states = np.stack([r[0] for r in runs])
-    actions = np.stack([r[1] for r in runs])
-    contacts = np.stack([r[3] for r in runs])
-    d, a = block_motion(states, 25) if states.shape[1] > 25 else (np.zeros(1), np.zeros(1))
+def summarise(arrays: dict[str, np.ndarray], touched: np.ndarray, split_idx: dict, seconds: float) -> dict:
+    """Headline statistics of a collection: contact fraction, motion scale, action spread (block motion for
+    PushObj; ball motion and the layout balance for PointMaze)."""
+    states, actions, contacts = arrays["states"], arrays["actions"], arrays["contacts"]
     agent_step = np.linalg.norm(np.diff(states[..., :2], axis=1), axis=-1)
-    return {"trajectories": len(runs), "train": int(len(split_idx["train"])),
-            "test": int(len(split_idx["test"])),
-            "contact_fraction": float(touched.mean()),
-            "contact_step_fraction": float((contacts > 0).mean()),
-            "action_std": actions.reshape(-1, 2).std(0).tolist(),
-            "agent_px_per_step_median": float(np.median(agent_step)),
-            "block_move_25_median_px": float(np.median(d)),
-            "block_move_25_p90_px": float(np.percentile(d, 90)),
-            "block_turn_25_median_rad": float(np.median(a)),
-            "seconds": round(seconds, 2)}
+    out = {"trajectories": len(states), "train": int(len(split_idx["train"])),
+           "test": int(len(split_idx["test"])),
+           "contact_fraction": float((contacts.sum(1) > 0).mean()),
+           "contact_step_fraction": float((contacts > 0).mean()),
+           "action_std": actions.reshape(-1, 2).std(0).tolist(),
+           "agent_px_per_step_median": float(np.median(agent_step))}
+    if states.shape[-1] == 4:
+        d = np.linalg.norm(states[:, 25:, :2] - states[:, :-25, :2], axis=-1) if states.shape[1] > 25 else np.zeros(1)
+        out.update(ball_move_25_median=float(np.median(d)), ball_move_25_p90=float(np.percentile(d, 90)),
+                   per_layout=np.bincount(arrays["layout_index"]).tolist())
+    else:
+        d, a = block_motion(states, 25) if states.shape[1] > 25 else (np.zeros(1), np.zeros(1))
+        out.update(block_move_25_median_px=float(np.median(d)), block_move_25_p90_px=float(np.percentile(d, 90)),
+                   block_turn_25_median_rad=float(np.median(a)))
+    return {**out, "seconds": round(seconds, 2)}
 
 
 # ----------------------------------------------------------------------------------- windows

@@ -3,7 +3,10 @@
 A dataset directory holds, per split (``train``, ``test``), NumPy arrays
 ``{split}_states.npy`` (N, T+1, 7) float64, ``{split}_actions.npy`` (N, T, 2) float32,
 ``{split}_frames.npy`` (N, T+1, H, W, 3) uint8 (clean renders) and ``{split}_contacts.npy`` (N, T)
-uint8 (physics substeps with pusher-block contact per env step), plus ``meta.json`` (written last, by
+uint8 (physics substeps with pusher-block contact per env step). A PointMaze dataset has 4-D states
+(x, y, vx, vy; contacts count substeps with the ball on a wall), no shape names, and per split
+``{split}_layout_index.npy`` (N,) int64: each trajectory's index into ``meta["env_config"]["layouts"]``.
+Then ``meta.json`` (written last, by
 :func:`adajepa_mini.data.collect`): a missing or partial one means "not a dataset". Loading verifies
 every file against ``meta.json`` (header, size, CRC-32; datasets written before the checksums still
 load, checked by header and size) and refuses NaN / inf and arrays that do not fit together.
@@ -28,6 +31,8 @@ FORMAT = "adajepa_mini.dataset"
 VERSION = 1
 SPLITS = ("train", "test")
 ARRAYS = ("states", "actions", "frames", "contacts")
+STATE_DIMS = {"pushobj": 7, "pointmaze": 4}
+"""state size per env family"""
 
 
 class DatasetError(ValueError):
@@ -58,6 +63,9 @@ class Split:
     frames: np.ndarray | None
     contacts: np.ndarray
     shapes: list[str]
+    """block shape per trajectory (PushObj; empty for PointMaze)"""
+    layout_index: np.ndarray | None = None
+    """PointMaze: index of each trajectory's layout in the dataset's ``env_config["layouts"]``"""
 
     def __len__(self) -> int:
         return len(self.states)
@@ -110,16 +118,18 @@ def load_dataset(path: str | Path, mmap: bool = False) -> OfflineDataset:
         raise DatasetError(f"{path} is not a {FORMAT} v{VERSION} dataset (found {found[0]!r} v{found[1]!r})")
     try:
         files, split_meta, stats = meta["files"], meta["splits"], meta["stats"]
-        splits = {split: _load_split(path, split, files, split_meta[split], mmap) for split in SPLITS}
+        n_layouts = len(meta["env_config"]["layouts"]) if meta.get("env") == "pointmaze" else None
+        splits = {split: _load_split(path, split, files, split_meta[split], mmap, n_layouts) for split in SPLITS}
     except (KeyError, TypeError) as e:
         raise DatasetError(f"{meta_path} is corrupt: it lacks or mangles the entry {e}") from e
     _check_stats(meta_path, stats)
     return OfflineDataset(path=path, meta=meta, splits=splits)
 
 
-def _load_split(path: Path, split: str, files: dict, split_meta: dict, mmap: bool) -> Split:
+def _load_split(path: Path, split: str, files: dict, split_meta: dict, mmap: bool,
+                n_layouts: int | None = None) -> Split:
     arrays = {}
-    for name in ARRAYS:
+    for name in ARRAYS + (("layout_index",) if n_layouts is not None else ()):
         fname = f"{split}_{name}.npy"
         _check_npy_header(path / fname, files.get(fname))
         try:
@@ -134,7 +144,7 @@ def _load_split(path: Path, split: str, files: dict, split_meta: dict, mmap: boo
             traj = int(np.argwhere(~np.isfinite(arr))[0, 0])
             raise DatasetError(f"{path / fname} holds NaN or inf (first in trajectory {traj}); re-collect the dataset")
         arrays[name] = arr
-    _check_split(path, split, arrays, list(split_meta["shapes"]))
+    _check_split(path, split, arrays, list(split_meta["shapes"]), n_layouts)
     return Split(**arrays, shapes=list(split_meta["shapes"]))
 
 
@@ -157,15 +167,25 @@ def _check_npy_header(f: Path, expect: dict | None) -> None:
                            f"({'truncated' if size < want else 'extra bytes'})")
 
 
-def _check_split(source: Path, split: str, arrays: dict[str, np.ndarray], shapes: list) -> None:
-    """Refuse arrays of one split whose trajectory counts, lengths or shape names do not fit together."""
+def _check_split(source: Path, split: str, arrays: dict[str, np.ndarray], shapes: list,
+                 n_layouts: int | None = None) -> None:
+    """Refuse arrays of one split whose trajectory counts, lengths or shape names do not fit together
+    (``n_layouts``: a PointMaze split, 4-D states, its ``layout_index`` in [0, n_layouts))."""
     s, a, c = arrays["states"].shape, arrays["actions"].shape, arrays["contacts"].shape
     f = arrays["frames"].shape if arrays.get("frames") is not None else None
-    ok = (len(s) == 3 and s[2] == 7 and a == (s[0], s[1] - 1, 2) and c == (s[0], s[1] - 1)
-          and (f is None or f[:2] == s[:2]) and len(shapes) == s[0])
+    maze = n_layouts is not None
+    dim = STATE_DIMS["pointmaze" if maze else "pushobj"]
+    ok = (len(s) == 3 and s[2] == dim and a == (s[0], s[1] - 1, 2) and c == (s[0], s[1] - 1)
+          and (f is None or f[:2] == s[:2]) and len(shapes) == (0 if maze else s[0]))
     if not ok:
-        raise DatasetError(f"{source} ({split} split) does not fit together: states {s}, actions {a}, contacts {c}"
-                           + (f", frames {f}" if f else "") + f", {len(shapes)} shape names")
+        raise DatasetError(f"{source} ({split} split) does not fit together: states {s} ({dim}-D expected), "
+                           f"actions {a}, contacts {c}" + (f", frames {f}" if f else "") + f", {len(shapes)} shape names")
+    if maze:
+        li = arrays["layout_index"]
+        if li.shape != (s[0],) or li.dtype.kind not in "iu" or (len(li) and not 0 <= li.min() <= li.max() < n_layouts):
+            raise DatasetError(f"{source} ({split} split): layout_index {li.shape} {li.dtype} must be (N,) integers "
+                               f"in [0, {n_layouts}) for the dataset's {n_layouts} layouts")
+        return
     unknown = sorted({str(x) for x in shapes} - set(SHAPES))
     if unknown:
         raise DatasetError(f"{source} ({split} split) names unknown shapes {unknown}; valid shapes: {', '.join(SHAPES)}")

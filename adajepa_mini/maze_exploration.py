@@ -5,7 +5,8 @@ Roll-outs come in the array layout of PushObj datasets (:mod:`adajepa_mini.datas
 ``frames`` (N, T+1, H, W, 3) uint8 and ``contacts`` (N, T) uint8 (physics steps of 5 with the ball on a
 wall), plus ``layout_index`` (N,): which of the given layouts each trajectory ran in (round-robin, so a
 collection over several layouts is balanced). Each trajectory starts from the env's random reset (a
-random open cell, at rest) and is deterministic in (seed, trajectory index).
+random open cell, at rest) and is deterministic in (seed, trajectory index); the roll-out loop and the
+trajectory seeds are PushObj's (:func:`adajepa_mini.data.rollout`, :func:`adajepa_mini.data.trajectory_seed`).
 """
 from __future__ import annotations
 
@@ -16,13 +17,13 @@ from typing import Sequence
 import numpy as np
 from tqdm.auto import tqdm
 
+from .data import ARRAYS, rollout, trajectory_seed
 from .envs.layouts import Layout
 from .envs.pointmaze import PointMazeEnv
 from .validation import check_number
 
 MAZE_POLICY_RANGES = {"std": (0.0, 1.0), "correlation": (0.0, 1.0)}
 """closed ranges of the maze exploration policy's knobs"""
-ROLLOUT_ARRAYS = ("states", "actions", "frames", "contacts")
 
 
 @dataclass
@@ -57,26 +58,6 @@ class MazeExplorationPolicy:
         return action
 
 
-def rollout(env: PointMazeEnv, policy: MazeExplorationPolicy, steps: int, seed: int):
-    """One trajectory from ``env.reset(seed=seed)``: (states, actions, frames, contacts) arrays."""
-    obs, info = env.reset(seed=seed)
-    states, frames, actions, contacts = [info["state"]], [obs["pixels"]], [], []
-    for _ in range(steps):
-        a = policy(states[-1])
-        obs, _, _, _, info = env.step(a)
-        states.append(info["state"])
-        frames.append(obs["pixels"])
-        actions.append(a)
-        contacts.append(info["contacts"])
-    return (np.stack(states), np.stack(actions).astype(np.float32), np.stack(frames),
-            np.array(contacts, dtype=np.uint8))
-
-
-def trajectory_seed(seed: int, i: int) -> int:
-    """The seed of trajectory ``i`` of a collection with master seed ``seed``."""
-    return int(np.random.SeedSequence([seed, i]).generate_state(1)[0])
-
-
 def collect_maze_rollouts(layouts: Sequence[Layout], trajectories: int, steps: int, seed: int = 0,
                           image_size: int = 64, mass_scale: float = 1.0, damping_scale: float = 1.0,
                           policy: MazePolicyConfig | None = None, progress: bool = True) -> dict[str, np.ndarray]:
@@ -95,6 +76,6 @@ def collect_maze_rollouts(layouts: Sequence[Layout], trajectories: int, steps: i
         s = trajectory_seed(seed, i)
         policy_rng = np.random.default_rng([s, 1])  # a stream apart from the env's reset draws
         runs.append(rollout(envs[index[i]], MazeExplorationPolicy(policy, policy_rng), steps, s))
-    out = {name: np.stack([r[k] for r in runs]) for k, name in enumerate(ROLLOUT_ARRAYS)}
+    out = {name: np.stack([r[k] for r in runs]) for k, name in enumerate(ARRAYS)}
     out["layout_index"] = index
     return out

@@ -9,10 +9,20 @@ from .envs.shapes import get_shape
 from .model import WorldModel
 
 PROBE_TARGETS = ("block_x", "block_y", "block_cos", "block_sin", "agent_x", "agent_y")
+MAZE_PROBE_TARGETS = ("ball_x", "ball_y")
+"""the probe targets of 4-D PointMaze states"""
+
+
+def probe_names(states: np.ndarray) -> tuple[str, ...]:
+    """The names of :func:`probe_targets` for these states (PushObj or PointMaze)."""
+    return MAZE_PROBE_TARGETS if states.shape[-1] == 4 else PROBE_TARGETS
 
 
 def probe_targets(states: np.ndarray) -> np.ndarray:
-    """(N, 7) states -> (N, 6): block x, y, cos and sin of the block angle, agent x, y."""
+    """(N, 7) states -> (N, 6): block x, y, cos and sin of the block angle, agent x, y; (N, 4) PointMaze
+    states -> (N, 2): ball x, y."""
+    if states.shape[-1] == 4:
+        return np.array(states[:, :2], np.float64)
     return np.stack([states[:, 2], states[:, 3], np.cos(states[:, 4]), np.sin(states[:, 4]),
                      states[:, 0], states[:, 1]], axis=1)
 
@@ -85,14 +95,15 @@ def linear_probe(model: WorldModel, train: Split, test: Split, n_train: int = 40
     zte, ste = encode_frames(model, test, n_test, rng)
     model.train(was_training)
     ytr, yte = probe_targets(str_), probe_targets(ste)
+    names = probe_names(ste)
     out = {}
     for part, sl in (("z", slice(None)), ("visual", slice(0, model.visual_dim))):
         r2 = ridge_r2(ztr[:, sl], ytr, zte[:, sl], yte)
-        out[part] = {k: round(float(v), 4) for k, v in zip(PROBE_TARGETS, r2)}
+        out[part] = {k: round(float(v), 4) for k, v in zip(names, r2)}
     if mlp:
         v = slice(0, model.visual_dim)
         r2 = mlp_r2(ztr[:, v], ytr, zte[:, v], yte, seed=seed)
-        out["visual_mlp"] = {k: round(float(x), 4) for k, x in zip(PROBE_TARGETS, r2)}
+        out["visual_mlp"] = {k: round(float(x), 4) for k, x in zip(names, r2)}
     return out
 
 

@@ -49,7 +49,7 @@ def no_work(monkeypatch):
     def refuse(*a, **k):
         raise AssertionError("work started before the input was refused")
     for module, name in ((E, "load_checkpoint"), (E, "make_problems"), (C, "load_checkpoint"), (T, "_train"),
-                         (DEC, "load_checkpoint"), (D, "_rollout"), (R, "collect"), (R, "train")):
+                         (DEC, "load_checkpoint"), (D, "rollout"), (R, "collect"), (R, "train")):
         monkeypatch.setattr(module, name, refuse)
 
 

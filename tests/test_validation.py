@@ -489,12 +489,12 @@ def _bad_config(tmp_path: Path, option: str, value) -> D.CollectConfig:
 def rollouts(monkeypatch):
     """Counts the trajectories collect rolls out (a spy around the real rollout)."""
     calls = []
-    real = D._rollout
+    real = D.rollout
 
     def spy(*a, **k):
         calls.append(1)
         return real(*a, **k)
-    monkeypatch.setattr(D, "_rollout", spy)
+    monkeypatch.setattr(D, "rollout", spy)
     return calls
 
 
