@@ -144,7 +144,8 @@ def compare(cfg: EvalConfig, presets: list[str], adapt_overrides: dict | None = 
     if out:
         check_result_output(out, companions=(".md", ".png"))
     model, payload = load_checkpoint(cfg.checkpoint)
-    base = replace(cfg, out=None, data=cfg.data or default_goal_source(cfg.checkpoint, payload))
+    data = cfg.data or (None if cfg.env == "pointmaze" else default_goal_source(cfg.checkpoint, payload))
+    base = replace(cfg, out=None, data=data)
     results = {"frozen": evaluate(base, model=model, label="frozen", progress=progress)}
     for name, ac in adapt_cfgs.items():
         results[name] = evaluate(base, model=model, adapter_factory=make_adapter_factory(ac), label=name,
@@ -159,6 +160,5 @@ def compare(cfg: EvalConfig, presets: list[str], adapt_overrides: dict | None = 
         path = Path(out)
         write_result(path, summary)
         atomic_write_bytes(path.with_suffix(".md"), comparison_table(results, pairs, command).encode())
-        save_comparison_plot(results, summary["pred_error_curves"], max_steps, path.with_suffix(".png"),
-                             f"{cfg.shape}{' / ' + cfg.shift if cfg.shift else ''}, {cfg.mpc.planner.upper()}")
+        save_comparison_plot(results, summary["pred_error_curves"], max_steps, path.with_suffix(".png"), cfg.title())
     return summary

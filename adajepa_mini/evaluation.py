@@ -17,8 +17,9 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .checkpoint import load_checkpoint
-from .data import ENVS, load_goal_split, sample_goals
-from .envs import SHAPES, PushObjEnv, success, wrap_angle
+from .data import ENVS, Goal, load_goal_split, sample_goals
+from .envs import SHAPES, PushObjEnv, wrap_angle
+from .envs.layouts import EVAL_MAZES, evaluation_tasks
 from .envs.shifts import check_shift
 from .mpc import EpisodeRecord, MPCConfig, Problem, StepEvent, run_episodes
 from .oracle import OracleConfig, run_oracle
@@ -48,13 +49,21 @@ class EvalConfig:
     data: str | None = None
     """dataset whose test split provides the goals (default: the checkpoint's training data)"""
     env: str = "pushobj"
-    """environment family"""
+    """environment family: pushobj (goals from a dataset's held-out split) or pointmaze (goals from the
+    maze's goal generator)"""
     shape: str = "T"
-    """block shape of the evaluation episodes"""
+    """block shape of the evaluation episodes (pushobj)"""
     shift: str | None = None
-    """visual shift of the evaluation env"""
+    """visual shift of the evaluation env (pushobj)"""
     shift_level: float | None = None
-    """shift strength (None: the paper's level)"""
+    """shift strength (None: the paper's level; pushobj)"""
+    maze: str = "medium"
+    """pointmaze goals: medium (medium maze: two open cells more than 3 apart) or heldout (the 5 held-out 8x8
+    layouts, goal 3-5 cells away by BFS, balanced over them)"""
+    mass_scale: float = 1.0
+    """pointmaze dynamics shift: ball mass scale (0.2 = the paper's low mass)"""
+    damping_scale: float = 1.0
+    """pointmaze dynamics shift: joint damping scale (20 = the paper's high damping)"""
     mpc: MPCConfig = field(default_factory=MPCConfig)
     """receding-horizon control: planner, MPC iterations, latent cost and the planners' sizes"""
     episodes: int = 50
@@ -72,6 +81,15 @@ class EvalConfig:
         """Check every option before any work (one ValueError naming the option, the value and what is
         allowed), including options the planner ignores; returns self."""
         check_choice("env", self.env, ENVS, kind="env")
+        if self.env == "pointmaze":
+            from .envs.pointmaze import DAMPING_SCALE_RANGE, MASS_SCALE_RANGE
+            check_unused(self, ["shape", "shift", "shift_level", "data", "goal_offset"],
+                         "with env 'pointmaze' (its goals come from the maze's goal generator)")
+            check_choice("maze", self.maze, EVAL_MAZES, kind="maze")
+            check_number("mass_scale", self.mass_scale, *MASS_SCALE_RANGE)
+            check_number("damping_scale", self.damping_scale, *DAMPING_SCALE_RANGE)
+        else:
+            check_unused(self, ["maze", "mass_scale", "damping_scale"], f"with env {self.env!r} (they are pointmaze's)")
         check_choice("shape", self.shape, SHAPES, kind="shape")
         check_shift(self.shift, self.shift_level)
         planner = check_choice("mpc.planner", self.mpc.planner, PLANNERS, kind="planner")
@@ -102,6 +120,15 @@ class EvalConfig:
                              f"got {self.out!r}")
         return self
 
+    def title(self) -> str:
+        """What the episodes face, for plot titles: shape / shift, or maze / dynamics shift, and the planner."""
+        if self.env == "pointmaze":
+            shifts = [f"{k} {v:g}" for k, v in (("mass", self.mass_scale), ("damping", self.damping_scale)) if v != 1]
+            what = " / ".join([f"PointMaze {self.maze}"] + shifts)
+        else:
+            what = f"{self.shape}{' / ' + self.shift if self.shift else ''}"
+        return f"{what}, {self.mpc.planner.upper()}"
+
     def to_dict(self) -> dict[str, Any]:
         """The ``config`` of a result file: the fields, with the MPC settings flattened into it (``planner``,
         ``max_steps``, ``cost_mode``, ``alpha``, ``cem``, ``gd``) where the table readers look for them."""
@@ -122,14 +149,32 @@ def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return (max(0.0, c - h), min(1.0, c + h))
 
 
-def make_problems(cfg: EvalConfig, data: str) -> list[Problem]:
-    """The evaluation episodes for every seed (start/goal pairs fixed by the seed)."""
+def make_problems(cfg: EvalConfig, data: str | None) -> list[Problem]:
+    """The evaluation episodes for every seed (start/goal pairs fixed by the seed). PointMaze goals come
+    from :func:`adajepa_mini.envs.layouts.evaluation_tasks` (``data`` is not used)."""
+    if cfg.env == "pointmaze":
+        return maze_problems(cfg)
     test = load_goal_split(data)
     problems = []
     for seed in cfg.seeds:
         for i, g in enumerate(sample_goals(test, cfg.episodes, seed=seed, offset=cfg.goal_offset, shape=cfg.shape)):
             env = PushObjEnv(shape=g.shape, shift=cfg.shift, shift_level=cfg.shift_level)
             problems.append(Problem(seed=seed, index=i, goal=g, env=env))
+    return problems
+
+
+def maze_problems(cfg: EvalConfig) -> list[Problem]:
+    """PointMaze episodes: per seed, ``cfg.episodes`` tasks of ``cfg.maze``, each in its own env under the
+    config's mass and damping scales (the goal frame is rendered from the goal state)."""
+    from .envs.pointmaze import PointMazeEnv
+
+    problems = []
+    for seed in cfg.seeds:
+        for i, (label, task) in enumerate(evaluation_tasks(cfg.maze, cfg.episodes, seed)):
+            env = PointMazeEnv(maze=task.layout, mass_scale=cfg.mass_scale, damping_scale=cfg.damping_scale)
+            goal = Goal(traj=-1, t=-1, shape=label, start_state=task.start_state, goal_state=task.goal_state,
+                        goal_pixels=env.render_state(task.goal_state))
+            problems.append(Problem(seed=seed, index=i, goal=goal, env=env))
     return problems
 
 
@@ -163,14 +208,19 @@ def summarise(records: list[EpisodeRecord], seeds: tuple[int, ...]) -> dict[str,
            "adapt_update_fraction": _update_fraction(records)}
     dists = [r.distances() for r in records]
     for key in ("final_pos_err", "min_pos_err", "final_block_err", "final_angle_err"):
-        out[f"{key}_median"] = float(np.median([d[key] for d in dists]))
+        if key in dists[0]:
+            out[f"{key}_median"] = float(np.median([d[key] for d in dists]))
     return out
 
 
 def goal_statistics(problems: list[Problem]) -> dict[str, float]:
-    """How far the goals are: block displacement (px), block turn (rad) and agent displacement (px)."""
+    """How far the goals are: block displacement (px), block turn (rad) and agent displacement (px); for
+    PointMaze the ball's straight-line distance to the goal."""
     st = np.array([p.goal.start_state for p in problems])
     gl = np.array([p.goal.goal_state for p in problems])
+    if st.shape[1] == 4:
+        d = np.linalg.norm(gl[:, :2] - st[:, :2], axis=1)
+        return {"ball_move_median": round(float(np.median(d)), 3), "ball_move_p90": round(float(np.percentile(d, 90)), 3)}
     block = np.linalg.norm(gl[:, 2:4] - st[:, 2:4], axis=1)
     turn = np.abs(wrap_angle(gl[:, 4] - st[:, 4]))
     agent = np.linalg.norm(gl[:, :2] - st[:, :2], axis=1)
@@ -203,8 +253,8 @@ def evaluate(cfg: EvalConfig, model: Any = None, adapter_factory: Any = None, la
     payload = None
     if planner != "oracle" and model is None:
         model, payload = load_checkpoint(cfg.checkpoint)
-    data = cfg.data or default_goal_source(cfg.checkpoint, payload)
-    if data is None:
+    data = cfg.data or (None if cfg.env == "pointmaze" else default_goal_source(cfg.checkpoint, payload))
+    if data is None and cfg.env != "pointmaze":
         raise ValueError("--data is needed to draw goals (no checkpoint to take it from)")
     problems = make_problems(cfg, data)
     bar = tqdm(total=len(problems), desc=f"evaluate {label}", unit="ep", disable=not progress)
@@ -224,7 +274,7 @@ def evaluate(cfg: EvalConfig, model: Any = None, adapter_factory: Any = None, la
             bar.set_postfix(step=ev.step, success=f"{np.mean([r.success for r in done.values()] or [0]):.2f}")
         records = [done[(p.seed, p.index)] for p in problems]
     bar.close()
-    noop = float(np.mean([bool(success(p.goal.start_state, p.goal.goal_state)) for p in problems]))
+    noop = float(np.mean([bool(p.env.success(p.goal.start_state, p.goal.goal_state)) for p in problems]))
     result = {"label": label, **summarise(records, cfg.seeds), "noop_success_rate": noop,
               "goal_stats": goal_statistics(problems),
               "wall_s": round(time.perf_counter() - t0, 1),
@@ -234,6 +284,5 @@ def evaluate(cfg: EvalConfig, model: Any = None, adapter_factory: Any = None, la
     if cfg.out:
         out = Path(cfg.out)
         write_result(out, result)
-        save_cumulative_plot({label: np.array(result["cumulative_success"])}, out.with_suffix(".png"),
-                             f"{cfg.shape}{' / ' + cfg.shift if cfg.shift else ''}, {planner.upper()}")
+        save_cumulative_plot({label: np.array(result["cumulative_success"])}, out.with_suffix(".png"), cfg.title())
     return result

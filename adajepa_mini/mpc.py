@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from .data import FRAMESKIP, Goal, proprio_from_states
-from .envs import PushObjEnv, success, wrap_angle
+from .envs import wrap_angle
 from .planning import (CEM_RANGES, COST_MODES, GD_RANGES, PLANNERS, CEMConfig, GDConfig, LatentCost, PlanResult,
                        make_planner, warm_start)
 from .validation import check_choice, check_number
@@ -81,7 +81,8 @@ class Problem:
     seed: int
     index: int
     goal: Goal
-    env: PushObjEnv
+    env: Any
+    """a PushObjEnv or PointMazeEnv (``envs.goal_env.GoalEnv``), reset to the start with the goal set"""
 
 
 @dataclass
@@ -96,7 +97,7 @@ class StepRecord:
     plan_cost: float
     success: bool
     state: list[float]
-    """true 7-D state after the chunk"""
+    """true state after the chunk (7-D PushObj, 4-D PointMaze)"""
     adapt: dict[str, Any] | None = None
     """adaptation record (loss before/after, ms, skipped) when an adapter runs"""
 
@@ -115,9 +116,13 @@ class EpisodeRecord:
     steps: list[StepRecord] = field(default_factory=list)
 
     def distances(self) -> dict[str, float]:
-        """Final and minimum position error (agent+block, px) and final angle error (rad)."""
+        """Final and minimum position error (agent+block, px) and final angle error (rad); for PointMaze
+        (4-D states) the final and minimum ball position error."""
         g = np.array(self.goal_state)
         st = np.array([s.state for s in self.steps]) if self.steps else np.array([self.start_state])
+        if len(g) == 4:
+            ball = np.linalg.norm(st[:, :2] - g[:2], axis=1)
+            return {"final_pos_err": float(ball[-1]), "min_pos_err": float(ball.min())}
         pos = np.linalg.norm(st[:, :4] - g[:4], axis=1)
         block = np.linalg.norm(st[:, 2:4] - g[2:4], axis=1)
         ang = np.abs(wrap_angle(st[:, 4] - g[4]))
@@ -238,7 +243,7 @@ def run_episodes(model: Any, problems: list[Problem], cfg: MPCConfig, adapter: A
             e.proprio = (e.proprio + [obs["proprio"]])[-history:]
             e.actions = (e.actions + [executed[k].cpu()])[-(history - 1):] if history > 1 else []
             e.warm = warm_start(plan.actions[k:k + 1])[0].cpu()
-            ok = bool(success(info["state"], e.problem.goal.goal_state))
+            ok = bool(info["is_success"])  # the env's success on the true state (its goal was set at reset)
             e.record.steps.append(StepRecord(step=t, plan_ms=round(plan_ms, 3), pred_error=0.0,
                                              plan_cost=float(plan.cost[k]), success=ok,
                                              state=info["state"].tolist()))

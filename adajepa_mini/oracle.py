@@ -10,10 +10,11 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from .envs import PushObjEnv, success, wrap_angle
+from .envs import PushObjEnv, wrap_angle
 from .data import FRAMESKIP
 from .mpc import EpisodeRecord, Problem, StepRecord, start_episode
 
@@ -37,13 +38,17 @@ class OracleConfig:
 
 
 def state_cost(states: np.ndarray, goal: np.ndarray) -> np.ndarray:
-    """Success-shaped cost of (..., 7) states: pos error / 20 + angle error / (pi / 9)."""
+    """Success-shaped cost of (..., 7) states: pos error / 20 + angle error / (pi / 9); of (..., 4)
+    PointMaze states: ball position error / the success distance 0.5 (straight-line, walls ignored)."""
+    if goal.shape[-1] == 4:
+        from .envs.pointmaze import SUCCESS_DISTANCE
+        return np.linalg.norm(states[..., :2] - goal[:2], axis=-1) / SUCCESS_DISTANCE
     pos = np.linalg.norm(states[..., :4] - goal[:4], axis=-1)
     ang = np.abs(wrap_angle(states[..., 4] - goal[4]))
     return pos / 20.0 + ang / (math.pi / 9)
 
 
-def plan_on_simulator(sim: PushObjEnv, state: np.ndarray, goal: np.ndarray, mean: np.ndarray,
+def plan_on_simulator(sim: Any, state: np.ndarray, goal: np.ndarray, mean: np.ndarray,
                       cfg: OracleConfig, rng: np.random.Generator) -> np.ndarray:
     """CEM over raw action sequences (H*5, 2) simulated from ``state``; returns the new mean."""
     std = np.full_like(mean, cfg.init_std)
@@ -64,12 +69,21 @@ def plan_on_simulator(sim: PushObjEnv, state: np.ndarray, goal: np.ndarray, mean
     return mean
 
 
+def simulator(p: Problem) -> Any:
+    """A second env with the problem's physics to plan in: PushObj of the goal's shape (the visual shift does
+    not change the physics), or PointMaze of the problem's layout, mass and damping."""
+    if len(p.goal.goal_state) == 4:
+        from .envs.pointmaze import PointMazeEnv
+        return PointMazeEnv(maze=p.env.layout, mass_scale=p.env.mass_scale, damping_scale=p.env.damping_scale)
+    return PushObjEnv(shape=p.goal.shape)
+
+
 def run_oracle(problems: list[Problem], cfg: OracleConfig) -> list[EpisodeRecord]:
     """Solve each problem with simulator-CEM MPC; success checked after every executed chunk."""
     out = []
     for p in problems:
         live = start_episode(p)
-        sim = PushObjEnv(shape=p.goal.shape)
+        sim = simulator(p)
         rng = np.random.default_rng([p.seed, p.index, 99])
         mean = np.zeros((cfg.horizon * FRAMESKIP, 2))
         for t in range(cfg.max_steps):
@@ -80,7 +94,7 @@ def run_oracle(problems: list[Problem], cfg: OracleConfig) -> list[EpisodeRecord
             for a in mean[:FRAMESKIP]:
                 p.env.simulate(a)
             st = p.env.get_state()
-            ok = bool(success(st, p.goal.goal_state))
+            ok = bool(p.env.success(st, p.goal.goal_state))
             live.record.steps.append(StepRecord(step=t, plan_ms=round(ms, 2), pred_error=0.0,
                                                 plan_cost=float(state_cost(st, p.goal.goal_state)),
                                                 success=ok, state=st.tolist()))

@@ -218,6 +218,25 @@ def layout_tasks(layout: Layout, n: int, rng: np.random.Generator,
     return tasks
 
 
+EVAL_MAZES = ("medium", "heldout")
+"""the goal sets of a PointMaze evaluation: medium-maze tasks, or the held-out layouts' BFS tasks"""
+
+
+def evaluation_tasks(maze: str, n: int, seed: int) -> list[tuple[str, MazeTask]]:
+    """``n`` (label, task) pairs of an evaluation seed, fixed by it: ``medium`` draws :func:`medium_tasks`
+    (label ``medium``); ``heldout`` draws ``ceil(n / 5)`` :func:`layout_tasks` per held-out layout in
+    turn from one generator (so n = 50 gives :func:`heldout_tasks`' tasks) and interleaves them, so any
+    n is balanced over the layouts (labels ``heldout0`` .. ``heldout4``)."""
+    if maze not in EVAL_MAZES:
+        raise ValueError(f"maze: unknown maze {maze!r}; valid mazes: {', '.join(EVAL_MAZES)}")
+    rng = np.random.default_rng(seed)
+    if maze == "medium":
+        return [("medium", t) for t in medium_tasks(n, rng)]
+    per = -(-n // N_HELDOUT_LAYOUTS)
+    lists = [layout_tasks(layout, per, rng) for layout in diverse_layouts()[1]]
+    return [(f"heldout{k}", lists[k][i]) for i in range(per) for k in range(N_HELDOUT_LAYOUTS)][:n]
+
+
 def heldout_tasks(seed: int = 0) -> list[MazeTask]:
     """The paper's unseen-layout evaluation: 10 tasks on each of the 5 held-out layouts (50 in all)."""
     rng = np.random.default_rng(seed)

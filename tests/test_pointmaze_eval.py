@@ -1,0 +1,103 @@
+"""Evaluation on PointMaze: config checks, goal problems per seed, and evaluate / compare / oracle runs."""
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from adajepa_mini.adaptation import AdaptConfig, make_adapter_factory
+from adajepa_mini.checkpoint import save_checkpoint
+from adajepa_mini.compare import compare
+from adajepa_mini.envs.layouts import diverse_layouts, heldout_tasks, medium_tasks
+from adajepa_mini.envs.pointmaze import success
+from adajepa_mini.evaluation import EvalConfig, evaluate, make_problems
+from adajepa_mini.mpc import MPCConfig
+from adajepa_mini.planning import GDConfig
+
+GD = MPCConfig(planner="gd", max_steps=2, gd=GDConfig(steps=3))
+
+
+def maze_cfg(**kw) -> EvalConfig:
+    return EvalConfig(**{**dict(checkpoint="m.pt", env="pointmaze", episodes=4, seeds=(0,), mpc=GD), **kw})
+
+
+@pytest.mark.parametrize("kw,match", [
+    (dict(shape="L"), r"shape='L' has no effect with env 'pointmaze'"),
+    (dict(shift="blur"), r"shift='blur' has no effect with env 'pointmaze'"),
+    (dict(data="x"), r"data='x' has no effect with env 'pointmaze'"),
+    (dict(maze="large"), r"maze: unknown maze 'large'; valid mazes: medium, heldout"),
+    (dict(mass_scale=0.01), r"mass_scale"),
+    (dict(damping_scale=-1.0), r"damping_scale"),
+    (dict(env="pushobj", mass_scale=0.2), r"mass_scale=0.2 has no effect with env 'pushobj'"),
+    (dict(env="pushobj", damping_scale=20.0), r"damping_scale=20.0 has no effect with env 'pushobj'"),
+    (dict(env="pushobj", maze="heldout"), r"maze='heldout' has no effect with env 'pushobj'"),
+])
+def test_bad_or_ineffective_maze_options_are_refused(kw, match):
+    with pytest.raises(ValueError, match=match):
+        maze_cfg(**kw).validate()
+
+
+def test_problems_are_fixed_by_the_seed_and_come_from_the_goal_generators():
+    cfg = maze_cfg(episodes=50, seeds=(0, 1), mass_scale=0.2, damping_scale=20.0)
+    problems = make_problems(cfg, None)
+    assert len(problems) == 100 and [p.index for p in problems[:3]] == [0, 1, 2]
+    again = make_problems(cfg, None)
+    assert all(np.array_equal(a.goal.start_state, b.goal.start_state) and np.array_equal(a.goal.goal_state, b.goal.goal_state)
+               for a, b in zip(problems, again))
+    ref = medium_tasks(50, np.random.default_rng(0))
+    assert all(np.array_equal(p.goal.goal_state, t.goal_state) for p, t in zip(problems[:50], ref))
+    assert not np.array_equal(problems[0].goal.goal_state, problems[50].goal.goal_state)
+    assert all(p.env.mass_scale == 0.2 and p.env.damping_scale == 20.0 for p in problems)
+    p = problems[0]
+    assert np.array_equal(p.goal.goal_pixels, p.env.render_state(p.goal.goal_state))
+
+
+def test_heldout_problems_are_the_heldout_tasks_balanced_over_the_layouts():
+    problems = make_problems(maze_cfg(maze="heldout", episodes=50), None)
+    ref = {tuple(t.goal_state) for t in heldout_tasks(0)}
+    assert {tuple(p.goal.goal_state) for p in problems} == ref
+    held = diverse_layouts()[1]
+    five = make_problems(maze_cfg(maze="heldout", episodes=5), None)
+    assert [p.env.layout for p in five] == list(held) and [p.goal.shape for p in five] == [f"heldout{k}" for k in range(5)]
+
+
+def test_evaluate_gd_on_pointmaze_with_success_from_the_env(tmp_path, tiny_maze_world):
+    _, model = tiny_maze_world(tmp_path)
+    cfg = maze_cfg(out=str(tmp_path / "r.json"), mass_scale=0.2)
+    r = evaluate(cfg, model=model, progress=False)
+    assert r["n_episodes"] == 4 and 0.0 <= r["success_rate"] <= 1.0 and r["noop_success_rate"] == 0.0
+    for e in r["episodes"]:
+        final = np.array(e["steps"][-1]["state"])
+        assert e["success"] == bool(success(final, np.array(e["goal_state"])))
+        assert e["success"] == (e["final_pos_err"] < 0.5) and len(final) == 4
+    saved = json.loads((tmp_path / "r.json").read_text())
+    assert saved["config"]["env"] == "pointmaze" and saved["config"]["mass_scale"] == 0.2
+    assert (tmp_path / "r.png").exists()
+    again = evaluate(replace(cfg, out=None), model=model, progress=False)
+    assert [e["steps"][-1]["state"] for e in again["episodes"]] == [e["steps"][-1]["state"] for e in r["episodes"]]
+
+
+def test_compare_cem_frozen_and_adapted_on_pointmaze(tmp_path, tiny_maze_world):
+    _, model = tiny_maze_world(tmp_path)
+    save_checkpoint(tmp_path / "m.pt", model, dataset={"path": str(tmp_path / "data")})
+    cem = MPCConfig(max_steps=2)
+    cem.cem.samples, cem.cem.topk, cem.cem.iterations = 16, 4, 2
+    cfg = maze_cfg(checkpoint=str(tmp_path / "m.pt"), episodes=2, mpc=cem, damping_scale=20.0)
+    out = compare(cfg, ["predlast+enclast"], out=str(tmp_path / "c.json"), progress=False, command="test")
+    res = out["results"]
+    assert [e["goal_state"] for e in res["frozen"]["episodes"]] == [e["goal_state"] for e in res["predlast+enclast"]["episodes"]]
+    assert all(st["adapt"] is not None for e in res["predlast+enclast"]["episodes"] for st in e["steps"])
+    assert "PointMaze medium / damping 20" in cfg.title()
+
+
+def test_oracle_plans_on_the_true_maze_simulator():
+    cfg = EvalConfig(env="pointmaze", episodes=2, seeds=(0,), mpc=MPCConfig(planner="oracle", max_steps=3))
+    r = evaluate(cfg, progress=False)
+    start = [np.linalg.norm(np.subtract(e["goal_state"][:2], e["start_state"][:2])) for e in r["episodes"]]
+    assert r["n_episodes"] == 2
+    # three chunks of simulator-planned forces bring the ball closer to the goal than it started
+    assert all(e["min_pos_err"] < s for e, s in zip(r["episodes"], start))
+    with pytest.raises(ValueError, match="adapt"):
+        evaluate(cfg, adapter_factory=make_adapter_factory(AdaptConfig(preset="predlast+enclast")), progress=False)
