@@ -123,7 +123,7 @@ class CollectConfig:
     maze: str = "medium"
     """pointmaze only: medium (the medium maze) or diverse (the 25 training 8x8 layouts, round-robin, so
     balanced); smooth random-force exploration (``maze_exploration``). CPU-sized: 1,000 trajectories x 100
-    steps (recipe pointmaze) collect in about 40 s on one core"""
+    steps (recipe pointmaze) collect in about 20 s on one core (1.2 GB of 64 px frames)"""
     trajectories: int = 200
     """number of trajectories before the train/test split"""
     steps: int = 100

@@ -27,7 +27,7 @@ class Recipe:
     """One reproducible pipeline."""
 
     shapes: tuple[str, ...]
-    """block shapes of the training data"""
+    """block shapes of the training data (pushobj; empty for pointmaze)"""
     trajectories: int
     """trajectories to collect (100 steps each)"""
     train_steps: int
@@ -52,11 +52,16 @@ class Recipe:
     """file stem under adajepa_mini/checkpoints/ when the result is shipped"""
     about: str = ""
     """one line for ``recipe --help``"""
+    env: str = "pushobj"
+    """environment family of the data (see CollectConfig)"""
+    maze: str = "medium"
+    """pointmaze: which mazes the data explores (see CollectConfig)"""
 
     def collect_config(self, out: str | Path, seed: int) -> CollectConfig:
         """The dataset this recipe collects."""
-        return CollectConfig(out=str(out), shapes=self.shapes, trajectories=self.trajectories, steps=STEPS,
-                             seed=seed, overwrite=True)
+        where = {"maze": self.maze} if self.env == "pointmaze" else {"shapes": self.shapes}
+        return CollectConfig(out=str(out), env=self.env, trajectories=self.trajectories, steps=STEPS, seed=seed,
+                             overwrite=True, **where)
 
     def train_config(self, data: str | Path, run: str | Path, seed: int) -> TrainConfig:
         """The world-model training this recipe runs (it replaces an earlier run of the recipe)."""
@@ -90,6 +95,10 @@ RECIPES: dict[str, Recipe] = {
                       decoder_minutes=5.0, reconstruction_weight=1.0, ship_as="pushobj",
                       unseen_shapes=("I", "smallT", "square"),
                       about="the shipped PushObj (T, L, Z, +) checkpoint, with goals of unseen shapes (<= 90 minutes)"),
+    "pointmaze": Recipe(shapes=(), env="pointmaze", maze="medium", trajectories=1000, train_steps=1200,
+                        train_minutes=12.0, decoder_minutes=1.0, reconstruction_weight=1.0,
+                        about="a PointMaze medium-maze model (1,000 x 100 random-force steps) in <= 15 minutes on "
+                              "one CPU thread"),
 }
 # the same with the shape-moment read-out: latents that carry the block angle (probe R^2 >= 0.8)
 RECIPES["pusht_shape"] = replace(RECIPES["pusht"], shape_weight=0.3, ship_as="pusht_shape",
@@ -158,9 +167,10 @@ def run_recipe(run: RecipeRun | str, progress: bool = True, **options) -> dict:
     want = r.collect_config(data, seed)
     try:  # reuse data/<name> only if it is exactly what this recipe collects
         have = load_dataset(data, mmap=True).meta["config"]
-        reuse = all(have[k] == v for k, v in (("shapes", list(r.shapes)), ("trajectories", r.trajectories),
-                                               ("steps", STEPS), ("seed", seed)))
-    except ValueError:
+        keys = ("env", "shapes", "trajectories", "steps", "seed") + (("maze",) if want.env == "pointmaze" else ())
+        reuse = all(have[k] == (list(v) if isinstance(v, tuple) else v)
+                    for k, v in ((k, getattr(want, k)) for k in keys))
+    except (ValueError, KeyError):
         reuse = False
     if not reuse:
         collect(want, progress=progress)

@@ -90,3 +90,12 @@ def test_a_layout_index_out_of_range_is_refused(tmp_path):
     (tmp_path / "ds" / "meta.json").write_text(json.dumps(meta))
     with pytest.raises(DatasetError, match="layout_index"):
         load_dataset(tmp_path / "ds")
+
+
+def test_the_pointmaze_recipe_collects_the_medium_maze():
+    from adajepa_mini.recipes import RecipeRun, get_recipe
+
+    cfg = get_recipe("pointmaze").collect_config("d", 0)
+    assert (cfg.env, cfg.maze, cfg.trajectories, cfg.steps, cfg.shapes) == ("pointmaze", "medium", 1000, 100, ("T",))
+    cfg.validate()
+    RecipeRun(name="pointmaze", root="nowhere").validate()

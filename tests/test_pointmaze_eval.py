@@ -101,3 +101,16 @@ def test_oracle_plans_on_the_true_maze_simulator():
     assert all(e["min_pos_err"] < s for e, s in zip(r["episodes"], start))
     with pytest.raises(ValueError, match="adapt"):
         evaluate(cfg, adapter_factory=make_adapter_factory(AdaptConfig(preset="predlast+enclast")), progress=False)
+
+
+def test_cli_evaluates_pointmaze_and_names_the_flag_it_refuses(tmp_path, capsys):
+    from adajepa_mini.cli import main
+
+    base = ["evaluate", "--env", "pointmaze", "--planner", "oracle", "--episodes", "1", "--seeds", "0", "--quiet"]
+    assert main(base + ["--max-steps", "1", "--damping-scale", "20", "--out", str(tmp_path / "o.json")]) == 0
+    assert json.loads((tmp_path / "o.json").read_text())["config"]["damping_scale"] == 20.0
+    capsys.readouterr()
+    assert main(base + ["--shape", "L"]) == 2
+    assert "--shape" in capsys.readouterr().err
+    assert main(["evaluate", "--mass-scale", "0.2", "--planner", "oracle", "--quiet"]) == 2
+    assert "--mass-scale" in capsys.readouterr().err
