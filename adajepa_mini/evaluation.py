@@ -138,6 +138,15 @@ class EvalConfig:
         return out
 
 
+def check_checkpoint_env(cfg: EvalConfig, payload: dict | None) -> None:
+    """Refuse a checkpoint trained on the other env family (its ``dataset`` record names PointMaze layouts
+    or not): its encoder has never seen these frames."""
+    trained = "pointmaze" if "layouts" in (payload or {}).get("dataset", {}) else "pushobj"
+    if payload is not None and trained != cfg.env:
+        raise ValueError(f"checkpoint: {cfg.checkpoint} was trained on {trained} data, not {cfg.env}; pass --env "
+                         f"{trained} or a {cfg.env} checkpoint")
+
+
 def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     """95% Wilson score interval for k successes out of n."""
     if n == 0:
@@ -253,6 +262,7 @@ def evaluate(cfg: EvalConfig, model: Any = None, adapter_factory: Any = None, la
     payload = None
     if planner != "oracle" and model is None:
         model, payload = load_checkpoint(cfg.checkpoint)
+        check_checkpoint_env(cfg, payload)
     data = cfg.data or (None if cfg.env == "pointmaze" else default_goal_source(cfg.checkpoint, payload))
     if data is None and cfg.env != "pointmaze":
         raise ValueError("--data is needed to draw goals (no checkpoint to take it from)")

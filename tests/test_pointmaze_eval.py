@@ -80,8 +80,9 @@ def test_evaluate_gd_on_pointmaze_with_success_from_the_env(tmp_path, tiny_maze_
 
 
 def test_compare_cem_frozen_and_adapted_on_pointmaze(tmp_path, tiny_maze_world):
-    _, model = tiny_maze_world(tmp_path)
-    save_checkpoint(tmp_path / "m.pt", model, dataset={"path": str(tmp_path / "data")})
+    ds, model = tiny_maze_world(tmp_path)
+    save_checkpoint(tmp_path / "m.pt", model, dataset={"path": str(tmp_path / "data"), **ds.meta["env_config"]})
+    save_checkpoint(tmp_path / "push.pt", model, dataset={"path": str(tmp_path / "data"), "shapes": ["T"]})
     cem = MPCConfig(max_steps=2)
     cem.cem.samples, cem.cem.topk, cem.cem.iterations = 16, 4, 2
     cfg = maze_cfg(checkpoint=str(tmp_path / "m.pt"), episodes=2, mpc=cem, damping_scale=20.0)
@@ -90,6 +91,8 @@ def test_compare_cem_frozen_and_adapted_on_pointmaze(tmp_path, tiny_maze_world):
     assert [e["goal_state"] for e in res["frozen"]["episodes"]] == [e["goal_state"] for e in res["predlast+enclast"]["episodes"]]
     assert all(st["adapt"] is not None for e in res["predlast+enclast"]["episodes"] for st in e["steps"])
     assert "PointMaze medium / damping 20" in cfg.title()
+    with pytest.raises(ValueError, match="trained on pushobj data, not pointmaze"):
+        compare(replace(cfg, checkpoint=str(tmp_path / "push.pt")), ["predlast+enclast"], progress=False)
 
 
 def test_oracle_plans_on_the_true_maze_simulator():
