@@ -5,7 +5,9 @@ whose names are re-exported here): per split, states, actions, clean frames and 
 ``meta.json`` (env config, per-trajectory shapes, policy, normalisation statistics from the training
 split, summary, and per file its shape, dtype and CRC-32). The directory is written atomically and
 ``meta.json`` marks it as a dataset, so ``overwrite`` replaces a dataset and nothing else. Every
-option is checked before any work (see ``docs/validation.md``).
+option is checked before any work (see ``docs/validation.md``). PointMaze datasets (``env="pointmaze"``)
+share the layout with 4-D states; their exploration policy is :mod:`adajepa_mini.maze_exploration`.
+(A little over 400 lines: the exploration, collection, windows and goals all follow the one array layout.)
 """
 from __future__ import annotations
 
