@@ -210,6 +210,30 @@ def _collect_pushobj(cfg: CollectConfig, progress: bool) -> tuple[dict[str, np.n
     return {name: np.stack([r[k] for r in runs]) for k, name in enumerate(ARRAYS)}, shapes
 
 
+def record_exploration(shape: str, n: int, steps: int, seed: int, policy: PolicyConfig | None = None,
+                       max_tries: int = 10) -> Split:
+    """``n`` fresh exploration trajectories of ``shape`` (states only) that touch the block, as collect
+    records them (trajectory i seeded by [seed, i]; untouched ones are skipped, at most ``max_tries`` x n tried)."""
+    check_names("shape", (shape,), SHAPES, kind="shape")
+    n = check_number("trajectories", n, 1, COLLECT_RANGES["trajectories"][1], integer=True)
+    steps = check_number("steps", steps, *COLLECT_RANGES["steps"], integer=True)
+    policy = policy or PolicyConfig()
+    policy.validate()
+    env, runs = PushObjEnv(shape=shape, image_size=8), []  # states only: the frames are not kept
+    for i in range(max_tries * n):
+        if len(runs) == n:
+            break
+        s = trajectory_seed(seed, i)
+        run = rollout(env, ExplorationPolicy(policy, env, np.random.default_rng(s)), steps, s)
+        if run[3].sum() > 0:
+            runs.append(run)
+    if len(runs) < n:
+        raise ValueError(f"only {len(runs)} of {max_tries * n} exploration trajectories of shape {shape!r} "
+                         f"touched the block; ask for fewer than {n} or longer ones than {steps} steps")
+    return Split(states=np.stack([r[0] for r in runs]), actions=np.stack([r[1] for r in runs]), frames=None,
+                 contacts=np.stack([r[3] for r in runs]), shapes=[shape] * n)
+
+
 def collect(cfg: CollectConfig, progress: bool = True) -> Path:
     """Collect a dataset with the exploration policy and write it atomically; returns its path.
 

@@ -1,0 +1,389 @@
+"""Fast adaptation diagnostic: does an adaptation step improve the prediction of the chunks that follow?
+
+Recorded held-out trajectories are replayed in a chosen setting (shape, visual shift) and fed chunk by chunk
+(one chunk = ``FRAMESKIP`` env steps = one MPC action, passed to ``Adapter.observe`` exactly as
+``mpc.run_episodes`` passes it) to one :class:`~adajepa_mini.adaptation.Adapter` per adaptation config, all
+trajectories batched as episodes. After k adapted chunks (k = 0 .. ``chunks``) the *next* chunk k, which the
+adapter has not seen, is scored: the one-step (teacher-forced) latent error of frame k+1 and the planner's
+open-loop rollout error over chunks k .. k+horizon-1 (``rollout`` from the last <= history real frames, as
+the planner imagines), next to the frozen model. Errors are latent MSEs in three spaces:
+
+- ``frozen``: targets are the frozen encoder's latents of the (shifted) frames, a fixed yardstick;
+- ``own``: targets are the adapted model's own latents (what its planner compares against; an adapted
+  encoder moves its own targets, so this can fall while the model gets no better);
+- ``clean`` (with a shift only): the frozen encoder's latents of the clean render of the same states.
+
+Replays: the stored states of the held-out split are re-rendered (exactly; re-simulating recorded actions
+would not reproduce the contacts) by an env with the shift, its noise seeded per trajectory by
+[seed, trajectory]; a shape without stored trajectories is recorded fresh with the exploration policy
+(:func:`adajepa_mini.data.record_exploration`). ``python -m adajepa_mini.diagnostic --help``.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from .adaptation import AdaptConfig, Adapter
+from .compare import parse_grid, variants
+from .data import FRAMESKIP, load_goal_split, proprio_from_states, record_exploration
+from .envs import SHAPES, PushObjEnv
+from .envs.shifts import check_shift
+from .mpc import MPCConfig
+from .validation import check_number
+
+SPACES = ("frozen", "own", "clean")
+DEFAULT_HORIZON = MPCConfig().horizon
+
+
+@dataclass
+class DiagnosticConfig:
+    """The setting a diagnostic replays (``python -m adajepa_mini.diagnostic``)."""
+
+    checkpoint: str | None = None
+    """world-model checkpoint (default: the shipped pusht.pt)"""
+    data: str | None = None
+    """held-out split to replay (dataset dir or states-only .npz; default: the goal set beside the checkpoint)"""
+    shape: str = "T"
+    """block shape (recorded fresh with the exploration policy when the split holds none)"""
+    shift: str | None = None
+    """visual shift of the replay env (blur, snp1, snp5, dark, red_block, red_anchor, red_agent)"""
+    shift_level: float | None = None
+    """shift strength (None: the paper's level)"""
+    trajectories: int = 20
+    """trajectories replayed (batched as episodes through each adapter)"""
+    chunks: int = 10
+    """adapted chunks K: scores are reported after k = 0 .. K chunks"""
+    horizon: int = DEFAULT_HORIZON
+    """chunks of the open-loop rollout scored after each k (the planner's horizon)"""
+    seed: int = 100
+    """picks the trajectories and seeds the shift noise (tune on seeds >= 100; evaluation uses 0-2)"""
+    out: str | None = None
+    """output JSON (.md table and .png figure beside it)"""
+
+    def validate(self) -> "DiagnosticConfig":
+        if self.shape not in SHAPES:
+            raise ValueError(f"unknown shape {self.shape!r}; valid shapes: {', '.join(SHAPES)}")
+        check_shift(self.shift, self.shift_level)
+        check_number("trajectories", self.trajectories, 1, 10_000, integer=True)
+        check_number("chunks", self.chunks, 1, 1_000, integer=True)
+        check_number("horizon", self.horizon, 1, 100, integer=True)
+        check_number("seed", self.seed, 0, 2**63 - 1, integer=True)
+        return self
+
+
+@dataclass
+class Replay:
+    """Chunk-boundary observations of E trajectories: frames 0, 5, 10, ... of each (C chunks, C+1 frames)."""
+
+    pixels: np.ndarray
+    """(E, C+1, S, S, 3) uint8 frames as the shifted env renders them"""
+    clean: np.ndarray | None
+    """(E, C+1, S, S, 3) clean renders of the same states (None without a shift)"""
+    proprio: np.ndarray
+    """(E, C+1, 4) raw proprio"""
+    actions: np.ndarray
+    """(E, C, 2 * FRAMESKIP) raw env actions of each chunk"""
+    trajectories: list[int]
+    """indices into the split they came from"""
+    source: str
+    """"stored" (a held-out split) or "recorded" (fresh exploration)"""
+
+    @property
+    def n_chunks(self) -> int:
+        return self.actions.shape[1]
+
+    def transitions(self, k: int, normalize: Any) -> list[dict]:
+        """Chunk k of every trajectory as ``mpc.run_episodes`` hands it to ``Adapter.observe``."""
+        a = normalize(torch.from_numpy(self.actions[:, k]))
+        return [{"pixels": (self.pixels[e, k], self.pixels[e, k + 1]), "proprio": (self.proprio[e, k], self.proprio[e, k + 1]),
+                 "action": a[e]} for e in range(len(self.pixels))]
+
+
+def make_replay(split: Any, shape: str, n: int, n_chunks: int, seed: int, shift: str | None = None,
+                shift_level: float | None = None, image_size: int = 64) -> Replay:
+    """``n`` trajectories of ``shape`` (drawn by ``seed`` from the split, or recorded fresh when it has none),
+    ``n_chunks`` chunks each, re-rendered with the shift (noise seeded by [seed, trajectory])."""
+    steps = n_chunks * FRAMESKIP
+    pool = [i for i, s in enumerate(split.shapes) if s == shape] if split is not None else []
+    if pool and split.states.shape[1] - 1 < steps:
+        raise ValueError(f"the split's trajectories have {split.states.shape[1] - 1} steps; {n_chunks} chunks "
+                         f"need {steps}: lower chunks or horizon")
+    if pool:
+        pick = np.random.default_rng(seed).choice(len(pool), min(n, len(pool)), replace=False)
+        trajs, source = sorted(int(pool[j]) for j in pick), "stored"
+        states, actions = np.asarray(split.states)[trajs], np.asarray(split.actions)[trajs]
+    else:
+        rec = record_exploration(shape, n, steps, seed)
+        trajs, source, states, actions = list(range(n)), "recorded", rec.states, rec.actions
+    t = np.arange(n_chunks + 1) * FRAMESKIP
+    env = PushObjEnv(shape=shape, shift=shift, shift_level=shift_level, image_size=image_size)
+    pixels, clean = [], []
+    for i, st in zip(trajs, states):
+        env.reset(seed=int(np.random.SeedSequence([seed, i]).generate_state(1)[0]), options={"state": st[0]})
+        pixels.append(np.stack([env.render_state(st[j]) for j in t]))
+        clean.append(np.stack([env.render_state(st[j], clean=True) for j in t]))
+    return Replay(pixels=np.stack(pixels), clean=np.stack(clean) if shift else None,
+                  proprio=proprio_from_states(states[:, t]),
+                  actions=np.ascontiguousarray(actions[:, :steps].reshape(len(trajs), n_chunks, -1)),
+                  trajectories=trajs, source=source)
+
+
+@torch.no_grad()
+def next_chunk_errors(m: Any, replay: Replay, k: int, horizon: int, refs: dict[str, Tensor],
+                      history: int, own: bool = True) -> dict[str, Tensor]:
+    """Per-trajectory latent MSE (E, horizon) of ``m``'s rollout from the real frames <= k over chunks
+    k .. k+horizon-1, against each space's targets (``refs``: frozen latents (E, C+1, D); "own": m's
+    encoding of the future frames, or the frozen ones when ``own`` is False, for the frozen model)."""
+    lo = max(0, k - history + 1)
+    norm = m.normalize_actions
+    z_hist = m.encode(torch.from_numpy(replay.pixels[:, lo:k + 1]), torch.from_numpy(replay.proprio[:, lo:k + 1]))
+    a = norm(torch.from_numpy(replay.actions))
+    pred = m.rollout(z_hist, a[:, lo:k], a[:, k:k + horizon])[:, 1:]
+    fut = slice(k + 1, k + horizon + 1)
+    z_own = m.encode(torch.from_numpy(replay.pixels[:, fut]), torch.from_numpy(replay.proprio[:, fut])) if own \
+        else refs["frozen"][:, fut]
+    return {s: ((pred - (z_own if s == "own" else z[:, fut])) ** 2).mean(-1) for s, z in {**refs, "own": None}.items()}
+
+
+def _mean(x: Tensor) -> float:
+    return float(x.mean())
+
+
+def run_diagnostic(model: Any, replay: Replay, configs: dict[str, AdaptConfig], chunks: int,
+                   horizon: int = DEFAULT_HORIZON, progress: bool = False) -> dict[str, Any]:
+    """Frozen and every config on the replay: next-chunk errors after k = 0 .. ``chunks`` adapted chunks.
+
+    Per method and k: ``one_step[space]`` (error of frame k+1) and ``rollout[space]`` (mean over the
+    ``horizon`` predicted frames), means over trajectories, and ``better[space]`` (share of trajectories
+    where the config's rollout error is below frozen's). Configs add per adapted chunk the adapter's
+    ``loss_before`` / ``loss_after`` (buffer loss around the update), ``new_loss_before``, ``updated``
+    (share of episodes whose weights moved) and ``param_change`` (L2 from the pretrained values; ``_rel``:
+    divided by their L2 norm). The model's weights are never written.
+    """
+    if chunks + horizon > replay.n_chunks:
+        raise ValueError(f"chunks {chunks} + horizon {horizon} exceed the replay's {replay.n_chunks} chunks")
+    model.eval()
+    history = model.cfg.history
+    with torch.no_grad():
+        refs = {"frozen": model.encode(torch.from_numpy(replay.pixels), torch.from_numpy(replay.proprio))}
+        if replay.clean is not None:
+            refs["clean"] = model.encode(torch.from_numpy(replay.clean), torch.from_numpy(replay.proprio))
+    spaces = [s for s in SPACES if s in refs or s == "own"]
+    E, ids = len(replay.pixels), list(range(len(replay.pixels)))
+
+    def frozen_scores(m: Any) -> list[dict[str, Tensor]]:
+        return [next_chunk_errors(m, replay, k, horizon, refs, history, own=False) for k in range(chunks + 1)]
+
+    def curves(errs: list[dict[str, Tensor]], ref: list[dict[str, Tensor]] | None) -> dict[str, Any]:
+        out = {"one_step": {s: [_mean(e[s][:, 0]) for e in errs] for s in spaces},
+               "rollout": {s: [_mean(e[s]) for e in errs] for s in spaces}}
+        if ref is not None:
+            out["better"] = {s: [_mean((e[s].mean(1) < r[s].mean(1)).float()) for e, r in zip(errs, ref)]
+                             for s in spaces}
+        return out
+
+    t0 = time.perf_counter()
+    frozen = frozen_scores(model)
+    zf = refs["frozen"]
+    results: dict[str, Any] = {"frozen": {**curves(frozen, None), "copy_last": [
+        _mean(((zf[:, k + 1] - zf[:, k]) ** 2).mean(-1)) for k in range(chunks + 1)], "seconds": time.perf_counter() - t0}}
+    pretrained = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    for name, cfg in configs.items():
+        t0 = time.perf_counter()
+        adapter = Adapter(model, E, cfg)
+        norm = math.sqrt(sum(float(v.double().pow(2).sum()) for v in adapter.init.values())) or 1.0
+        errs, recs = [], []
+        for k in range(chunks + 1):
+            errs.append(next_chunk_errors(adapter.model_for(ids), replay, k, horizon, refs, history))
+            if k < chunks:  # the adapter sees chunk k only after chunk k was scored
+                recs.append(adapter.observe(ids, replay.transitions(k, model.normalize_actions)))
+        row = curves(errs, frozen)
+        for key in ("loss_before", "loss_after", "new_loss_before", "param_change"):
+            row[key] = [float(np.mean([r[key] for r in rs])) for rs in recs]
+        row["param_change_rel"] = [v / norm for v in row["param_change"]]
+        row["updated"] = [float(np.mean([r["updated"] for r in rs])) for rs in recs]
+        row.update(adapt=cfg.to_dict(), seconds=time.perf_counter() - t0)
+        results[name] = row
+        if progress:
+            print(f"diagnostic: {name}: {row['seconds']:.1f} s", file=sys.stderr)
+    if any(not torch.equal(v, pretrained[k]) for k, v in model.state_dict().items()):
+        raise RuntimeError("the diagnostic changed the pretrained weights")  # Adapter must never write them
+    return {"chunks": chunks, "horizon": horizon, "spaces": spaces, "trajectories": replay.trajectories,
+            "source": replay.source, "methods": results, "summary": summarise(results, chunks)}
+
+
+def summarise(results: dict[str, Any], chunks: int) -> dict[str, dict[str, float]]:
+    """Per method: mean next-chunk error over k = 1 .. chunks and at k = chunks, each space, and the ratio to frozen."""
+    f, out = results["frozen"], {}
+    for name, r in results.items():
+        row = {}
+        for metric in ("one_step", "rollout"):
+            for s, v in r[metric].items():
+                mean, fm = float(np.mean(v[1:])), float(np.mean(f[metric][s][1:]))
+                row[f"{metric}_{s}"] = mean
+                row[f"{metric}_{s}_ratio"] = mean / fm if fm > 0 else math.nan
+                row[f"{metric}_{s}_last_ratio"] = v[chunks] / f[metric][s][chunks] if f[metric][s][chunks] > 0 else math.nan
+        if "param_change" in r:
+            row.update(param_change=r["param_change"][-1], param_change_rel=r["param_change_rel"][-1],
+                       loss_before=float(np.mean(r["loss_before"])), loss_after=float(np.mean(r["loss_after"])),
+                       updated=float(np.mean(r["updated"])))
+        out[name] = row
+    return out
+
+
+# ------------------------------------------------------------------------------------------- reports
+def markdown_report(result: dict[str, Any]) -> str:
+    """The summary table (ratios to frozen over k = 1 .. K, and at K) and the per-k frozen-space errors."""
+    K, summ = result["chunks"], result["summary"]
+    lines = [f"Setting: {result['setting']}. Command: `{result.get('command', '')}`", "",
+             f"Next-chunk latent MSE after k adapted chunks (k = 1..{K}), as a ratio to frozen (< 1: better); "
+             "frozen space = the frozen encoder's latents of the same frames; own = the adapted model's.", "",
+             "| config | 1-step frozen | 1-step at K | 5-step frozen | 5-step at K | 1-step own | 5-step own "
+             "| buffer loss before -> after | drift at K (rel.) |", "|" + "---|" * 9]
+    for name, s in summ.items():
+        if name == "frozen":
+            lines.append(f"| frozen | {s['one_step_frozen']:.4f} | | {s['rollout_frozen']:.4f} | | | | | |")
+            continue
+        lines.append(f"| {name} | {s['one_step_frozen_ratio']:.3f} | {s['one_step_frozen_last_ratio']:.3f} "
+                     f"| {s['rollout_frozen_ratio']:.3f} | {s['rollout_frozen_last_ratio']:.3f} "
+                     f"| {s['one_step_own_ratio']:.3f} | {s['rollout_own_ratio']:.3f} "
+                     f"| {s['loss_before']:.4f} -> {s['loss_after']:.4f} | {s['param_change_rel']:.4f} |")
+    for metric, label in (("one_step", "one-step"), ("rollout", f"{result['horizon']}-step rollout")):
+        ks = sorted({0, 1, 2, 3, 5, K} & set(range(K + 1)))
+        lines += ["", f"{label} error (frozen space) after k chunks:", "",
+                  "| config | " + " | ".join(f"k={k}" for k in ks) + " |", "|" + "---|" * (len(ks) + 1)]
+        for name, r in result["methods"].items():
+            lines.append(f"| {name} | " + " | ".join(f"{r[metric]['frozen'][k]:.4f}" for k in ks) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_diagnostic(result: dict[str, Any]):
+    """Error vs adapted chunks (one-step, rollout; solid frozen space, dotted own) and the parameter drift."""
+    from matplotlib.figure import Figure
+
+    from .reports import FROZEN_COLOUR
+
+    fig = Figure(figsize=(13, 3.8))
+    axes = fig.subplots(1, 3)
+    colours = [c for c in ("tab:red", "tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink", "tab:olive",
+                           "tab:cyan", "tab:gray", "black")]
+    ks = np.arange(result["chunks"] + 1)
+    for i, (name, r) in enumerate(result["methods"].items()):
+        c = FROZEN_COLOUR if name == "frozen" else colours[(i - 1) % len(colours)]
+        for ax, metric in zip(axes, ("one_step", "rollout")):
+            ax.plot(ks, r[metric]["frozen"], color=c, marker=".", label=name)
+            if name != "frozen":
+                ax.plot(ks, r[metric]["own"], color=c, ls=":")
+        if "param_change_rel" in r:
+            axes[2].plot(ks[1:], r["param_change_rel"], color=c, marker=".", label=name)
+    for ax, title in zip(axes, ("next chunk, one-step", f"next {result['horizon']} chunks, open-loop rollout",
+                                "parameter drift")):
+        ax.set(title=title, xlabel="adapted chunks k")
+    axes[0].set(ylabel="latent MSE (solid: frozen space, dotted: own)", yscale="log")
+    axes[1].set(yscale="log")
+    axes[2].set(ylabel="||w - w0|| / ||w0||")
+    axes[0].legend(fontsize=7)
+    fig.suptitle(result["setting"], fontsize=9)
+    return fig
+
+
+def write_outputs(result: dict[str, Any], out: str | Path) -> None:
+    """JSON, markdown table (.md) and figure (.png), each written atomically."""
+    from .storage import atomic_write_bytes, atomic_write_figure, atomic_write_json
+
+    path = Path(out)
+    atomic_write_json(path, result, digits=5, indent=1)
+    atomic_write_bytes(path.with_suffix(".md"), markdown_report(result).encode())
+    atomic_write_figure(plot_diagnostic(result), path.with_suffix(".png"))
+
+
+# ---------------------------------------------------------------------------------------- command line
+def parse_variant(text: str) -> tuple[str, dict]:
+    """``"predlast+encfrozen optimizer=sgd pred_lr=0.5"`` -> (preset, overrides), typed like AdaptConfig."""
+    preset, *items = text.split()
+    grid = parse_grid(items)
+    if any(len(v) != 1 for v in grid.values()):
+        raise ValueError(f"bad variant {text!r}: one value per KEY=VALUE (use --grid for sweeps)")
+    return preset, {k: v[0] for k, v in grid.items()}
+
+
+def build_configs(presets: list[str], base: AdaptConfig, grid: dict[str, list], variant_texts: list[str]) -> dict:
+    """Named configs: every preset x the grid, then each variant, all on top of ``base`` (validated)."""
+    over = {k: v for k, v in asdict(base).items() if k not in ("preset", "custom")}
+    out = variants([p for p in presets if p != "frozen"], over, grid)
+    for text in variant_texts:
+        preset, kw = parse_variant(text)
+        out[text] = replace(base, preset=preset, **kw).validate()
+    return out
+
+
+def run(cfg: DiagnosticConfig, configs: dict[str, AdaptConfig], command: str = "", progress: bool = False) -> dict:
+    """Load the checkpoint and the split, replay the setting, run the diagnostic and write its outputs."""
+    from .checkpoint import load_checkpoint
+    from .shipped import ShippedBundle, default_goal_source
+
+    cfg.validate()
+    ckpt = cfg.checkpoint or str(ShippedBundle("pusht").checkpoint)
+    model, payload = load_checkpoint(ckpt)
+    split = load_goal_split(cfg.data or default_goal_source(ckpt, payload))
+    replay = make_replay(split, cfg.shape, cfg.trajectories, cfg.chunks + cfg.horizon, cfg.seed, cfg.shift,
+                         cfg.shift_level, model.cfg.image_size)
+    result = run_diagnostic(model, replay, configs, cfg.chunks, cfg.horizon, progress)
+    shift = f"{cfg.shift}{'' if cfg.shift_level is None else ' ' + str(cfg.shift_level)}" if cfg.shift else "clean"
+    result = {"setting": f"{Path(ckpt).name}, shape {cfg.shape}, {shift}, {len(replay.trajectories)} {replay.source} "
+                         f"trajectories, seed {cfg.seed}", "command": command, "config": asdict(cfg), **result}
+    if cfg.out:
+        write_outputs(result, cfg.out)
+    return result
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .config_cli import add_config_args
+
+    p = argparse.ArgumentParser(prog="python -m adajepa_mini.diagnostic", description=__doc__.splitlines()[0])
+    add_config_args(p, DiagnosticConfig)
+    p.add_argument("--configs", default="predlast+enclast",
+                   help="comma-separated adaptation presets (frozen always runs as the reference)")
+    p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2",
+                   help="sweep an adaptation knob for every preset (repeatable), e.g. --grid lr_scale=0.1,1")
+    p.add_argument("--variant", action="append", default=[], metavar="'PRESET KEY=V ...'",
+                   help="one more config: a preset and its overrides, e.g. --variant 'predlast+encfrozen optimizer=sgd'")
+    add_config_args(p, AdaptConfig, prefix="adapt.", skip=("adapt.preset", "adapt.custom"),
+                    defaults={"adapt.gate": 0.0})  # the diagnostic scores the paper's loop: every step updates
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default $ADAJEPA_THREADS or 1)")
+    p.add_argument("--quiet", action="store_true", help="no per-config timing lines")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line; returns the exit code (2 with ``error: ...`` for bad input)."""
+    from . import settings
+    from .config_cli import config_from_args
+
+    args = build_parser().parse_args(argv)
+    settings.set_threads(args.threads)
+    try:
+        cfg = config_from_args(DiagnosticConfig, args)
+        base = config_from_args(AdaptConfig, args, prefix="adapt.", skip=("adapt.preset", "adapt.custom"))
+        configs = build_configs([s.strip() for s in args.configs.split(",") if s.strip()], base,
+                                parse_grid(args.grid), args.variant)
+        cmd = "python -m adajepa_mini.diagnostic " + " ".join(argv if argv is not None else sys.argv[1:])
+        result = run(cfg, configs, command=cmd, progress=not args.quiet)
+    except (ValueError, FileExistsError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(markdown_report(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
