@@ -6,12 +6,17 @@ Recorded held-out trajectories are replayed in a chosen setting (shape, visual s
 trajectories batched as episodes. After k adapted chunks (k = 0 .. ``chunks``) the *next* chunk k, which the
 adapter has not seen, is scored: the one-step (teacher-forced) latent error of frame k+1 and the planner's
 open-loop rollout error over chunks k .. k+horizon-1 (``rollout`` from the last <= history real frames, as
-the planner imagines), next to the frozen model. Errors are latent MSEs in three spaces:
+the planner imagines), next to the frozen model. Errors are latent MSEs in these spaces:
 
 - ``frozen``: targets are the frozen encoder's latents of the (shifted) frames, a fixed yardstick;
 - ``own``: targets are the adapted model's own latents (what its planner compares against; an adapted
   encoder moves its own targets, so this can fall while the model gets no better);
-- ``clean`` (with a shift only): the frozen encoder's latents of the clean render of the same states.
+- ``clean`` (with a shift only): the frozen encoder's latents of the clean render of the same states;
+- ``normalised``: the own-space error of the visual part divided by (the mean over trajectories of) the
+  error of predicting that nothing moves (the current frame's own latent for every future frame): scale- and
+  offset-free, < 1 = the model predicts the motion better than a copy. A shift can squeeze the latents (the
+  frozen encoder maps every dark frame to nearly one point) and an adapted encoder can stretch them, which
+  makes raw MSEs in different spaces hard to compare.
 
 Replays: the stored states of the held-out split are re-rendered (exactly; re-simulating recorded actions
 would not reproduce the contacts) by an env with the shift, its noise seeded per trajectory by
@@ -40,7 +45,7 @@ from .envs.shifts import check_shift
 from .mpc import MPCConfig
 from .validation import check_number
 
-SPACES = ("frozen", "own", "clean")
+SPACES = ("frozen", "own", "clean", "normalised")
 DEFAULT_HORIZON = MPCConfig().horizon
 
 
@@ -151,7 +156,11 @@ def next_chunk_errors(m: Any, replay: Replay, k: int, horizon: int, refs: dict[s
     fut = slice(k + 1, k + horizon + 1)
     z_own = m.encode(torch.from_numpy(replay.pixels[:, fut]), torch.from_numpy(replay.proprio[:, fut])) if own \
         else refs["frozen"][:, fut]
-    return {s: ((pred - (z_own if s == "own" else z[:, fut])) ** 2).mean(-1) for s, z in {**refs, "own": None}.items()}
+    out = {s: ((pred - (z_own if s == "own" else z[:, fut])) ** 2).mean(-1) for s, z in {**refs, "own": None}.items()}
+    vd = m.visual_dim
+    out["motion"] = ((z_own - z_hist[:, -1:])[..., :vd] ** 2).mean(-1)  # error of "nothing moves"
+    out["normalised"] = ((pred - z_own)[..., :vd] ** 2).mean(-1) / out["motion"].mean(0, keepdim=True)
+    return out
 
 
 def _mean(x: Tensor) -> float:
@@ -167,7 +176,9 @@ def run_diagnostic(model: Any, replay: Replay, configs: dict[str, AdaptConfig], 
     where the config's rollout error is below frozen's). Configs add per adapted chunk the adapter's
     ``loss_before`` / ``loss_after`` (buffer loss around the update), ``new_loss_before``, ``updated``
     (share of episodes whose weights moved) and ``param_change`` (L2 from the pretrained values; ``_rel``:
-    divided by their L2 norm). The model's weights are never written.
+    divided by their L2 norm), and per k the ``motion`` of its visual latents over the next chunk relative to
+    frozen's (< 1: the adapted encoder squeezes its latents, so its own-space errors fall without the model
+    getting better; > 1: it stretches latents a shift had squeezed). The model's weights are never written.
     """
     if chunks + horizon > replay.n_chunks:
         raise ValueError(f"chunks {chunks} + horizon {horizon} exceed the replay's {replay.n_chunks} chunks")
@@ -177,7 +188,7 @@ def run_diagnostic(model: Any, replay: Replay, configs: dict[str, AdaptConfig], 
         refs = {"frozen": model.encode(torch.from_numpy(replay.pixels), torch.from_numpy(replay.proprio))}
         if replay.clean is not None:
             refs["clean"] = model.encode(torch.from_numpy(replay.clean), torch.from_numpy(replay.proprio))
-    spaces = [s for s in SPACES if s in refs or s == "own"]
+    spaces = [s for s in SPACES if s in refs or s in ("own", "normalised")]
     E, ids = len(replay.pixels), list(range(len(replay.pixels)))
 
     def frozen_scores(m: Any) -> list[dict[str, Tensor]]:
@@ -193,9 +204,9 @@ def run_diagnostic(model: Any, replay: Replay, configs: dict[str, AdaptConfig], 
 
     t0 = time.perf_counter()
     frozen = frozen_scores(model)
-    zf = refs["frozen"]
+    zo = refs["frozen"]
     results: dict[str, Any] = {"frozen": {**curves(frozen, None), "copy_last": [
-        _mean(((zf[:, k + 1] - zf[:, k]) ** 2).mean(-1)) for k in range(chunks + 1)], "seconds": time.perf_counter() - t0}}
+        _mean(((zo[:, k + 1] - zo[:, k]) ** 2).mean(-1)) for k in range(chunks + 1)], "seconds": time.perf_counter() - t0}}
     pretrained = {k: v.detach().clone() for k, v in model.state_dict().items()}
     for name, cfg in configs.items():
         t0 = time.perf_counter()
@@ -211,6 +222,7 @@ def run_diagnostic(model: Any, replay: Replay, configs: dict[str, AdaptConfig], 
             row[key] = [float(np.mean([r[key] for r in rs])) for rs in recs]
         row["param_change_rel"] = [v / norm for v in row["param_change"]]
         row["updated"] = [float(np.mean([r["updated"] for r in rs])) for rs in recs]
+        row["motion"] = [_mean(e["motion"][:, 0]) / _mean(f["motion"][:, 0]) for e, f in zip(errs, frozen)]
         row.update(adapt=cfg.to_dict(), seconds=time.perf_counter() - t0)
         results[name] = row
         if progress:
@@ -235,90 +247,41 @@ def summarise(results: dict[str, Any], chunks: int) -> dict[str, dict[str, float
         if "param_change" in r:
             row.update(param_change=r["param_change"][-1], param_change_rel=r["param_change_rel"][-1],
                        loss_before=float(np.mean(r["loss_before"])), loss_after=float(np.mean(r["loss_after"])),
-                       updated=float(np.mean(r["updated"])))
+                       updated=float(np.mean(r["updated"])), motion=r["motion"][chunks],
+                       better=float(np.mean(r["better"]["frozen"][1:])))
         out[name] = row
     return out
 
 
-# ------------------------------------------------------------------------------------------- reports
-def markdown_report(result: dict[str, Any]) -> str:
-    """The summary table (ratios to frozen over k = 1 .. K, and at K) and the per-k frozen-space errors."""
-    K, summ = result["chunks"], result["summary"]
-    lines = [f"Setting: {result['setting']}. Command: `{result.get('command', '')}`", "",
-             f"Next-chunk latent MSE after k adapted chunks (k = 1..{K}), as a ratio to frozen (< 1: better); "
-             "frozen space = the frozen encoder's latents of the same frames; own = the adapted model's.", "",
-             "| config | 1-step frozen | 1-step at K | 5-step frozen | 5-step at K | 1-step own | 5-step own "
-             "| buffer loss before -> after | drift at K (rel.) |", "|" + "---|" * 9]
-    for name, s in summ.items():
-        if name == "frozen":
-            lines.append(f"| frozen | {s['one_step_frozen']:.4f} | | {s['rollout_frozen']:.4f} | | | | | |")
-            continue
-        lines.append(f"| {name} | {s['one_step_frozen_ratio']:.3f} | {s['one_step_frozen_last_ratio']:.3f} "
-                     f"| {s['rollout_frozen_ratio']:.3f} | {s['rollout_frozen_last_ratio']:.3f} "
-                     f"| {s['one_step_own_ratio']:.3f} | {s['rollout_own_ratio']:.3f} "
-                     f"| {s['loss_before']:.4f} -> {s['loss_after']:.4f} | {s['param_change_rel']:.4f} |")
-    for metric, label in (("one_step", "one-step"), ("rollout", f"{result['horizon']}-step rollout")):
-        ks = sorted({0, 1, 2, 3, 5, K} & set(range(K + 1)))
-        lines += ["", f"{label} error (frozen space) after k chunks:", "",
-                  "| config | " + " | ".join(f"k={k}" for k in ks) + " |", "|" + "---|" * (len(ks) + 1)]
-        for name, r in result["methods"].items():
-            lines.append(f"| {name} | " + " | ".join(f"{r[metric]['frozen'][k]:.4f}" for k in ks) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def plot_diagnostic(result: dict[str, Any]):
-    """Error vs adapted chunks (one-step, rollout; solid frozen space, dotted own) and the parameter drift."""
-    from matplotlib.figure import Figure
-
-    from .reports import FROZEN_COLOUR
-
-    fig = Figure(figsize=(13, 3.8))
-    axes = fig.subplots(1, 3)
-    colours = [c for c in ("tab:red", "tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink", "tab:olive",
-                           "tab:cyan", "tab:gray", "black")]
-    ks = np.arange(result["chunks"] + 1)
-    for i, (name, r) in enumerate(result["methods"].items()):
-        c = FROZEN_COLOUR if name == "frozen" else colours[(i - 1) % len(colours)]
-        for ax, metric in zip(axes, ("one_step", "rollout")):
-            ax.plot(ks, r[metric]["frozen"], color=c, marker=".", label=name)
-            if name != "frozen":
-                ax.plot(ks, r[metric]["own"], color=c, ls=":")
-        if "param_change_rel" in r:
-            axes[2].plot(ks[1:], r["param_change_rel"], color=c, marker=".", label=name)
-    for ax, title in zip(axes, ("next chunk, one-step", f"next {result['horizon']} chunks, open-loop rollout",
-                                "parameter drift")):
-        ax.set(title=title, xlabel="adapted chunks k")
-    axes[0].set(ylabel="latent MSE (solid: frozen space, dotted: own)", yscale="log")
-    axes[1].set(yscale="log")
-    axes[2].set(ylabel="||w - w0|| / ||w0||")
-    axes[0].legend(fontsize=7)
-    fig.suptitle(result["setting"], fontsize=9)
-    return fig
-
-
+# ------------------------------------------------------------------------------------------- outputs
 def write_outputs(result: dict[str, Any], out: str | Path) -> None:
     """JSON, markdown table (.md) and figure (.png), each written atomically."""
-    from .storage import atomic_write_bytes, atomic_write_figure, atomic_write_json
+    from .reports import diagnostic_table, save_diagnostic_plot
+    from .storage import atomic_write_bytes, atomic_write_json
 
     path = Path(out)
     atomic_write_json(path, result, digits=5, indent=1)
-    atomic_write_bytes(path.with_suffix(".md"), markdown_report(result).encode())
-    atomic_write_figure(plot_diagnostic(result), path.with_suffix(".png"))
+    atomic_write_bytes(path.with_suffix(".md"), diagnostic_table(result).encode())
+    save_diagnostic_plot(result, path.with_suffix(".png"))
 
 
 # ---------------------------------------------------------------------------------------- command line
 def parse_variant(text: str) -> tuple[str, dict]:
     """``"predlast+encfrozen optimizer=sgd pred_lr=0.5"`` -> (preset, overrides), typed like AdaptConfig."""
     preset, *items = text.split()
-    grid = parse_grid(items)
-    if any(len(v) != 1 for v in grid.values()):
+    custom = [i.partition("=")[2] for i in items if i.startswith("custom=")]
+    grid = parse_grid([i for i in items if not i.startswith("custom=")])
+    if any(len(v) != 1 for v in grid.values()) or len(custom) > 1:
         raise ValueError(f"bad variant {text!r}: one value per KEY=VALUE (use --grid for sweeps)")
-    return preset, {k: v[0] for k, v in grid.items()}
+    kw = {k: v[0] for k, v in grid.items()}
+    if custom:  # the parameter-name patterns of preset custom, comma-separated
+        kw["custom"] = tuple(p for p in custom[0].split(",") if p)
+    return preset, kw
 
 
 def build_configs(presets: list[str], base: AdaptConfig, grid: dict[str, list], variant_texts: list[str]) -> dict:
     """Named configs: every preset x the grid, then each variant, all on top of ``base`` (validated)."""
-    over = {k: v for k, v in asdict(base).items() if k not in ("preset", "custom")}
+    over = {k: v for k, v in asdict(base).items() if k != "preset"}
     out = variants([p for p in presets if p != "frozen"], over, grid)
     for text in variant_texts:
         preset, kw = parse_variant(text)
@@ -357,7 +320,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sweep an adaptation knob for every preset (repeatable), e.g. --grid lr_scale=0.1,1")
     p.add_argument("--variant", action="append", default=[], metavar="'PRESET KEY=V ...'",
                    help="one more config: a preset and its overrides, e.g. --variant 'predlast+encfrozen optimizer=sgd'")
-    add_config_args(p, AdaptConfig, prefix="adapt.", skip=("adapt.preset", "adapt.custom"),
+    add_config_args(p, AdaptConfig, prefix="adapt.", skip=("adapt.preset",),
                     defaults={"adapt.gate": 0.0})  # the diagnostic scores the paper's loop: every step updates
     p.add_argument("--threads", type=int, default=None, help="torch threads (default $ADAJEPA_THREADS or 1)")
     p.add_argument("--quiet", action="store_true", help="no per-config timing lines")
@@ -373,7 +336,7 @@ def main(argv: list[str] | None = None) -> int:
     settings.set_threads(args.threads)
     try:
         cfg = config_from_args(DiagnosticConfig, args)
-        base = config_from_args(AdaptConfig, args, prefix="adapt.", skip=("adapt.preset", "adapt.custom"))
+        base = config_from_args(AdaptConfig, args, prefix="adapt.", skip=("adapt.preset",))
         configs = build_configs([s.strip() for s in args.configs.split(",") if s.strip()], base,
                                 parse_grid(args.grid), args.variant)
         cmd = "python -m adajepa_mini.diagnostic " + " ".join(argv if argv is not None else sys.argv[1:])
@@ -381,7 +344,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileExistsError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    print(markdown_report(result))
+    from .reports import diagnostic_table
+
+    print(diagnostic_table(result))
     return 0
 
 

@@ -3,7 +3,8 @@
 Figures here are built on ``matplotlib.figure.Figure`` (no pyplot, so writing one never changes a
 notebook's backend) and saved with :func:`adajepa_mini.storage.atomic_write_figure`. Frozen runs are
 always ``FROZEN_COLOUR`` (tab:blue), adapted runs ``ADAPTED_COLOUR`` (tab:red) and the simulator oracle
-``ORACLE_COLOUR`` (tab:gray), here, in the notebook figures (:mod:`adajepa_mini.figures`) and the viewer.
+``ORACLE_COLOUR`` (tab:gray), here, in the notebook figures (:mod:`adajepa_mini.figures`) and the viewer
+(an adaptation diagnostic compares several adapted configs: each gets a colour of its own).
 """
 from __future__ import annotations
 
@@ -88,7 +89,70 @@ def save_comparison_plot(results: dict[str, dict], pred_error_curves: dict[str, 
     atomic_write_figure(fig, path)
 
 
+def save_diagnostic_plot(result: dict[str, Any], path: Path) -> None:
+    """An adaptation diagnostic's error vs adapted chunks (one-step, rollout; solid frozen space, dotted own)
+    and parameter drift, frozen blue."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(12, 3.4))
+    axes = fig.subplots(1, 3)
+    colours = ("tab:red", "tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan",
+               "tab:gray", "black")
+    ks = np.arange(result["chunks"] + 1)
+    for i, (name, r) in enumerate(result["methods"].items()):
+        c = FROZEN_COLOUR if name == "frozen" else colours[(i - 1) % len(colours)]
+        for ax, metric in zip(axes, ("one_step", "rollout")):
+            ax.plot(ks, r[metric]["frozen"], color=c, marker=".", label=name)
+            if name != "frozen":
+                ax.plot(ks, r[metric]["own"], color=c, ls=":")
+        if "param_change_rel" in r:
+            axes[2].plot(ks[1:], r["param_change_rel"], color=c, marker=".", label=name)
+    for ax, title in zip(axes, ("next chunk, one-step", f"next {result['horizon']} chunks, open-loop rollout",
+                                "parameter drift")):
+        ax.set(title=title, xlabel="adapted chunks k")
+    axes[0].set(ylabel="latent MSE (solid: frozen space, dotted: own)", yscale="log")
+    axes[1].set(yscale="log")
+    axes[2].set(ylabel="||w - w0|| / ||w0||")
+    axes[0].legend(fontsize=6)
+    fig.suptitle(result["setting"], fontsize=9)
+    atomic_write_figure(fig, path, dpi=72)
+
+
 # ------------------------------------------------------------------------------------------- tables
+def diagnostic_table(result: dict[str, Any]) -> str:
+    """Markdown of an adaptation diagnostic (:mod:`adajepa_mini.diagnostic`): the summary table (ratios to frozen
+    over k = 1 .. K, and at K) and the per-k frozen-space errors."""
+    K, summ = result["chunks"], result["summary"]
+    cols = [("one_step_frozen", "1-step frozen"), ("one_step_frozen_last", "1-step at K"),
+            ("rollout_frozen", f"{result['horizon']}-step frozen"), ("rollout_frozen_last", f"{result['horizon']}-step at K"),
+            ("one_step_own", "1-step own"), ("rollout_own", f"{result['horizon']}-step own"),
+            ("one_step_normalised", "1-step normalised"), ("rollout_normalised", f"{result['horizon']}-step normalised")]
+    lines = [f"Setting: {result['setting']}. Command: `{result.get('command', '')}`", "",
+             f"Next-chunk latent error after k adapted chunks, mean over k = 1..{K} (and at k = K), as a ratio to "
+             "frozen (< 1: better; the frozen row gives its values). Spaces: frozen = the frozen encoder's latents of "
+             "the same frames, own = the adapted model's, normalised = own visual error / its latents' "
+             "motion (the error of predicting that nothing moves); motion: the adapted latents' motion over the next "
+             "chunk relative to frozen's; better: share of (trajectory, k) whose rollout error (frozen space) is below "
+             "frozen's.", "",
+             "| config | " + " | ".join(c for _, c in cols) + " | buffer loss before -> after | drift at K (rel.) "
+             "| motion at K | better |", "|" + "---|" * (len(cols) + 5)]
+    for name, r in summ.items():
+        if name == "frozen":
+            vals = ["" if key.endswith("_last") else f"{r[key]:.4f}" for key, _ in cols]
+            lines.append("| frozen | " + " | ".join(vals) + " | | | | |")
+            continue
+        vals = [f"{r[key + '_ratio'] if not key.endswith('_last') else r[key[:-5] + '_last_ratio']:.3f}" for key, _ in cols]
+        lines.append(f"| {name} | " + " | ".join(vals) + f" | {r['loss_before']:.4f} -> {r['loss_after']:.4f} "
+                     f"| {r['param_change_rel']:.4f} | {r['motion']:.3f} | {r['better']:.2f} |")
+    for metric, label in (("one_step", "one-step"), ("rollout", f"{result['horizon']}-step rollout")):
+        ks = sorted({0, 1, 2, 3, 5, K} & set(range(K + 1)))
+        lines += ["", f"{label} error (frozen space) after k chunks:", "",
+                  "| config | " + " | ".join(f"k={k}" for k in ks) + " |", "|" + "---|" * (len(ks) + 1)]
+        for name, r in result["methods"].items():
+            lines.append(f"| {name} | " + " | ".join(f"{r[metric]['frozen'][k]:.4f}" for k in ks) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def markdown_table(rows: list[dict]) -> str:
     """A list of dicts with the same keys as a markdown table."""
     if not rows:

@@ -71,6 +71,8 @@ EXPECTED = {
     "predfirstlast+enclast": ("predictor.blocks.0.", "predictor.norm.", "encoder.proj."),
     "predlast+encfirst": ("predictor.blocks.0.", "predictor.norm.", "encoder.rb1."),
     "predlast+encfrozen": ("predictor.blocks.0.", "predictor.norm."),
+    "predhead+encfrozen": ("predictor.head.",),
+    "predhead+enclast": ("predictor.head.", "encoder.proj."),
 }
 
 

@@ -11,7 +11,10 @@ from fnmatch import fnmatch
 import torch.nn as nn
 
 PRESETS = ("frozen", "predlast+enclast", "predfirst+enclast", "predfirstlast+enclast", "predlast+encfirst",
-           "predlast+encfrozen", "lora", "custom")
+           "predlast+encfrozen", "predhead+encfrozen", "predhead+enclast", "lora", "custom")
+"""named trainable sets. ``predhead`` (the predictor's output Linear only, not in the paper) is the set the
+adaptation diagnostic found to lower the next-chunk error in distribution and under the dark shift with SGD
+(docs/adaptation-diagnostic.md); the paper's sets adapt the last block + final norm (``predlast``)."""
 BUFFERS = ("recent", "hard", "none")
 OPTIMIZERS = ("adam", "sgd")
 GATE_SIGNALS = ("buffer", "newest")
@@ -134,7 +137,8 @@ def preset_patterns(preset: str, depth: int) -> list[str]:
         return []
     last, first, norm = f"predictor.blocks.{depth - 1}.*", "predictor.blocks.0.*", "predictor.norm.*"
     pred, enc = preset.split("+")
-    return ({"predlast": [last, norm], "predfirst": [first], "predfirstlast": [first, last, norm]}[pred]
+    return ({"predlast": [last, norm], "predfirst": [first], "predfirstlast": [first, last, norm],
+             "predhead": ["predictor.head.*"]}[pred]
             + {"enclast": ["encoder.proj.*"], "encfirst": ["encoder.rb1.*"], "encfrozen": []}[enc])
 
 
