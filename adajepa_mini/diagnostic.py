@@ -167,6 +167,26 @@ def _mean(x: Tensor) -> float:
     return float(x.mean())
 
 
+def error_curves(errs: list[dict[str, Tensor]], spaces: list[str], ref: list[dict[str, Tensor]] | None = None
+                 ) -> dict[str, Any]:
+    """Per k: mean one-step and rollout error of each space (from :func:`next_chunk_errors`); with ``ref`` (the
+    frozen model's), the share of trajectories whose rollout error is below ref's."""
+    out = {"one_step": {s: [_mean(e[s][:, 0]) for e in errs] for s in spaces},
+           "rollout": {s: [_mean(e[s]) for e in errs] for s in spaces}}
+    if ref is not None:
+        out["better"] = {s: [_mean((e[s].mean(1) < r[s].mean(1)).float()) for e, r in zip(errs, ref)] for s in spaces}
+    return out
+
+
+def frozen_references(model: Any, replay: Replay) -> dict[str, Tensor]:
+    """The frozen model's latents (E, C+1, D) of the replayed frames ("frozen") and of their clean renders."""
+    with torch.no_grad():
+        refs = {"frozen": model.encode(torch.from_numpy(replay.pixels), torch.from_numpy(replay.proprio))}
+        if replay.clean is not None:
+            refs["clean"] = model.encode(torch.from_numpy(replay.clean), torch.from_numpy(replay.proprio))
+    return refs
+
+
 def run_diagnostic(model: Any, replay: Replay, configs: dict[str, AdaptConfig], chunks: int,
                    horizon: int = DEFAULT_HORIZON, progress: bool = False) -> dict[str, Any]:
     """Frozen and every config on the replay: next-chunk errors after k = 0 .. ``chunks`` adapted chunks.
@@ -184,28 +204,17 @@ def run_diagnostic(model: Any, replay: Replay, configs: dict[str, AdaptConfig], 
         raise ValueError(f"chunks {chunks} + horizon {horizon} exceed the replay's {replay.n_chunks} chunks")
     model.eval()
     history = model.cfg.history
-    with torch.no_grad():
-        refs = {"frozen": model.encode(torch.from_numpy(replay.pixels), torch.from_numpy(replay.proprio))}
-        if replay.clean is not None:
-            refs["clean"] = model.encode(torch.from_numpy(replay.clean), torch.from_numpy(replay.proprio))
+    refs = frozen_references(model, replay)
     spaces = [s for s in SPACES if s in refs or s in ("own", "normalised")]
     E, ids = len(replay.pixels), list(range(len(replay.pixels)))
 
     def frozen_scores(m: Any) -> list[dict[str, Tensor]]:
         return [next_chunk_errors(m, replay, k, horizon, refs, history, own=False) for k in range(chunks + 1)]
 
-    def curves(errs: list[dict[str, Tensor]], ref: list[dict[str, Tensor]] | None) -> dict[str, Any]:
-        out = {"one_step": {s: [_mean(e[s][:, 0]) for e in errs] for s in spaces},
-               "rollout": {s: [_mean(e[s]) for e in errs] for s in spaces}}
-        if ref is not None:
-            out["better"] = {s: [_mean((e[s].mean(1) < r[s].mean(1)).float()) for e, r in zip(errs, ref)]
-                             for s in spaces}
-        return out
-
     t0 = time.perf_counter()
     frozen = frozen_scores(model)
     zo = refs["frozen"]
-    results: dict[str, Any] = {"frozen": {**curves(frozen, None), "copy_last": [
+    results: dict[str, Any] = {"frozen": {**error_curves(frozen, spaces), "copy_last": [
         _mean(((zo[:, k + 1] - zo[:, k]) ** 2).mean(-1)) for k in range(chunks + 1)], "seconds": time.perf_counter() - t0}}
     pretrained = {k: v.detach().clone() for k, v in model.state_dict().items()}
     for name, cfg in configs.items():
@@ -217,7 +226,7 @@ def run_diagnostic(model: Any, replay: Replay, configs: dict[str, AdaptConfig], 
             errs.append(next_chunk_errors(adapter.model_for(ids), replay, k, horizon, refs, history))
             if k < chunks:  # the adapter sees chunk k only after chunk k was scored
                 recs.append(adapter.observe(ids, replay.transitions(k, model.normalize_actions)))
-        row = curves(errs, frozen)
+        row = error_curves(errs, spaces, frozen)
         for key in ("loss_before", "loss_after", "new_loss_before", "param_change"):
             row[key] = [float(np.mean([r[key] for r in rs])) for rs in recs]
         row["param_change_rel"] = [v / norm for v in row["param_change"]]
