@@ -72,16 +72,17 @@ def test_the_adapter_is_scored_on_a_chunk_it_has_not_seen(world, replay):
                                                        ["one_step"]["frozen"][0], rel=1e-5)
 
 
-def test_later_chunks_do_not_change_earlier_updates(world, replay):
+def test_later_chunks_do_not_change_earlier_updates_and_reruns_repeat(world, replay):
     _, _, model = world
     other = make_replay(world[1], "T", 4, K + H, seed=100, shift="snp5", image_size=model.cfg.image_size)
     j = 2  # from chunk j on, the trajectories continue differently
     other.pixels[:, j + 1:] = replay.pixels[::-1, j + 1:]
     other.actions[:, j:] = replay.actions[::-1, j:]
     cfg = {"huge": AdaptConfig(**HUGE)}
-    a, b = (run_diagnostic(model, rp, cfg, K, H)["methods"]["huge"] for rp in (replay, other))
+    a, b, again = (run_diagnostic(model, rp, cfg, K, H)["methods"]["huge"] for rp in (replay, other, replay))
     assert a["param_change"][:j] == b["param_change"][:j] and a["loss_after"][:j] == b["loss_after"][:j]
     assert a["param_change"][j] != b["param_change"][j]
+    assert {k: v for k, v in again.items() if k != "seconds"} == {k: v for k, v in a.items() if k != "seconds"}
 
 
 def test_pretrained_weights_stay_bit_identical(world, replay):
