@@ -290,8 +290,9 @@ def parse_variant(text: str) -> tuple[str, dict]:
 
 def build_configs(presets: list[str], base: AdaptConfig, grid: dict[str, list], variant_texts: list[str]) -> dict:
     """Named configs: every preset x the grid, then each variant, all on top of ``base`` (validated)."""
-    over = {k: v for k, v in asdict(base).items() if k != "preset"}
-    out = variants([p for p in presets if p != "frozen"], over, grid)
+    over = {k: v for k, v in asdict(base).items() if k != "preset" and k not in grid}  # the grid sets its own
+    presets = [p for p in presets if p != "frozen"]
+    out = variants(presets, over, grid) if presets or not variant_texts else {}
     for text in variant_texts:
         preset, kw = parse_variant(text)
         out[text] = replace(base, preset=preset, **kw).validate()

@@ -116,14 +116,14 @@ def test_a_shape_without_stored_trajectories_is_recorded_fresh(world):
 
 
 def test_bad_names_list_the_valid_choices(world, capsys):
-    with pytest.raises(ValueError, match="valid presets: frozen, predlast"):
+    with pytest.raises(ValueError, match=r"valid .*presets: .*predlast\+enclast"):
         build_configs(["predlast+nothing"], AdaptConfig(), {}, [])
     with pytest.raises(ValueError, match="KEY one of lr_scale"):
         build_configs(["predlast+enclast"], AdaptConfig(), {}, ["predlast+enclast colour=red"])
     with pytest.raises(ValueError, match="valid shapes"):
         DiagnosticConfig(shape="hexagon").validate()
     assert main(["--configs", "nope", "--checkpoint", "x.pt"]) == 2
-    assert "valid presets" in capsys.readouterr().err
+    assert "valid adaptation presets: predlast+enclast" in capsys.readouterr().err
 
 
 def test_command_line_writes_json_table_and_figure(world, tmp_path):
