@@ -9,6 +9,7 @@ code 2, and nothing is written (docs/validation.md).
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import sys
 from typing import Any
@@ -169,7 +170,15 @@ def build_parser() -> argparse.ArgumentParser:
     tb = _command(sub, "tables", None, quiet=False, add_help=False,
                   help="markdown tables from result files (python -m adajepa_mini tables --help)")
     tb.add_argument("rest", nargs=argparse.REMAINDER)
+    dg = _command(sub, "diagnostic", None, quiet=False, add_help=False,
+                  help="next-chunk prediction error of adaptation configs on replayed trajectories "
+                       "(python -m adajepa_mini diagnostic --help)")
+    dg.add_argument("rest", nargs=argparse.REMAINDER)
     return p
+
+
+DELEGATED = {"tables": "tables", "diagnostic": "diagnostic"}
+"""commands whose arguments a module's own ``main(argv)`` parses"""
 
 
 def _exit_code(e: SystemExit) -> int:
@@ -182,17 +191,17 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     try:
         args, extra = parser.parse_known_args(argv)
-        if extra and args.command != "tables":
+        if extra and args.command not in DELEGATED:
             parser.error(f"unrecognized arguments: {' '.join(extra)}")
     except SystemExit as e:
         return _exit_code(e)
     args.argv = argv
     try:
         settings.set_threads(args.threads)
-        if args.command == "tables":
-            from .tables import main as tables_main
+        if args.command in DELEGATED:
+            module = importlib.import_module(f".{DELEGATED[args.command]}", __package__)
             try:
-                return tables_main(extra + args.rest)
+                return module.main(extra + args.rest)
             except SystemExit as e:
                 return _exit_code(e)
         args.func(args)

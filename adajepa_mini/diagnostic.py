@@ -322,7 +322,7 @@ def run(cfg: DiagnosticConfig, configs: dict[str, AdaptConfig], command: str = "
 def build_parser() -> argparse.ArgumentParser:
     from .config_cli import add_config_args
 
-    p = argparse.ArgumentParser(prog="python -m adajepa_mini.diagnostic", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m adajepa_mini diagnostic", description=__doc__.splitlines()[0])
     add_config_args(p, DiagnosticConfig)
     p.add_argument("--configs", default="predlast+enclast",
                    help="comma-separated adaptation presets (frozen always runs as the reference)")
@@ -349,7 +349,7 @@ def main(argv: list[str] | None = None) -> int:
         base = config_from_args(AdaptConfig, args, prefix="adapt.", skip=("adapt.preset",))
         configs = build_configs([s.strip() for s in args.configs.split(",") if s.strip()], base,
                                 parse_grid(args.grid), args.variant)
-        cmd = "python -m adajepa_mini.diagnostic " + " ".join(argv if argv is not None else sys.argv[1:])
+        cmd = "python -m adajepa_mini diagnostic " + " ".join(argv if argv is not None else sys.argv[1:])
         result = run(cfg, configs, command=cmd, progress=not args.quiet)
     except (ValueError, FileExistsError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)

@@ -172,7 +172,7 @@ def plot_adaptation(summaries: Sequence[dict], path: Path) -> None:
 
 # ------------------------------------------------------------------------------------------ CLI
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m adajepa_mini.tables", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m adajepa_mini tables", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="what", required=True)
     e = sub.add_parser("evaluations", help="one row per evaluate result (or compare method)")
     e.add_argument("out", help="markdown file to write")

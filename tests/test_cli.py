@@ -483,3 +483,13 @@ def test_compare_writes_its_outputs_through_the_result_files(small_run, tmp_path
     assert set(read_result(out, episodes=True)["results"]) == set(printed["methods"])
     assert out.with_suffix(".md").read_text().startswith("| method |") and out.with_suffix(".png").is_file()
     assert math.isfinite(summary["methods"]["frozen"]["success_rate"])
+
+
+@pytest.mark.parametrize("command", ["tables", "diagnostic"])
+def test_delegated_commands_parse_their_own_arguments(command, capsys):
+    """`tables` and `diagnostic` hand their arguments to their module's main; bad input is still one error line."""
+    assert cli.main([command, "--help"]) == 0
+    assert f"python -m adajepa_mini {command}" in capsys.readouterr().out
+    bad = ["diagnostic", "--configs", "nope"] if command == "diagnostic" else ["tables", "nope"]
+    assert cli.main(bad) == 2
+    assert "nope" in capsys.readouterr().err
