@@ -125,3 +125,9 @@ def torch_file_format(path: str | Path) -> str | None:
         return None
     fmt = payload.get("format") if isinstance(payload, dict) else None
     return fmt if isinstance(fmt, str) and fmt.startswith("adajepa_mini.") else None
+
+
+def trained_env(payload: dict) -> str:
+    """The env family a checkpoint was trained on: ``pointmaze`` when its dataset record names maze
+    layouts, else ``pushobj``."""
+    return "pointmaze" if "layouts" in payload.get("dataset", {}) else "pushobj"

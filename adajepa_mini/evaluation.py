@@ -16,7 +16,7 @@ from typing import Any, Iterator, Sequence
 import numpy as np
 from tqdm.auto import tqdm
 
-from .checkpoint import load_checkpoint
+from .checkpoint import load_checkpoint, trained_env
 from .data import ENVS, Goal, load_goal_split, sample_goals
 from .envs import SHAPES, PushObjEnv, wrap_angle
 from .envs.layouts import EVAL_MAZES, evaluation_tasks
@@ -141,7 +141,7 @@ class EvalConfig:
 def check_checkpoint_env(cfg: EvalConfig, payload: dict | None) -> None:
     """Refuse a checkpoint trained on the other env family (its ``dataset`` record names PointMaze layouts
     or not): its encoder has never seen these frames."""
-    trained = "pointmaze" if "layouts" in (payload or {}).get("dataset", {}) else "pushobj"
+    trained = trained_env(payload or {})
     if payload is not None and trained != cfg.env:
         raise ValueError(f"checkpoint: {cfg.checkpoint} was trained on {trained} data, not {cfg.env}; pass --env "
                          f"{trained} or a {cfg.env} checkpoint")

@@ -56,6 +56,8 @@ class Recipe:
     """environment family of the data (see CollectConfig)"""
     maze: str = "medium"
     """pointmaze: which mazes the data explores (see CollectConfig)"""
+    ship_decoder: bool = True
+    """ship the decoder beside the checkpoint (pointmaze: no, its 1-minute decoder draws the maze, not the ball)"""
 
     def collect_config(self, out: str | Path, seed: int) -> CollectConfig:
         """The dataset this recipe collects."""
@@ -96,9 +98,10 @@ RECIPES: dict[str, Recipe] = {
                       unseen_shapes=("I", "smallT", "square"),
                       about="the shipped PushObj (T, L, Z, +) checkpoint, with goals of unseen shapes (<= 90 minutes)"),
     "pointmaze": Recipe(shapes=(), env="pointmaze", maze="medium", trajectories=1000, train_steps=1200,
-                        train_minutes=12.0, decoder_minutes=1.0, reconstruction_weight=1.0,
-                        about="a PointMaze medium-maze model (1,000 x 100 random-force steps) in <= 15 minutes on "
-                              "one CPU thread"),
+                        train_minutes=12.0, decoder_minutes=1.0, reconstruction_weight=1.0, ship_as="pointmaze",
+                        ship_decoder=False,
+                        about="the shipped PointMaze medium-maze model (1,000 x 100 random-force steps) in <= 15 "
+                              "minutes on one CPU thread"),
 }
 # the same with the shape-moment read-out: latents that carry the block angle (probe R^2 >= 0.8)
 RECIPES["pusht_shape"] = replace(RECIPES["pusht"], shape_weight=0.3, ship_as="pusht_shape",
@@ -202,7 +205,8 @@ def collect_unseen(name: str, root: str = ".", seed: int = 0, progress: bool = T
 
 def ship_run(name: str, root: str = ".") -> Path:
     """Copy a finished recipe run into adajepa_mini/checkpoints/: weights without optimizer state,
-    the decoder, the states-only test split (for goals) and the recipe summary."""
+    the decoder (unless the recipe ships none), the states-only test split (for goals; PushObj only, PointMaze
+    goals come from the goal generators) and the recipe summary."""
     r = get_recipe(name)
     if r.ship_as is None:
         raise ValueError(f"recipe {name!r} is not shipped; shipped recipes: "
@@ -213,12 +217,14 @@ def ship_run(name: str, root: str = ".") -> Path:
     model, payload = load_checkpoint(run / "model.pt")
     keep = {k: v for k, v in payload.items() if k not in ("format", "version", "model_config", "state_dict", "optimizer")}
     save_checkpoint(bundle.checkpoint, model, **keep)
-    shutil.copyfile(run / DECODER_FILE, bundle.decoder)
-    ds = load_dataset(data, mmap=True)
-    test, meta = ds["test"], {**ds.meta["config"]}
-    if r.unseen_shapes:  # goals of the shapes never trained on, for the shape-shift evaluation
-        unseen = load_dataset(unseen_dir(name, root), mmap=True)
-        test, meta["unseen"] = concat_splits([test, unseen["test"]]), unseen.meta["config"]
-    save_states_split(test, bundle.goals, meta=meta)
+    if r.ship_decoder:
+        shutil.copyfile(run / DECODER_FILE, bundle.decoder)
+    if r.env == "pushobj":
+        ds = load_dataset(data, mmap=True)
+        test, meta = ds["test"], {**ds.meta["config"]}
+        if r.unseen_shapes:  # goals of the shapes never trained on, for the shape-shift evaluation
+            unseen = load_dataset(unseen_dir(name, root), mmap=True)
+            test, meta["unseen"] = concat_splits([test, unseen["test"]]), unseen.meta["config"]
+        save_states_split(test, bundle.goals, meta=meta)
     shutil.copyfile(run / "recipe.json", bundle.summary)
     return bundle.checkpoint

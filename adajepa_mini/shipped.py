@@ -4,7 +4,8 @@
 ``python -m adajepa_mini recipe NAME --ship`` writes: ``NAME.pt`` (the world model, no optimizer state),
 ``NAME_decoder.pt`` (its visualisation decoder), ``NAME_test.npz`` (the states-only held-out split the
 evaluation goals are drawn from; for PushObj it also holds goals of the unseen shapes) and ``NAME.json``
-(the recipe summary). The folder is located with ``importlib.resources``, so an installed (non-editable)
+(the recipe summary). PointMaze (``pointmaze``) ships only the model and its summary: its goals come from the
+maze's goal generators and its 1-minute decoder draws the maze but not the ball. The folder is located with ``importlib.resources``, so an installed (non-editable)
 package finds it too. The same file names beside any other checkpoint are found by the same rules
 (:func:`decoder_beside`, :func:`goal_set_beside`), as is a training run's ``decoder.pt``.
 """
@@ -15,7 +16,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from .checkpoint import load_checkpoint
+from .checkpoint import load_checkpoint, trained_env
 from .decoder import DECODER_FILE, load_decoder
 
 DEFAULT_NAME = "pusht"
@@ -59,8 +60,9 @@ def goal_set_beside(checkpoint: str | Path) -> Path | None:
 
 def default_goal_source(checkpoint: str | None, payload: dict | None) -> str | None:
     """Where a checkpoint's evaluation goals come from: the goal set shipped beside it if there is one,
-    else the checkpoint's training dataset (None without a checkpoint payload)."""
-    if payload is None:
+    else the checkpoint's training dataset (None without a checkpoint payload, and for a PointMaze
+    checkpoint: its goals come from the maze's goal generators)."""
+    if payload is None or trained_env(payload) == "pointmaze":
         return None
     path = Path(payload.get("dataset", {}).get("path", ""))
     shipped = goal_set_beside(checkpoint)
@@ -73,12 +75,13 @@ def default_goal_source(checkpoint: str | None, payload: dict | None) -> str | N
 
 
 class LoadedBundle(NamedTuple):
-    """A world model ready to plan with, what its checkpoint holds, its decoder (None if none) and goals."""
+    """A world model ready to plan with, what its checkpoint holds, its decoder (None if none) and goals
+    (None for PointMaze: they come from the goal generators)."""
 
     model: Any
     payload: dict
     decoder: Any
-    goals: str
+    goals: str | None
 
 
 @dataclass(frozen=True)

@@ -4,13 +4,15 @@ the package."""
 from __future__ import annotations
 
 import ast
+import json
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from adajepa_mini.shipped import ShippedBundle, decoder_beside, load_shipped, shipped_dir, shipped_names
+from adajepa_mini.shipped import (ShippedBundle, decoder_beside, default_goal_source, load_shipped, shipped_dir,
+                                  shipped_names)
 
 PACKAGE = Path(__file__).resolve().parents[1] / "adajepa_mini"
 
@@ -60,3 +62,16 @@ def test_the_shipped_bundle_is_found_through_the_package():
     assert decoder is not None and goals == str(b.goals) and payload["model_config"] == model.cfg.to_dict()
     with pytest.raises(FileNotFoundError, match="pusht"):  # the message lists what ships
         load_shipped("no_such_model")
+
+
+def test_the_pointmaze_bundle_ships_without_decoder_or_goal_set():
+    """PointMaze goals come from the goal generators, and its decoder is not shipped: the bundle loads
+    with neither, and evaluation takes its goals from the generators, not a dataset that is not here."""
+    b = ShippedBundle("pointmaze")
+    assert b.exists() and b.summary.is_file() and not b.decoder.exists() and not b.goals.exists()
+    model, payload, decoder, goals = load_shipped("pointmaze")
+    assert decoder is None and goals is None and "layouts" in payload["dataset"] and "optimizer" not in payload
+    assert json.loads(b.summary.read_text())["recipe"] == "pointmaze"
+    assert default_goal_source(str(b.checkpoint), payload) is None
+    pushobj = load_shipped("pusht").payload  # a PushObj checkpoint still takes its shipped goal set
+    assert default_goal_source(str(ShippedBundle("pusht").checkpoint), pushobj) == str(ShippedBundle("pusht").goals)
