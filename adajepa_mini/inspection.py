@@ -56,6 +56,31 @@ def success_examples(goal: np.ndarray = GALLERY_STATE, shape: str = "T") -> list
     return out
 
 
+def maze_shift_demo(shifts: dict[str, tuple[float, float]], steps: int = 40, seed: int = 0,
+                    maze: object = "medium") -> dict:
+    """The same smooth random forces (one draw of the exploration policy) from the same start at rest,
+    under each named ``(mass_scale, damping_scale)``; returns the layout, the actions (steps, 2) and per
+    name the states (steps + 1, 4)."""
+    from .envs.pointmaze import PointMazeEnv
+    from .maze_exploration import MazeExplorationPolicy, MazePolicyConfig
+
+    policy = MazeExplorationPolicy(MazePolicyConfig(), np.random.default_rng(seed))
+    actions = np.stack([policy() for _ in range(steps)])
+    start = PointMazeEnv(maze=maze).reset(seed=seed)[1]["state"]
+    runs = {}
+    for name, (mass, damping) in shifts.items():
+        env = PointMazeEnv(maze=maze, mass_scale=mass, damping_scale=damping)
+        states = [env.reset(seed=seed, options={"state": start})[1]["state"]]
+        states += [env.step(a)[4]["state"] for a in actions]
+        runs[name] = np.array(states)
+    return {"layout": env.layout, "actions": actions, "states": runs}
+
+
+def episode_path(record: Any) -> np.ndarray:
+    """The states of an episode record: its start, then the state after each executed MPC step."""
+    return np.vstack([record.start_state, [s.state for s in record.steps]])
+
+
 # -------------------------------------------------------------------------------- world model
 @torch.no_grad()
 def open_loop_rollout(model: Any, decoder: Any, split: Any, traj: int = 0, start: int = 0, steps: int = 5,

@@ -40,10 +40,14 @@ class NotebookModel:
     """A world model for a notebook: checkpoint, decoder and the goal source (data dir or test npz)."""
 
     checkpoint: str
-    decoder: str
-    data: str
+    decoder: str | None
+    """None for PointMaze (no decoder ships)"""
+    data: str | None
+    """None for PointMaze (its goals come from the goal generators)"""
     source: str
     """how it was obtained: shipped, recipe quick (trained or reused), or quick-mode tiny"""
+    env: str = "pushobj"
+    """the env family the model was trained on (pushobj or pointmaze)"""
 
 
 def result_tables(pattern: str) -> list[Path]:
@@ -58,10 +62,11 @@ def notebook_cem(quick: bool):
 
 
 def notebook_problems(nm: "NotebookModel", episodes: int, seed: int = 0, **eval_kw: Any) -> list:
-    """The start/goal problems a notebook runs (drawn from the notebook model's goal data)."""
+    """The start/goal problems a notebook runs (drawn from the notebook model's goal data; for PointMaze
+    from the goal generators, with ``maze`` / ``mass_scale`` / ``damping_scale`` in ``eval_kw``)."""
     from .evaluation import EvalConfig, make_problems
-    return make_problems(EvalConfig(checkpoint=nm.checkpoint, data=nm.data, episodes=episodes, seeds=(seed,),
-                                    **eval_kw), nm.data)
+    cfg = EvalConfig(checkpoint=nm.checkpoint, data=nm.data, env=nm.env, episodes=episodes, seeds=(seed,), **eval_kw)
+    return make_problems(cfg.validate(), nm.data)
 
 
 def notebook_model(quick: bool, name: str = DEFAULT_NAME, progress: bool = True) -> NotebookModel:
@@ -70,6 +75,8 @@ def notebook_model(quick: bool, name: str = DEFAULT_NAME, progress: bool = True)
     quick: a tiny model (preset "tiny", 24 trajectories, 1 epoch) under the notebook root.
     full: the shipped ``adajepa_mini/checkpoints/<name>.pt`` if it exists, else the quick recipe
     (``python -m adajepa_mini recipe quick``, <= 10 min) under the notebook root.
+    ``name="pointmaze"``: the same on the medium maze (no decoder; full mode falls back to ``recipe
+    pointmaze``, about 12 min).
     """
     from .data import CollectConfig, collect
     from .decoder import train_decoder
@@ -77,6 +84,8 @@ def notebook_model(quick: bool, name: str = DEFAULT_NAME, progress: bool = True)
     from .train import TrainConfig, train
 
     root = notebook_root()
+    if name == "pointmaze":
+        return _pointmaze_model(quick, root, progress)
     if quick:
         data, run = root / "data" / "nb-quick", root / "runs" / "nb-quick"
         if not (run / DECODER_FILE).exists():
@@ -97,3 +106,29 @@ def notebook_model(quick: bool, name: str = DEFAULT_NAME, progress: bool = True)
                              "recipe quick (trained now)")
     return NotebookModel(str(run / "model.pt"), str(run / DECODER_FILE), str(root / "data" / "quick"),
                          "recipe quick (reused)")
+
+
+def _pointmaze_model(quick: bool, root: Path, progress: bool) -> NotebookModel:
+    """:func:`notebook_model` for PointMaze: a tiny medium-maze model (24 trajectories, 10 steps of 32: seconds),
+    the shipped one or ``recipe pointmaze``."""
+    from .data import CollectConfig, collect
+    from .recipes import run_recipe
+    from .train import TrainConfig, train
+
+    if quick:
+        data, run = root / "data" / "nb-quick-pointmaze", root / "runs" / "nb-quick-pointmaze"
+        if not (run / "model.pt").exists():
+            collect(CollectConfig(out=str(data), env="pointmaze", maze="medium", trajectories=24, test_fraction=0.2,
+                                  seed=0, overwrite=True), progress=progress)
+            train(TrainConfig(data=str(data), out=str(run), steps=10, batch_size=32, preset="tiny", val_windows=64,
+                              probe=False, overwrite=True), progress=progress)
+        return NotebookModel(str(run / "model.pt"), None, None, "quick-mode tiny model", "pointmaze")
+    shipped = ShippedBundle("pointmaze")
+    if shipped.exists():
+        return NotebookModel(str(shipped.checkpoint), None, None, f"shipped checkpoint {shipped.checkpoint.name}",
+                             "pointmaze")
+    run = root / "runs" / "pointmaze"
+    how = "reused" if (run / "model.pt").exists() else "trained now"
+    if how == "trained now":
+        run_recipe("pointmaze", root=str(root), progress=progress)
+    return NotebookModel(str(run / "model.pt"), None, None, f"recipe pointmaze ({how})", "pointmaze")
