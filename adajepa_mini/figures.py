@@ -322,7 +322,7 @@ def plot_maze_paths(layout: Sequence[Sequence[int]], paths: dict[str, np.ndarray
     adapted red, other names in other colours; the goal (star) with its success radius if given."""
     from .envs.pointmaze import SUCCESS_DISTANCE
 
-    fig, ax = plt.subplots(figsize=(4.8, 4.8))
+    fig, ax = plt.subplots(figsize=(6.4, 4.6))
     _draw_maze(ax, layout)
     others = iter(["tab:green", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan"])
     for name, st in paths.items():
@@ -354,7 +354,8 @@ def plot_maze_shift_demo(demo: dict) -> plt.Figure:
     ax.set(xlabel="x (maze cells)", ylabel="y (maze cells)", title="Same actions, different motion")
     ax.legend(fontsize=7)
     sp.axhline(VELOCITY_CLIP, color="gray", ls="--", lw=1, label="velocity clip")
-    sp.set(xlabel="time (s)", ylabel="ball speed (cells/s)", title="Speed (each axis clipped to 5 per step)")
+    sp.set(xlabel="time (s)", ylabel="ball speed (cells/s)",
+           title="Speed (each axis clipped to 5 at each step's start)")
     sp.grid(alpha=0.3)
     sp.legend(fontsize=7)
     fig.tight_layout()

@@ -4,9 +4,9 @@
 ``python -m adajepa_mini recipe NAME --ship`` writes: ``NAME.pt`` (the world model, no optimizer state),
 ``NAME_decoder.pt`` (its visualisation decoder), ``NAME_test.npz`` (the states-only held-out split the
 evaluation goals are drawn from; for PushObj it also holds goals of the unseen shapes) and ``NAME.json``
-(the recipe summary). PointMaze (``pointmaze``) ships only the model and its summary: its goals come from the
-maze's goal generators and its 1-minute decoder draws the maze but not the ball. The folder is located with ``importlib.resources``, so an installed (non-editable)
-package finds it too. The same file names beside any other checkpoint are found by the same rules
+(the recipe summary). PointMaze (``pointmaze``) ships only the model and its summary: its goals come from
+the maze's goal generators and its 1-minute decoder draws the maze but not the ball. The folder is located
+with ``importlib.resources``, so an installed (non-editable) package finds it too. The same file names beside any other checkpoint are found by the same rules
 (:func:`decoder_beside`, :func:`goal_set_beside`), as is a training run's ``decoder.pt``.
 """
 from __future__ import annotations

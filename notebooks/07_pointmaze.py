@@ -16,7 +16,7 @@
 # %% [markdown]
 # # 7. PointMaze: dynamics shifts
 #
-# **Time on a 2-core CPU:** full mode about 2 minutes with the shipped PointMaze checkpoint (10 medium-maze
+# **Time on a 2-core CPU:** full mode about 1 minute with the shipped PointMaze checkpoint (10 medium-maze
 # episodes under damping 50, frozen and adapted, GD, up to 20 MPC steps); add about 12 minutes the first
 # time if the checkpoint is missing (`recipe pointmaze` is trained). Quick mode (`ADAJEPA_QUICK=1`): about
 # 20 seconds (a tiny model trained on 24 trajectories, 2 episodes of 3 MPC steps; the numbers mean nothing).
@@ -77,11 +77,15 @@ figures.plot_maze_layouts({f"held-out {i}": l for i, l in enumerate(held_out)}, 
 
 # %% [markdown]
 # ## What the dynamics shifts do
-# The same force sequence from the same start, under the default physics, low mass (0.2, the paper's
-# level) and high damping (20, the paper's level, and 50). The low-mass ball speeds up faster, but each
-# velocity component is clipped to 5 at every step, so after a few steps it moves almost like the
-# default ball: **the clip hides low mass**. Damping is not hidden: the ball levels off far below the
-# clip (near force / damping), so it covers much less ground for the same actions.
+# The same force sequence (smooth random forces, as in the data) from the same start, under the default
+# physics, low mass (0.2, the paper's level) and high damping (20, the paper's level, and 50).
+#
+# - The light ball accelerates 5 times as fast and goes farther. But each velocity component is clipped
+#   to 5 at the start of every env step, so its extra speed never builds up beyond one step's push, and
+#   at the near-full forces a planner uses the default ball runs at the clip too. In the tuning runs
+#   below this **hides low mass**: the frozen model plans as well as on clean physics.
+# - Damping is not hidden: the ball levels off far below the clip (near force / damping), so the same
+#   actions cover much less ground, and a plan made for the training physics falls short.
 
 # %%
 demo = inspection.maze_shift_demo({"default": (1.0, 1.0), "mass 0.2": (0.2, 1.0), "damping 20": (1.0, 20.0),
@@ -112,9 +116,9 @@ print(f"ball on a wall in {100 * (rollouts['contacts'] > 0).mean():.0f}% of the 
 # %%
 nm = notebook.notebook_model(QUICK, "pointmaze")
 model, payload = load_checkpoint(nm.checkpoint)
-best = payload["metrics"]["epochs"][-1]
+last = payload["metrics"]["epochs"][-1]
 print("model:", nm.source, "| trained on", payload["dataset"]["path"], f"({payload['dataset']['maze']} maze)")
-print(f"val_pred {best['val_pred']:.4f} (copying the last latent: {best['val_copy_last']:.4f})")
+print(f"val_pred {last['val_pred']:.4f} (copying the last latent: {last['val_copy_last']:.4f})")
 
 # %% [markdown]
 # ## Frozen vs adaptive under damping 50

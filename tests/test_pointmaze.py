@@ -346,3 +346,19 @@ def test_a_ball_pressed_slightly_into_a_wall_is_accepted():
 def test_bad_reset_options_are_refused(options, match):
     with pytest.raises(ValueError, match=match):
         PointMazeEnv().reset(seed=0, options=options)
+
+
+def test_maze_shift_demo_replays_the_same_actions_under_each_shift():
+    """The notebook's demo: one start and one action sequence for every setting; the default run is
+    what the env gives for those actions, and heavy damping covers less ground than the default."""
+    from adajepa_mini.inspection import maze_shift_demo
+    demo = maze_shift_demo({"default": (1.0, 1.0), "damping 50": (1.0, 50.0)}, steps=30, seed=3)
+    default, damped = demo["states"]["default"], demo["states"]["damping 50"]
+    assert default.shape == damped.shape == (31, 4) and demo["actions"].shape == (30, 2)
+    assert np.array_equal(default[0], damped[0]) and not default[0, 2:].any()
+    env = PointMazeEnv(maze=demo["layout"])
+    env.reset(options={"state": default[0]})
+    replay = np.array([env.step(a)[4]["state"] for a in demo["actions"]])
+    assert np.array_equal(replay, default[1:])  # the env is deterministic: exactly the same states
+    path = lambda s: np.linalg.norm(np.diff(s[:, :2], axis=0), axis=1).sum()  # noqa: E731
+    assert path(damped) < 0.5 * path(default)
