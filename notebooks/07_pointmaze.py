@@ -19,7 +19,7 @@
 # **Time on a 2-core CPU:** full mode about 1 minute with the shipped PointMaze checkpoint (10 medium-maze
 # episodes under damping 50, frozen and adapted, GD, up to 20 MPC steps); add about 12 minutes the first
 # time if the checkpoint is missing (`recipe pointmaze` is trained). Quick mode (`ADAJEPA_QUICK=1`): about
-# 20 seconds (a tiny model trained on 24 trajectories, 2 episodes of 3 MPC steps; the numbers mean nothing).
+# 10 seconds (a tiny model trained on 24 trajectories, 2 episodes of 3 MPC steps; the numbers mean nothing).
 #
 # PushT and PushObj shift what the camera sees; here the *physics* changes. A force-driven ball rolls
 # through a maze (MuJoCo, `adajepa_mini/PointMaze-v0`); at test time it is lighter (`mass_scale`) or
