@@ -446,6 +446,14 @@ def test_default_checkpoint_missing_is_a_clear_error(monkeypatch, tmp_path):
         viewer.launch(port=free_port())
 
 
+def test_a_pointmaze_checkpoint_is_refused_before_a_server_starts():
+    from adajepa_mini.shipped import ShippedBundle
+    from viewer.bundle import load_bundle
+
+    with pytest.raises(ValueError, match="trained on pointmaze data; the viewer plays PushT / PushObj"):
+        load_bundle(ShippedBundle("pointmaze").checkpoint)
+
+
 # ------------------------------------------------------------------------------ real browser
 PLOT_TITLES = ("latent prediction error", "cumulative success")
 DRAWN_JS = """(hexes) => {

@@ -7,7 +7,7 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from adajepa_mini.checkpoint import load_checkpoint
+from adajepa_mini.checkpoint import load_checkpoint, trained_env
 from adajepa_mini.data import load_goal_split
 from adajepa_mini.decoder import load_decoder
 from adajepa_mini.shipped import DEFAULT_NAME, ShippedBundle, decoder_beside, default_goal_source
@@ -32,6 +32,9 @@ def load_bundle(checkpoint: str | Path | None = None, data: str | None = None,
                                     "pass --checkpoint PATH (e.g. runs/quick/model.pt)")
         checkpoint = DEFAULT_CHECKPOINT
     model, payload = load_checkpoint(checkpoint)
+    if trained_env(payload) != "pushobj":
+        raise ValueError(f"checkpoint: {checkpoint} was trained on {trained_env(payload)} data; the viewer plays "
+                         "PushT / PushObj checkpoints only")
     goal_source = data or default_goal_source(str(checkpoint), payload)
     split = load_goal_split(goal_source)
     dec = None
