@@ -1,6 +1,7 @@
 """Shared helpers for the benchmark (and experiment) scripts: timing and JSON output."""
 from __future__ import annotations
 
+import argparse
 import json
 import platform
 import statistics
@@ -39,6 +40,18 @@ def env_steps_per_second(env: Any, actions: np.ndarray, repeats: int, step: Call
         for a in actions:
             step(a)
     return len(actions) / median_time(run, repeats)
+
+
+def env_speed_args(doc: str) -> argparse.Namespace:
+    """Set torch threads and parse the env-speed benchmarks' flags (steps per run, runs, frame size)."""
+    from adajepa_mini.settings import set_threads
+
+    set_threads()  # $ADAJEPA_THREADS or 1, as the CLI sets it
+    p = argparse.ArgumentParser(description=doc.splitlines()[0])
+    p.add_argument("--steps", type=int, default=5000)
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--image-size", type=int, default=64)
+    return p.parse_args()
 
 
 def report(name: str, result: dict, folder: Path = RESULTS) -> dict:

@@ -5,13 +5,10 @@ Target: >= 10,000 steps/s on a 2-core CPU.
 """
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 
 from adajepa_mini.envs import PushObjEnv
-from adajepa_mini.settings import set_threads
-from common import env_steps_per_second, report
+from common import env_speed_args, env_steps_per_second, report
 
 
 def steps_per_second(shape: str, steps: int, repeats: int, image_size: int) -> float:
@@ -20,12 +17,7 @@ def steps_per_second(shape: str, steps: int, repeats: int, image_size: int) -> f
 
 
 def main() -> None:
-    set_threads()  # $ADAJEPA_THREADS or 1, as the CLI sets it
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--steps", type=int, default=5000)
-    p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--image-size", type=int, default=64)
-    args = p.parse_args()
+    args = env_speed_args(__doc__)
     rates = {s: round(steps_per_second(s, args.steps, args.repeats, args.image_size)) for s in ("T", "+")}
     report("env_speed", {"image_size": args.image_size, "steps_per_s": rates, "target_steps_per_s": 10000,
                          "meets_target": all(r >= 10000 for r in rates.values())})

@@ -5,25 +5,17 @@ Target: >= 5,000 steps/s with the render on a 2-core CPU.
 """
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 
 from adajepa_mini.envs.layouts import diverse_layouts
 from adajepa_mini.envs.pointmaze import PointMazeEnv
-from adajepa_mini.settings import set_threads
-from common import env_steps_per_second, report
+from common import env_speed_args, env_steps_per_second, report
 
 TARGET = 5000
 
 
 def main() -> None:
-    set_threads()  # $ADAJEPA_THREADS or 1, as the CLI sets it
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--steps", type=int, default=5000)
-    p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--image-size", type=int, default=64)
-    args = p.parse_args()
+    args = env_speed_args(__doc__)
     settings = {"medium": {}, "medium_low_mass": {"mass_scale": 0.2}, "medium_high_damping": {"damping_scale": 20.0},
                 "diverse_train_0": {"maze": diverse_layouts()[0][0]}}
     actions = np.random.default_rng(0).uniform(-1, 1, (args.steps, 2))
