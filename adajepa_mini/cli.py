@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import shlex
 import sys
 from typing import Any
 
@@ -50,10 +51,10 @@ def _adapt_config(args: argparse.Namespace, **fixed: Any) -> AdaptConfig:
 
 
 def cmd_collect(args: argparse.Namespace) -> None:
-    from .data import collect, load_dataset
+    from .data import collect
 
     path = collect(config_from_args(CollectConfig, args), progress=not args.quiet)
-    meta = load_dataset(path, mmap=True).meta
+    meta = json.loads((path / "meta.json").read_text())  # just written and checked by collect
     print(json.dumps({"dataset": str(path), **meta["summary"]}, indent=2))
 
 
@@ -72,6 +73,11 @@ def cmd_train_decoder(args: argparse.Namespace) -> None:
     print(json.dumps(train_decoder(config_from_args(DecoderConfig, args), progress=not args.quiet), indent=2))
 
 
+def _command_line(args: argparse.Namespace) -> str:
+    """The command as typed, quoted so it reruns as it stands (recorded in results)."""
+    return "python -m adajepa_mini " + shlex.join(args.argv)
+
+
 def cmd_evaluate(args: argparse.Namespace) -> None:
     from .adaptation import make_adapter_factory
     from .evaluation import evaluate
@@ -80,7 +86,7 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     cfg = config_from_args(EvalConfig, args)
     label = None if adapt.preset == "frozen" or cfg.mpc.planner == "oracle" else adapt.preset
     r = evaluate(cfg, adapter_factory=make_adapter_factory(adapt), label=label, progress=not args.quiet,
-                 extra_config={"adapt": adapt.to_dict()})
+                 extra_config={"adapt": adapt.to_dict()}, command=_command_line(args))
     print(json.dumps({k: v for k, v in r.items() if k not in ("episodes", "config")}, indent=2))
 
 
@@ -94,7 +100,7 @@ def cmd_compare(args: argparse.Namespace) -> None:
     variants(list(args.presets), overrides, grid, prefix=ADAPT_PREFIX)  # every knob is checked before anything runs
     cfg = config_from_args(EvalConfig, args)
     out = compare(cfg, list(args.presets), adapt_overrides=overrides, progress=not args.quiet,
-                  command="python -m adajepa_mini " + " ".join(args.argv), grid=grid)
+                  command=_command_line(args), grid=grid)
     print(json.dumps({"methods": {k: {kk: v[kk] for kk in ("success_rate", "success_ci95", "per_seed")}
                                   for k, v in out["methods"].items()}, "paired": out["paired"]}, indent=2))
 

@@ -13,9 +13,8 @@ from typing import Any, get_type_hints
 import numpy as np
 
 from .checkpoint import load_checkpoint
-from .evaluation import EvalConfig, check_checkpoint_env, evaluate
+from .evaluation import EvalConfig, evaluate, goal_source
 from .reports import comparison_table, save_comparison_plot
-from .shipped import default_goal_source
 from .result_files import check_result_output, write_result
 from .storage import atomic_write_bytes
 from .validation import check_names
@@ -144,8 +143,7 @@ def compare(cfg: EvalConfig, presets: list[str], adapt_overrides: dict | None = 
     if out:
         check_result_output(out, companions=(".md", ".png"))
     model, payload = load_checkpoint(cfg.checkpoint)
-    check_checkpoint_env(cfg, payload)
-    data = cfg.data or (None if cfg.env == "pointmaze" else default_goal_source(cfg.checkpoint, payload))
+    data = goal_source(cfg, payload)
     base = replace(cfg, out=None, data=data)
     results = {"frozen": evaluate(base, model=model, label="frozen", progress=progress)}
     for name, ac in adapt_cfgs.items():

@@ -135,7 +135,8 @@ def make_replay(split: Any, shape: str, n: int, n_chunks: int, seed: int, shift:
     for i, st in zip(trajs, states):
         env.reset(seed=int(np.random.SeedSequence([seed, i]).generate_state(1)[0]), options={"state": st[0]})
         pixels.append(np.stack([env.render_state(st[j]) for j in t]))
-        clean.append(np.stack([env.render_state(st[j], clean=True) for j in t]))
+        if shift:  # the clean frames are kept only to score a shifted replay in the clean latent space
+            clean.append(np.stack([env.render_state(st[j], clean=True) for j in t]))
     return Replay(pixels=np.stack(pixels), clean=np.stack(clean) if shift else None,
                   proprio=proprio_from_states(states[:, t]),
                   actions=np.ascontiguousarray(actions[:, :steps].reshape(len(trajs), n_chunks, -1)),

@@ -40,6 +40,13 @@ MAX_PLAN_ROWS = 100_000
 0.25 GB at peak on the default model (measured), so planning stays within a few GB"""
 
 
+def maze_setting(cfg: dict[str, Any]) -> str:
+    """``PointMaze medium / damping 50`` from a PointMaze evaluation config (or its result ``config``)."""
+    shifts = [f"{k} {cfg.get(key, 1.0):g}" for k, key in (("mass", "mass_scale"), ("damping", "damping_scale"))
+              if cfg.get(key, 1.0) != 1]
+    return " / ".join([f"PointMaze {cfg.get('maze')}"] + shifts)
+
+
 @dataclass
 class EvalConfig:
     """Arguments of ``python -m adajepa_mini evaluate``."""
@@ -123,8 +130,7 @@ class EvalConfig:
     def title(self) -> str:
         """What the episodes face, for plot titles: shape / shift, or maze / dynamics shift, and the planner."""
         if self.env == "pointmaze":
-            shifts = [f"{k} {v:g}" for k, v in (("mass", self.mass_scale), ("damping", self.damping_scale)) if v != 1]
-            what = " / ".join([f"PointMaze {self.maze}"] + shifts)
+            what = maze_setting(asdict(self))
         else:
             what = f"{self.shape}{' / ' + self.shift if self.shift else ''}"
         return f"{what}, {self.mpc.planner.upper()}"
@@ -246,10 +252,24 @@ def cumulative_success(records: list[EpisodeRecord], max_steps: int) -> np.ndarr
     return np.array([(first <= t).mean() for t in range(1, max_steps + 1)])
 
 
+def goal_source(cfg: EvalConfig, payload: dict | None) -> str | None:
+    """The dataset whose held-out split gives the goals (None for PointMaze: its goals are generated), after
+    checking the checkpoint was trained on ``cfg.env``."""
+    if payload is not None:
+        check_checkpoint_env(cfg, payload)
+    if cfg.env == "pointmaze":
+        return None
+    data = cfg.data or default_goal_source(cfg.checkpoint, payload)
+    if data is None:
+        raise ValueError("--data is needed to draw goals (no checkpoint to take it from)")
+    return data
+
+
 def evaluate(cfg: EvalConfig, model: Any = None, adapter_factory: Any = None, label: str | None = None,
-             progress: bool = True, extra_config: dict | None = None) -> dict[str, Any]:
+             progress: bool = True, extra_config: dict | None = None, command: str = "") -> dict[str, Any]:
     """Run the evaluation; returns the result dict (also written to ``cfg.out``: summary + episode records,
-    with a PNG beside it). Options and the output are checked before any episode runs."""
+    with a PNG beside it). ``command``: the command line that made it, recorded so ``tables command`` can
+    print it. Options and the output are checked before any episode runs."""
     cfg.validate()
     planner = cfg.mpc.planner
     if planner == "oracle" and adapter_factory is not None:
@@ -262,10 +282,7 @@ def evaluate(cfg: EvalConfig, model: Any = None, adapter_factory: Any = None, la
     payload = None
     if planner != "oracle" and model is None:
         model, payload = load_checkpoint(cfg.checkpoint)
-        check_checkpoint_env(cfg, payload)
-    data = cfg.data or (None if cfg.env == "pointmaze" else default_goal_source(cfg.checkpoint, payload))
-    if data is None and cfg.env != "pointmaze":
-        raise ValueError("--data is needed to draw goals (no checkpoint to take it from)")
+    data = goal_source(cfg, payload)
     problems = make_problems(cfg, data)
     bar = tqdm(total=len(problems), desc=f"evaluate {label}", unit="ep", disable=not progress)
     if planner == "oracle":
@@ -289,7 +306,7 @@ def evaluate(cfg: EvalConfig, model: Any = None, adapter_factory: Any = None, la
               "goal_stats": goal_statistics(problems),
               "wall_s": round(time.perf_counter() - t0, 1),
               "cumulative_success": cumulative_success(records, cfg.mpc.max_steps).tolist(),
-              "config": {**cfg.to_dict(), **(extra_config or {})},
+              "config": {**cfg.to_dict(), **(extra_config or {})}, **({"command": command} if command else {}),
               "episodes": [r.to_dict() for r in records]}
     if cfg.out:
         out = Path(cfg.out)

@@ -7,7 +7,7 @@ are checked before any work (:class:`RecipeRun`).
 """
 from __future__ import annotations
 
-import shutil
+import json
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -17,8 +17,8 @@ from .data import CollectConfig, collect, concat_splits, is_dataset_dir, load_da
 from .decoder import DECODER_FILE, train_decoder
 from .envs import SHAPES
 from .shipped import ShippedBundle, shipped_dir
-from .storage import atomic_write_json, check_writable_output
-from .train import TrainConfig, is_run_dir, train
+from .storage import atomic_write_bytes, atomic_write_json, check_writable_output
+from .train import TrainConfig, check_run_output, train
 from .validation import SEED_RANGE, check_names, check_number
 
 
@@ -142,7 +142,7 @@ class RecipeRun:
         if r.unseen_shapes:
             check_writable_output(unseen_dir(self.name, self.root), "directory", True, is_ours=is_dataset_dir,
                                   what="dataset", option="root")
-        check_writable_output(run, "directory", True, is_ours=is_run_dir, what="run", option="root")
+        check_run_output(r.train_config(data, run, self.seed))  # the rules train itself applies
         return self
 
     def paths(self) -> tuple[Path, Path]:
@@ -168,12 +168,12 @@ def run_recipe(run: RecipeRun | str, progress: bool = True, **options) -> dict:
     t0 = time.perf_counter()
     data, run_dir = run.paths()
     want = r.collect_config(data, seed)
-    try:  # reuse data/<name> only if it is exactly what this recipe collects
-        have = load_dataset(data, mmap=True).meta["config"]
+    try:  # reuse data/<name> only if it is exactly what this recipe collects (train verifies it next)
+        have = json.loads((data / "meta.json").read_text())["config"] if is_dataset_dir(data) else {}
         keys = ("env", "shapes", "trajectories", "steps", "seed") + (("maze",) if want.env == "pointmaze" else ())
         reuse = all(have[k] == (list(v) if isinstance(v, tuple) else v)
                     for k, v in ((k, getattr(want, k)) for k in keys))
-    except (ValueError, KeyError):
+    except KeyError:
         reuse = False
     if not reuse:
         collect(want, progress=progress)
@@ -211,14 +211,16 @@ def ship_run(name: str, root: str = ".") -> Path:
     if r.ship_as is None:
         raise ValueError(f"recipe {name!r} is not shipped; shipped recipes: "
                          + ", ".join(k for k, v in RECIPES.items() if v.ship_as))
-    data, run = Path(root) / "data" / name, Path(root) / "runs" / name
+    data, run = RecipeRun(name, root).paths()
     bundle = ShippedBundle(r.ship_as)
     shipped_dir().mkdir(exist_ok=True)
     model, payload = load_checkpoint(run / "model.pt")
     keep = {k: v for k, v in payload.items() if k not in ("format", "version", "model_config", "state_dict", "optimizer")}
     save_checkpoint(bundle.checkpoint, model, **keep)
     if r.ship_decoder:
-        shutil.copyfile(run / DECODER_FILE, bundle.decoder)
+        atomic_write_bytes(bundle.decoder, (run / DECODER_FILE).read_bytes())
+    else:  # a decoder shipped earlier would no longer match these weights
+        bundle.decoder.unlink(missing_ok=True)
     if r.env == "pushobj":
         ds = load_dataset(data, mmap=True)
         test, meta = ds["test"], {**ds.meta["config"]}
@@ -226,5 +228,5 @@ def ship_run(name: str, root: str = ".") -> Path:
             unseen = load_dataset(unseen_dir(name, root), mmap=True)
             test, meta["unseen"] = concat_splits([test, unseen["test"]]), unseen.meta["config"]
         save_states_split(test, bundle.goals, meta=meta)
-    shutil.copyfile(run / "recipe.json", bundle.summary)
+    atomic_write_bytes(bundle.summary, (run / "recipe.json").read_bytes())
     return bundle.checkpoint

@@ -28,7 +28,7 @@ from typing import Sequence
 import numpy as np
 
 from .envs import UNSEEN_SHAPES
-from .evaluation import EvalConfig, goal_statistics, make_problems
+from .evaluation import EvalConfig, goal_statistics, make_problems, maze_setting
 from .reports import ADAPTED_COLOUR, FROZEN_COLOUR
 from .result_files import read_result, rerun_command, slim
 from .storage import atomic_write_bytes, atomic_write_figure
@@ -81,7 +81,7 @@ def evaluations_table(specs: Sequence[str]) -> list[str]:
         seeds = ", ".join(f"{100 * v:.0f}" for v in r["per_seed"].values())
         lines.append(f"| {r['label']} ({stem}) | {r['config']['planner']} | {pct(r)} | {seeds} | "
                      f"{100 * r['noop_success_rate']:.0f} | {r['plan_ms_median']:.0f} | {r['final_pos_err_median']:.1f} | "
-                     f"{r['final_angle_err_median']:.3f} |")
+                     f"{'' if r.get('final_angle_err_median') is None else format(r['final_angle_err_median'], '.3f')} |")
     lines += start_goal_line(loaded[0][1])
     lines += ["", "Commands (each `compare` runs the frozen and the adapted method on the same problems):", ""]
     return lines + list(dict.fromkeys(f"- `{cmd}`" for _, _, cmd in loaded))
@@ -107,7 +107,9 @@ def err_span(curve: list) -> str:
 
 
 def setting_of(cfg: dict) -> str:
-    """``T (clean)``, ``T / blur 7``, ..."""
+    """``T (clean)``, ``T / blur 7``, ``PointMaze medium / damping 50``, ..."""
+    if cfg.get("env") == "pointmaze":
+        return maze_setting(cfg)
     level = f" {cfg['shift_level']:g}" if cfg.get("shift_level") is not None else ""
     return cfg["shape"] + (f" / {cfg['shift']}{level}" if cfg.get("shift") else " (clean)")
 
@@ -117,7 +119,8 @@ def adaptation_rows(s: dict, clean: dict | None) -> list[str]:
     cfg, methods, curves = s["config"], s["methods"], s["pred_error_curves"]
     f = methods["frozen"]
     same = (clean is not None and clean["config"]["planner"] == cfg["planner"]
-            and (cfg.get("shift") or cfg["shape"] != clean["config"]["shape"]))
+            and (cfg.get("shift") or cfg["shape"] != clean["config"]["shape"]
+                 or any(cfg.get(k, 1.0) != 1 for k in ("mass_scale", "damping_scale"))))
     drop = f"{100 * (f['success_rate'] - clean['methods']['frozen']['success_rate']):+.1f}" if same else ""
     out = []
     for name, a in methods.items():

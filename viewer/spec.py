@@ -19,13 +19,14 @@ from adajepa_mini.envs import SHAPES, SHIFTS
 from adajepa_mini.envs.shifts import COLOUR_SHIFTS, DEFAULT_LEVELS, SHIFT_LEVEL_RANGES, check_shift
 from adajepa_mini.evaluation import EvalConfig
 from adajepa_mini.mpc import MPCConfig
+from adajepa_mini.planning import PLANNERS as PLANNER_KINDS
 from adajepa_mini.planning import CEMConfig, GDConfig
 from adajepa_mini.validation import check_number, range_text
 
 from .stream import ADAPTIVE, FROZEN
 
 MODES = {"frozen": (FROZEN,), "adaptive": (ADAPTIVE,), "side by side": (FROZEN, ADAPTIVE)}
-PLANNERS = ("cem", "gd")
+PLANNERS = tuple(PLANNER_KINDS)
 VIEWER_PRESETS = tuple(p for p in PRESETS if p not in ("frozen", "custom"))
 FAST_CEM = CEMConfig(samples=64, topk=10, iterations=5)
 FAST_GD = GDConfig(steps=30)

@@ -26,11 +26,11 @@ HEX = {FROZEN: "#1f77b4", ADAPTIVE: "#d62728"}
 def planned_agent_path(env: PushObjEnv, state: np.ndarray, raw_actions: np.ndarray) -> np.ndarray:
     """Pusher positions (K+1, 2) in world px after each of K raw env actions (K, 2), from ``state``.
 
-    ``env`` is reset to ``state`` and simulates the actions with its own physics (no rendering). The
+    ``env`` is set to ``state`` and simulates the actions with its own physics (no rendering). The
     pusher is kinematic (the block never pushes back), so this is the path the planned actions drive in
     the episode's env. ``env``'s previous state is lost: pass one kept for this purpose.
     """
-    env.reset(options={"state": np.asarray(state, dtype=np.float64)})
+    env.set_state(np.asarray(state, dtype=np.float64))
     out = [env.get_state()[:2]]
     for a in np.asarray(raw_actions, dtype=np.float64).reshape(-1, 2):
         env.simulate(a)
