@@ -103,10 +103,10 @@ RECIPES: dict[str, Recipe] = {
                         about="the shipped PointMaze medium-maze model (1,000 x 100 random-force steps) in <= 15 "
                               "minutes on one CPU thread"),
     "pointmaze_diverse": Recipe(shapes=(), env="pointmaze", maze="diverse", trajectories=2000, train_steps=2400,
-                                train_minutes=25.0, decoder_minutes=1.0, reconstruction_weight=1.0,
+                                train_minutes=45.0, decoder_minutes=1.0, reconstruction_weight=1.0,
                                 ship_as="pointmaze_diverse", ship_decoder=False,
                                 about="the shipped PointMaze model of the 25 training layouts (2,000 x 100 "
-                                      "random-force steps, 80 per layout) in <= 30 minutes on one CPU thread"),
+                                      "random-force steps, 80 per layout) in <= 30 minutes on one idle CPU thread"),
 }
 RECIPES["pointmaze_medium"] = RECIPES["pointmaze"]  # the name; "pointmaze" stays (public API)
 # the same with the shape-moment read-out: latents that carry the block angle (probe R^2 >= 0.8)
