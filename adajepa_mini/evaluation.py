@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import statistics
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
@@ -18,7 +18,7 @@ from tqdm.auto import tqdm
 
 from .checkpoint import load_checkpoint, trained_env
 from .data import ENVS, Goal, load_goal_split, sample_goals
-from .envs import SHAPES, PushObjEnv, wrap_angle
+from .envs import PLANNING_OBJECTIVES, SHAPES, PushObjEnv, wrap_angle
 from .envs.layouts import EVAL_MAZES, evaluation_tasks
 from .envs.shifts import check_shift
 from .mpc import EpisodeRecord, MPCConfig, Problem, StepEvent, run_episodes
@@ -139,7 +139,8 @@ class EvalConfig:
         """The ``config`` of a result file: the fields, with the MPC settings flattened into it (``planner``,
         ``max_steps``, ``cost_mode``, ``alpha``, ``cem``, ``gd``) where the table readers look for them."""
         out: dict[str, Any] = {}
-        for k, v in asdict(self).items():
+        key = "pushobj" if self.env == "pushobj" else ("medium" if self.maze == "medium" else "diverse")
+        for k, v in asdict(replace(self, mpc=self.mpc.with_objective(PLANNING_OBJECTIVES[key]))).items():
             out.update(v if k == "mpc" else {k: v})
         return out
 

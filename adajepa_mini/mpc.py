@@ -9,7 +9,7 @@ and the viewer can watch episodes as they run; :func:`collect_records` just drai
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Iterator, Protocol, get_type_hints
 
 import numpy as np
@@ -33,10 +33,11 @@ class MPCConfig:
     """cem or gd (``evaluate`` also takes oracle: CEM on the true simulator, no world model)"""
     max_steps: int = 20
     """MPC iterations per episode (each executes 5 env actions)"""
-    cost_mode: str = "staged"
-    """latent goal cost: last, all or staged"""
-    alpha: float = 1.0
-    """weight of the proprio part of the latent cost"""
+    cost_mode: str | None = None
+    """latent goal cost: last, all or staged (None: the task's, as the paper: PushT / PushObj staged, mazes all;
+    see ``envs.PLANNING_OBJECTIVES``)"""
+    alpha: float | None = None
+    """weight of the proprio part of the latent cost (None: the task's, as the paper: 1, medium maze 0)"""
     cem: CEMConfig = field(default_factory=CEMConfig)
     """CEM sizes (200 samples, top 30, 10 iterations, horizon 5)"""
     gd: GDConfig = field(default_factory=GDConfig)
@@ -47,8 +48,10 @@ class MPCConfig:
         ``mpc.cem.samples``); returns self. ``planners``: the planner names accepted."""
         check_choice(f"{prefix}planner", self.planner, planners, kind="planner")
         check_number(f"{prefix}max_steps", self.max_steps, *MPC_RANGES["max_steps"], integer=True)
-        check_choice(f"{prefix}cost_mode", self.cost_mode, COST_MODES, kind="cost mode")
-        check_number(f"{prefix}alpha", self.alpha, *MPC_RANGES["alpha"])
+        if self.cost_mode is not None:
+            check_choice(f"{prefix}cost_mode", self.cost_mode, COST_MODES, kind="cost mode")
+        if self.alpha is not None:
+            check_number(f"{prefix}alpha", self.alpha, *MPC_RANGES["alpha"])
         for name, sub, cls, ranges in (("cem", self.cem, CEMConfig, CEM_RANGES), ("gd", self.gd, GDConfig, GD_RANGES)):
             if not isinstance(sub, cls):
                 raise ValueError(f"{prefix}{name} must be a {cls.__name__}, got {sub!r}")
@@ -61,6 +64,12 @@ class MPCConfig:
             raise ValueError(f"{prefix}cem.topk must be at most {prefix}cem.samples ({self.cem.samples}), "
                              f"got {self.cem.topk}")
         return self
+
+    def with_objective(self, objective: tuple[str, float]) -> "MPCConfig":
+        """A copy whose ``cost_mode`` / ``alpha`` left None take the task's ``objective`` (cost mode, alpha)."""
+        mode, alpha = objective
+        return replace(self, cost_mode=mode if self.cost_mode is None else self.cost_mode,
+                       alpha=alpha if self.alpha is None else self.alpha)
 
     def make_planner(self):
         if self.planner == "cem":
@@ -211,6 +220,8 @@ def run_episodes(model: Any, problems: list[Problem], cfg: MPCConfig, adapter: A
     ``stop`` (optional, e.g. a ``threading.Event``) ends the episodes early when set.
     """
     planner = cfg.validate().make_planner()
+    if problems:  # cost_mode / alpha left None: the task's objective (all problems of a batch share the env)
+        cfg = cfg.with_objective(problems[0].env.planning_objective())
     device = next(model.parameters()).device
     history = model.cfg.history
     live = [start_episode(p) for p in problems]

@@ -117,3 +117,30 @@ def test_cli_evaluates_pointmaze_and_names_the_flag_it_refuses(tmp_path, capsys)
     assert "--shape" in capsys.readouterr().err
     assert main(["evaluate", "--mass-scale", "0.2", "--planner", "oracle", "--quiet"]) == 2
     assert "--mass-scale" in capsys.readouterr().err
+
+
+def test_planning_objective_is_the_papers_per_task_unless_set():
+    from adajepa_mini.envs import PLANNING_OBJECTIVES, PointMazeEnv, PushObjEnv
+    assert PointMazeEnv(maze="medium").planning_objective() == ("all", 0.0)
+    assert PointMazeEnv(maze=diverse_layouts()[1][0]).planning_objective() == ("all", 1.0)
+    assert PushObjEnv().planning_objective() == ("staged", 1.0) == PLANNING_OBJECTIVES["pushobj"]
+    got = {maze: (maze_cfg(maze=maze).to_dict()["cost_mode"], maze_cfg(maze=maze).to_dict()["alpha"])
+           for maze in ("medium", "heldout")}
+    assert got == {"medium": ("all", 0.0), "heldout": ("all", 1.0)}
+    push = EvalConfig(checkpoint="x").to_dict()
+    assert (push["cost_mode"], push["alpha"]) == ("staged", 1.0)
+    mine = maze_cfg(mpc=MPCConfig(planner="gd", cost_mode="last", alpha=2.0)).to_dict()
+    assert (mine["cost_mode"], mine["alpha"]) == ("last", 2.0)        # a set value is kept
+    assert MPCConfig(alpha=3.0).with_objective(("all", 0.0)) == MPCConfig(cost_mode="all", alpha=3.0)
+
+
+def test_episodes_plan_with_the_task_objective_when_left_unset(tmp_path, tiny_maze_world):
+    _, model = tiny_maze_world(tmp_path)
+    gd = GDConfig(steps=3)
+    finals = {}
+    for name, mpc in {"unset": MPCConfig(planner="gd", max_steps=2, gd=gd),
+                      "paper": MPCConfig(planner="gd", max_steps=2, gd=gd, cost_mode="all", alpha=0.0),
+                      "other": MPCConfig(planner="gd", max_steps=2, gd=gd, cost_mode="last", alpha=1.0)}.items():
+        r = evaluate(maze_cfg(episodes=2, mpc=mpc), model=model, progress=False)
+        finals[name] = [e["steps"][-1]["state"] for e in r["episodes"]]
+    assert finals["unset"] == finals["paper"] and finals["other"] != finals["paper"]

@@ -5,6 +5,7 @@ command and PushObj user would otherwise pay).
 """
 from typing import Any
 
+from .goal_env import PLANNING_OBJECTIVES
 from .layouts import MAZES, MEDIUM_MAZE, diverse_layouts
 from .pushobj import (IMAGE_SIZE_RANGE, STATE_FIELDS, STATE_RANGES, PushObjEnv, check_action, check_state,
                       success, wrap_angle)
@@ -38,4 +39,4 @@ def register_envs() -> None:
 __all__ = ["PushObjEnv", "success", "wrap_angle", "check_state", "check_action", "SHAPES", "TRAIN_SHAPES",
            "UNSEEN_SHAPES", "get_shape", "SHIFTS", "SHIFT_LEVEL_RANGES", "IMAGE_SIZE_RANGE", "STATE_FIELDS",
            "STATE_RANGES", "ENV_IDS", "register_envs", "PointMazeEnv", "MASS_SCALE_RANGE", "DAMPING_SCALE_RANGE",
-           "MAZES", "MEDIUM_MAZE", "diverse_layouts"]
+           "MAZES", "MEDIUM_MAZE", "diverse_layouts", "PLANNING_OBJECTIVES"]

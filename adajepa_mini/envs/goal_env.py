@@ -15,12 +15,23 @@ import numpy as np
 from ..validation import check_reset_options
 
 RESET_OPTIONS = ("state", "goal_state")
+PLANNING_OBJECTIVES: dict[str, tuple[str, float]] = {"pushobj": ("staged", 1.0), "medium": ("all", 0.0),
+                                                     "diverse": ("all", 1.0)}
+"""the paper's latent goal cost per task, (cost mode, proprio weight alpha), from the official configs:
+PushT / PushObj ``staged`` with alpha 1; the medium maze ``all`` with alpha 0 (image latents only); the
+diverse mazes ``all`` with alpha 1. ``MPCConfig`` uses it where ``cost_mode`` / ``alpha`` are left None."""
 
 
 class GoalEnv(gym.Env):
     """Reset to a random or given state with an optional goal; ``terminated`` (reward 1) on success."""
 
     goal_state: np.ndarray | None = None
+    objective_key: str = "pushobj"
+    """which of PLANNING_OBJECTIVES this env's tasks plan with"""
+
+    def planning_objective(self) -> tuple[str, float]:
+        """The paper's (cost mode, alpha) for this env's tasks (see PLANNING_OBJECTIVES)."""
+        return PLANNING_OBJECTIVES[self.objective_key]
 
     def render(self) -> np.ndarray | None:
         if self.render_mode == "rgb_array":

@@ -34,7 +34,7 @@ import numpy as np
 
 from ..validation import check_action, check_number, check_vector
 from .goal_env import GoalEnv
-from .layouts import MEDIUM_JITTER, Layout, cell_to_xy, get_layout, open_cells, xy_to_cell
+from .layouts import MEDIUM_JITTER, MEDIUM_MAZE, Layout, cell_to_xy, get_layout, open_cells, xy_to_cell
 from .pushobj import IMAGE_SIZE_RANGE
 
 TIMESTEP = 0.01
@@ -119,6 +119,7 @@ class PointMazeEnv(GoalEnv):
     def __init__(self, maze: object = "medium", mass_scale: float = 1.0, damping_scale: float = 1.0,
                  image_size: int = 64, render_mode: str | None = None):
         self.layout = get_layout(maze)
+        self.objective_key = "medium" if self.layout == MEDIUM_MAZE else "diverse"
         check_number("mass_scale", mass_scale, *MASS_SCALE_RANGE)          # checked before any work
         check_number("damping_scale", damping_scale, *DAMPING_SCALE_RANGE)
         self.image_size = check_number("image_size", image_size, *IMAGE_SIZE_RANGE, integer=True)
