@@ -28,12 +28,15 @@
 # never written.
 #
 # Adaptation only makes sense when the model is *wrong*: on in-distribution goals an update mostly adds
-# noise. So updates are gated by surprise: the weights move only when the prediction loss on the buffer
-# exceeds `AdaptConfig().gate` (the loss is about 0.005 on clean PushT transitions, 0.2 when the image is
-# darkened). This notebook therefore runs its episodes under the `dark` shift (half brightness).
+# noise. The library's default is the paper's loop (an update after every executed chunk); a *surprise
+# gate* is an option (`AdaptConfig(gate=0.05)`): the weights then move only when the prediction loss on
+# the buffer exceeds it (the loss is about 0.005 on clean PushT transitions, 0.2 when the image is
+# darkened). This notebook runs its episodes under the `dark` shift (half brightness), where the model is
+# wrong.
 
 # %%
 import os
+from dataclasses import replace
 
 QUICK = os.environ.get("ADAJEPA_QUICK") == "1"
 EPISODES = 2 if QUICK else 10   # fewer than evaluate's EvalConfig().episodes, to stay fast
@@ -63,8 +66,7 @@ print("model:", nm.source)
 # ## Which weights adapt
 # The library's defaults (`AdaptConfig()`): the preset `predlast+enclast` adapts the last predictor block,
 # the predictor's final norm and the encoder's projection head, with a fresh Adam every MPC step, on the
-# buffer of recent transitions, behind the surprise gate (`AdaptConfig(gate=0)` adapts on every step, as
-# in the paper).
+# buffer of recent transitions, after every MPC step as in the paper (`gate` 0).
 
 # %%
 adapt_cfg = AdaptConfig()
@@ -73,11 +75,14 @@ print({k: knobs[k] for k in ("preset", "pred_lr", "enc_lr", "optimizer", "steps"
 print("\n".join(select_parameters(model, adapt_cfg)))
 
 # %% [markdown]
-# ## The surprise gate on a clean episode
-# The same loop on an undistorted goal: the model predicts well, so (almost) no step passes the gate.
+# ## The surprise gate (an option) on a clean episode
+# The same loop on an undistorted goal, with the gate option at 0.05: the model predicts well, so (almost)
+# no step passes the gate and the episode plans as the frozen model would. Without it (the default) every
+# step updates, which on clean goals costs success (see the README's table).
 
 # %%
-clean_trace = inspection.trace_episode(model, clean_problems, mpc, make_adapter_factory(adapt_cfg)(model, 1))
+gated_cfg = replace(adapt_cfg, gate=0.05)
+clean_trace = inspection.trace_episode(model, clean_problems, mpc, make_adapter_factory(gated_cfg)(model, 1))
 clean_steps = clean_trace["records"][0].steps
 print(f"clean episode: {sum(s.adapt['updated'] for s in clean_steps)} of {len(clean_steps)} MPC steps updated the "
       f"weights; newest-transition loss median {sorted(s.adapt['new_loss_before'] for s in clean_steps)[len(clean_steps) // 2]:.4f}")

@@ -124,7 +124,8 @@ print(f"val_pred {last['val_pred']:.4f} (copying the last latent: {last['val_cop
 # ## Frozen vs adaptive under damping 50
 # The same medium-maze tasks (seed 100: start and goal more than 3 cells apart) for both runs, each in
 # an env with 50 times the joint damping; GD planner; the library's default adaptation
-# (`predlast+enclast` behind the surprise gate). Paired: the only difference is the adapter.
+# (`predlast+enclast`, an update after every MPC step as in the paper). Paired: the only difference is the
+# adapter.
 
 # %%
 problems = notebook.notebook_problems(nm, EPISODES, seed=SEED, maze="medium", damping_scale=50.0)
@@ -135,14 +136,14 @@ display(Markdown(reports.markdown_table(reports.summary_rows(results))))
 figures.plot_cumulative(results, MAX_STEPS, f"PointMaze medium, damping 50, GD: frozen vs {adapt_cfg.preset}");
 
 # %% [markdown]
-# (The position error is in maze cells here.) Which episodes changed, and how often the gate let an
-# update through:
+# (The position error is in maze cells here.) Which episodes changed, and how many MPC steps updated the
+# weights (all of them: no gate):
 
 # %%
 paired = [("yes" if f.success else "no", "yes" if a.success else "no") for f, a in zip(*results.values())]
 print("(frozen, adapted) success per episode:", paired)
 steps = [s for r in results["adapted"] for s in r.steps if s.adapt]
-print(f"the gate opened in {np.mean([bool(s.adapt['updated']) for s in steps]):.0%} of {len(steps)} MPC steps")
+print(f"the weights were updated in {np.mean([bool(s.adapt['updated']) for s in steps]):.0%} of {len(steps)} MPC steps")
 
 # %%
 i = next((k for k, (f, a) in enumerate(zip(*results.values())) if a.success and not f.success), 0)

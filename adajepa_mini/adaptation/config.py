@@ -57,11 +57,12 @@ class AdaptConfig:
     """k: adapt after every k-th executed chunk (the buffer still receives every chunk)"""
     stop_grad: bool = True
     """detach the targets of the adaptation loss (False: the paper's ablation)"""
-    gate: float = 0.05
+    gate: float = 0.0
     """surprise gate: update only when the loss named by ``gate_on`` before the update exceeds this
-    (latent MSE; 0 = always, as in the paper). Shipped PushT model: validation loss 0.006, clean MPC
-    transitions 0.005 median / 0.065 at the 99th percentile, dark 0.2, snp 0.3-0.6; 0.05 chosen on
-    tuning seed 100 (results/tune_gate*_seed100.md)"""
+    (latent MSE; 0 = always, the paper's loop and the default). An option, shown as its own row: on the
+    shipped PushT model (validation loss 0.006; clean MPC transitions 0.005 median / 0.065 at the 99th
+    percentile, dark 0.2, snp 0.3-0.6) 0.05, chosen on tuning seed 100 (results/tune_gate*_seed100.md),
+    leaves clean episodes frozen"""
     gate_on: str = "buffer"
     """what the gate looks at: "buffer" (the adaptation loss on the whole buffer: a lone contact spike
     on clean goals is averaged away, a shift is not) or "newest" (the newest transition only)"""
