@@ -16,6 +16,7 @@ from typing import Any, Iterator
 
 import torch
 
+from .envs.pushobj import recorded_physics
 from .model import ModelConfig, WorldModel
 from .storage import atomic_write_bytes
 
@@ -131,3 +132,10 @@ def trained_env(payload: dict) -> str:
     """The env family a checkpoint was trained on: ``pointmaze`` when its dataset record names maze
     layouts, else ``pushobj``."""
     return "pointmaze" if "layouts" in payload.get("dataset", {}) else "pushobj"
+
+
+def trained_physics(payload: dict) -> dict[str, Any]:
+    """The PushObj physics options (``contact_friction``, ``inertia``) of a checkpoint's training data, as its
+    ``dataset`` record holds them; a checkpoint whose record names none was trained on friction 1 and the true
+    inertia (:data:`~adajepa_mini.envs.pushobj.UNRECORDED_PHYSICS`). Episodes for the checkpoint run under these."""
+    return recorded_physics(payload.get("dataset"), "checkpoint dataset record")

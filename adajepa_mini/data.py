@@ -24,7 +24,8 @@ from tqdm.auto import tqdm
 from .dataset_files import (ARRAYS, FORMAT, SPLITS, VERSION, DatasetError, OfflineDataset, Split,  # noqa: F401
                             array_crc32, concat_splits, is_dataset_dir, load_dataset, load_goal_split,
                             save_states_split)
-from .envs import IMAGE_SIZE_RANGE, MEDIUM_MAZE, SHAPES, PushObjEnv, diverse_layouts, wrap_angle
+from .envs import (IMAGE_SIZE_RANGE, MEDIUM_MAZE, PHYSICS_DEFAULTS, SHAPES, PushObjEnv, check_physics, diverse_layouts,
+                   wrap_angle)
 from .storage import atomic_directory, atomic_write_json, check_writable_output
 from .validation import check_choice, check_names, check_number, check_unused
 
@@ -141,6 +142,12 @@ class CollectConfig:
     """replace an existing dataset directory (only once the new one is complete)"""
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     """exploration policy (pushobj only; pointmaze uses maze_exploration.MazePolicyConfig)"""
+    contact_friction: float = PHYSICS_DEFAULTS["contact_friction"]
+    """pushobj only: pusher-block friction coefficient in [0, 2] (0: frictionless, like the PushT lineage;
+    data that records none was collected with 1)"""
+    inertia: str = PHYSICS_DEFAULTS["inertia"]
+    """pushobj only: the block's mass distribution, true (its true centre of gravity and moment) or lineage
+    (the PushT lineage's: 3000 for T instead of 1932)"""
 
     def validate(self) -> None:
         """Check every option before any work: one ValueError naming the option, the value and the range."""
@@ -150,9 +157,11 @@ class CollectConfig:
             raise ValueError(f"unknown env {self.env!r}; valid envs: {', '.join(ENVS)}")
         if self.env == "pointmaze":
             check_choice("maze", self.maze, MAZE_DATASETS, kind="maze")
-            check_unused(self, ["shapes", "policy"], "with env 'pointmaze' (a ball in a maze: no block, no pushes)")
+            check_unused(self, ["shapes", "policy", "contact_friction", "inertia"],
+                         "with env 'pointmaze' (a ball in a maze: no block, no pushes)")
         else:
             check_unused(self, ["maze"], f"with env {self.env!r} (mazes are for pointmaze)")
+            self.physics()
         check_names("shapes", self.shapes, SHAPES, kind="shape")
         for name, (lo, hi) in COLLECT_RANGES.items():
             check_number(name, getattr(self, name), lo, hi, integer=True)
@@ -167,6 +176,10 @@ class CollectConfig:
         if not isinstance(self.policy, PolicyConfig):
             raise ValueError(f"policy must be a PolicyConfig, got {self.policy!r}")
         self.policy.validate()
+
+    def physics(self) -> dict[str, Any]:
+        """The PushObj physics options, checked (``PushObjEnv(**physics)``; recorded in ``env_config``)."""
+        return check_physics(self.contact_friction, self.inertia)
 
 
 def rollout(env: Any, policy: Callable[[np.ndarray], np.ndarray], steps: int, seed: int):
@@ -199,7 +212,7 @@ def maze_layouts(maze: str) -> tuple:
 
 
 def _collect_pushobj(cfg: CollectConfig, progress: bool) -> tuple[dict[str, np.ndarray], list[str]]:
-    envs = {s: PushObjEnv(shape=s, image_size=cfg.image_size) for s in cfg.shapes}
+    envs = {s: PushObjEnv(shape=s, image_size=cfg.image_size, **cfg.physics()) for s in cfg.shapes}
     runs, shapes = [], []
     for i in tqdm(range(cfg.trajectories), desc="collect", unit="traj", disable=not progress):
         shape = cfg.shapes[i % len(cfg.shapes)]
@@ -211,15 +224,17 @@ def _collect_pushobj(cfg: CollectConfig, progress: bool) -> tuple[dict[str, np.n
 
 
 def record_exploration(shape: str, n: int, steps: int, seed: int, policy: PolicyConfig | None = None,
-                       max_tries: int = 10) -> Split:
+                       max_tries: int = 10, physics: dict[str, Any] | None = None) -> Split:
     """``n`` fresh exploration trajectories of ``shape`` (states only) that touch the block, as collect
-    records them (trajectory i seeded by [seed, i]; untouched ones are skipped, at most ``max_tries`` x n tried)."""
+    records them (trajectory i seeded by [seed, i]; untouched ones are skipped, at most ``max_tries`` x n tried),
+    under ``physics`` (PushObjEnv's physics options, e.g. a checkpoint's ``trained_physics``; None: the defaults)."""
     check_names("shape", (shape,), SHAPES, kind="shape")
     n = check_number("trajectories", n, 1, COLLECT_RANGES["trajectories"][1], integer=True)
     steps = check_number("steps", steps, *COLLECT_RANGES["steps"], integer=True)
+    physics = check_physics(**(physics or {}))
     policy = policy or PolicyConfig()
     policy.validate()
-    env, runs = PushObjEnv(shape=shape, image_size=8), []  # states only: the frames are not kept
+    env, runs = PushObjEnv(shape=shape, image_size=8, **physics), []  # states only: the frames are not kept
     for i in range(max_tries * n):
         if len(runs) == n:
             break
@@ -258,7 +273,7 @@ def collect(cfg: CollectConfig, progress: bool = True) -> Path:
     else:
         arrays, labels = _collect_pushobj(cfg, progress)
         touched = arrays["contacts"].sum(1) > 0
-        env_config["shapes"] = list(cfg.shapes)
+        env_config.update(shapes=list(cfg.shapes), **cfg.physics())
     n_test = int(round(cfg.test_fraction * cfg.trajectories))
     is_test = np.zeros(cfg.trajectories, bool)
     if n_test:

@@ -227,6 +227,24 @@ def concat_splits(splits: list[Split]) -> Split:
                  shapes=[s for sp in splits for s in sp.shapes])
 
 
+def recorded_env_settings(source: str | Path) -> dict:
+    """The env settings a goal source records: a dataset directory's ``env_config``, or the collect config a
+    states-only ``.npz`` carries ({} when it carries none). Read for the physics a dataset was collected with
+    (:func:`adajepa_mini.envs.pushobj.recorded_physics`)."""
+    source = Path(source)
+    try:
+        if source.suffix == ".npz":
+            with np.load(source, allow_pickle=False) as z:
+                meta = json.loads(str(z["meta"])) if "meta" in z.files else {}
+        else:
+            meta = json.loads((source / "meta.json").read_text()).get("env_config", {})
+    except (OSError, ValueError, KeyError, EOFError, AttributeError, zipfile.BadZipFile, zlib.error) as e:
+        raise DatasetError(f"{source} is missing or corrupt: its recorded env settings are unreadable ({e})") from e
+    if not isinstance(meta, dict):
+        raise DatasetError(f"{source} is corrupt: its recorded env settings are not a mapping ({meta!r})")
+    return meta
+
+
 def load_goal_split(source: str | Path, split: str = "test") -> Split:
     """The split to draw goals from: a dataset directory, or a states-only ``.npz`` from save_states_split."""
     source = Path(source)

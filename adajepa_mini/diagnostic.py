@@ -21,7 +21,8 @@ the planner imagines), next to the frozen model. Errors are latent MSEs in these
 Replays: the stored states of the held-out split are re-rendered (exactly; re-simulating recorded actions
 would not reproduce the contacts) by an env with the shift, its noise seeded per trajectory by
 [seed, trajectory]; a shape without stored trajectories is recorded fresh with the exploration policy
-(:func:`adajepa_mini.data.record_exploration`). ``python -m adajepa_mini.diagnostic --help``.
+(:func:`adajepa_mini.data.record_exploration`) in the physics of the checkpoint's training data.
+``python -m adajepa_mini.diagnostic --help``.
 """
 from __future__ import annotations
 
@@ -114,9 +115,10 @@ class Replay:
 
 
 def make_replay(split: Any, shape: str, n: int, n_chunks: int, seed: int, shift: str | None = None,
-                shift_level: float | None = None, image_size: int = 64) -> Replay:
-    """``n`` trajectories of ``shape`` (drawn by ``seed`` from the split, or recorded fresh when it has none),
-    ``n_chunks`` chunks each, re-rendered with the shift (noise seeded by [seed, trajectory])."""
+                shift_level: float | None = None, image_size: int = 64, physics: dict | None = None) -> Replay:
+    """``n`` trajectories of ``shape`` (drawn by ``seed`` from the split, or recorded fresh under ``physics``
+    (PushObj's physics options; None: the defaults) when it has none), ``n_chunks`` chunks each, re-rendered
+    with the shift (noise seeded by [seed, trajectory])."""
     steps = n_chunks * FRAMESKIP
     pool = [i for i, s in enumerate(split.shapes) if s == shape] if split is not None else []
     if pool and split.states.shape[1] - 1 < steps:
@@ -127,7 +129,7 @@ def make_replay(split: Any, shape: str, n: int, n_chunks: int, seed: int, shift:
         trajs, source = sorted(int(pool[j]) for j in pick), "stored"
         states, actions = np.asarray(split.states)[trajs], np.asarray(split.actions)[trajs]
     else:
-        rec = record_exploration(shape, n, steps, seed)
+        rec = record_exploration(shape, n, steps, seed, physics=physics)
         trajs, source, states, actions = list(range(n)), "recorded", rec.states, rec.actions
     t = np.arange(n_chunks + 1) * FRAMESKIP
     env = PushObjEnv(shape=shape, shift=shift, shift_level=shift_level, image_size=image_size)
@@ -303,14 +305,14 @@ def build_configs(presets: list[str], base: AdaptConfig, grid: dict[str, list], 
 def run(cfg: DiagnosticConfig, configs: dict[str, AdaptConfig], command: str = "", progress: bool = False) -> dict:
     """Load the checkpoint and the split, replay the setting, run the diagnostic and write its outputs."""
     from .checkpoint import load_checkpoint
-    from .shipped import ShippedBundle, default_goal_source
+    from .shipped import ShippedBundle, default_goal_source, episode_physics
 
     cfg.validate()
     ckpt = cfg.checkpoint or str(ShippedBundle("pusht").checkpoint)
     model, payload = load_checkpoint(ckpt)
     split = load_goal_split(cfg.data or default_goal_source(ckpt, payload))
     replay = make_replay(split, cfg.shape, cfg.trajectories, cfg.chunks + cfg.horizon, cfg.seed, cfg.shift,
-                         cfg.shift_level, model.cfg.image_size)
+                         cfg.shift_level, model.cfg.image_size, physics=episode_physics(ckpt, payload))
     result = run_diagnostic(model, replay, configs, cfg.chunks, cfg.horizon, progress)
     shift = f"{cfg.shift}{'' if cfg.shift_level is None else ' ' + str(cfg.shift_level)}" if cfg.shift else "clean"
     result = {"setting": f"{Path(ckpt).name}, shape {cfg.shape}, {shift}, {len(replay.trajectories)} {replay.source} "

@@ -25,7 +25,7 @@ from .mpc import EpisodeRecord, MPCConfig, Problem, StepEvent, run_episodes
 from .oracle import OracleConfig, run_oracle
 from .reports import save_cumulative_plot
 from .result_files import check_result_output, write_result
-from .shipped import default_goal_source
+from .shipped import default_goal_source, episode_physics
 from .validation import SEED_RANGE, check_choice, check_number, check_unused
 
 PLANNERS = ("cem", "gd", "oracle")
@@ -164,16 +164,19 @@ def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return (max(0.0, c - h), min(1.0, c + h))
 
 
-def make_problems(cfg: EvalConfig, data: str | None) -> list[Problem]:
+def make_problems(cfg: EvalConfig, data: str | None, physics: dict[str, Any] | None = None) -> list[Problem]:
     """The evaluation episodes for every seed (start/goal pairs fixed by the seed). PointMaze goals come
-    from :func:`adajepa_mini.envs.layouts.evaluation_tasks` (``data`` is not used)."""
+    from :func:`adajepa_mini.envs.layouts.evaluation_tasks` (``data`` is not used). PushObj envs get
+    ``physics`` (default: :func:`~adajepa_mini.shipped.episode_physics` of ``cfg.checkpoint``, so the physics
+    of the checkpoint's training data; without a checkpoint, that of ``data``)."""
     if cfg.env == "pointmaze":
         return maze_problems(cfg)
     test = load_goal_split(data)
+    physics = episode_physics(cfg.checkpoint, data=data) if physics is None else physics
     problems = []
     for seed in cfg.seeds:
         for i, g in enumerate(sample_goals(test, cfg.episodes, seed=seed, offset=cfg.goal_offset, shape=cfg.shape)):
-            env = PushObjEnv(shape=g.shape, shift=cfg.shift, shift_level=cfg.shift_level)
+            env = PushObjEnv(shape=g.shape, shift=cfg.shift, shift_level=cfg.shift_level, **physics)
             problems.append(Problem(seed=seed, index=i, goal=g, env=env))
     return problems
 
@@ -283,7 +286,8 @@ def evaluate(cfg: EvalConfig, model: Any = None, adapter_factory: Any = None, la
     if planner != "oracle" and model is None:
         model, payload = load_checkpoint(cfg.checkpoint)
     data = goal_source(cfg, payload)
-    problems = make_problems(cfg, data)
+    physics = episode_physics(cfg.checkpoint, payload, data) if cfg.env == "pushobj" else None
+    problems = make_problems(cfg, data, physics)
     bar = tqdm(total=len(problems), desc=f"evaluate {label}", unit="ep", disable=not progress)
     if planner == "oracle":
         records = []
@@ -306,7 +310,8 @@ def evaluate(cfg: EvalConfig, model: Any = None, adapter_factory: Any = None, la
               "goal_stats": goal_statistics(problems),
               "wall_s": round(time.perf_counter() - t0, 1),
               "cumulative_success": cumulative_success(records, cfg.mpc.max_steps).tolist(),
-              "config": {**cfg.to_dict(), **(extra_config or {})}, **({"command": command} if command else {}),
+              "config": {**cfg.to_dict(), **({"physics": physics} if physics else {}), **(extra_config or {})},
+              **({"command": command} if command else {}),
               "episodes": [r.to_dict() for r in records]}
     if cfg.out:
         out = Path(cfg.out)

@@ -70,12 +70,13 @@ def plan_on_simulator(sim: Any, state: np.ndarray, goal: np.ndarray, mean: np.nd
 
 
 def simulator(p: Problem) -> Any:
-    """A second env with the problem's physics to plan in: PushObj of the goal's shape (the visual shift does
-    not change the physics), or PointMaze of the problem's layout, mass and damping."""
+    """A second env with the problem's physics to plan in: PushObj of the goal's shape and the problem env's
+    physics options (the visual shift does not change the physics), or PointMaze of the problem's layout,
+    mass and damping."""
     if len(p.goal.goal_state) == 4:
         from .envs.pointmaze import PointMazeEnv
         return PointMazeEnv(maze=p.env.layout, mass_scale=p.env.mass_scale, damping_scale=p.env.damping_scale)
-    return PushObjEnv(shape=p.goal.shape)
+    return PushObjEnv(shape=p.goal.shape, **p.env.physics)
 
 
 def run_oracle(problems: list[Problem], cfg: OracleConfig) -> list[EpisodeRecord]:

@@ -15,7 +15,7 @@ from pathlib import Path
 from .checkpoint import load_checkpoint, save_checkpoint
 from .data import CollectConfig, collect, concat_splits, is_dataset_dir, load_dataset, save_states_split
 from .decoder import DECODER_FILE, train_decoder
-from .envs import SHAPES
+from .envs import SHAPES, recorded_physics
 from .shipped import ShippedBundle, shipped_dir
 from .storage import atomic_write_bytes, atomic_write_json, check_writable_output
 from .train import TrainConfig, check_run_output, train
@@ -179,7 +179,9 @@ def run_recipe(run: RecipeRun | str, progress: bool = True, **options) -> dict:
         keys = ("env", "shapes", "trajectories", "steps", "seed") + (("maze",) if want.env == "pointmaze" else ())
         reuse = all(have[k] == (list(v) if isinstance(v, tuple) else v)
                     for k, v in ((k, getattr(want, k)) for k in keys))
-    except KeyError:
+        if want.env == "pushobj":  # data collected before the physics options has friction 1: not reused
+            reuse = reuse and recorded_physics(have) == want.physics()
+    except (KeyError, ValueError):
         reuse = False
     if not reuse:
         collect(want, progress=progress)

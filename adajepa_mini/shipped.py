@@ -16,8 +16,10 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from .checkpoint import load_checkpoint, trained_env
+from .checkpoint import load_checkpoint, read_checkpoint, trained_env, trained_physics
+from .dataset_files import recorded_env_settings
 from .decoder import DECODER_FILE, load_decoder
+from .envs.pushobj import PHYSICS_DEFAULTS, recorded_physics
 
 DEFAULT_NAME = "pusht"
 """the bundle the viewer and the notebooks use unless told otherwise"""
@@ -72,6 +74,22 @@ def default_goal_source(checkpoint: str | None, payload: dict | None) -> str | N
         return str(path)
     raise ValueError(f"the checkpoint's dataset {path} is not here and no {Path(checkpoint).stem + GOALS_SUFFIX} "
                      "ships beside it; pass --data")
+
+
+def episode_physics(checkpoint: str | Path | None = None, payload: dict | None = None,
+                    data: str | Path | None = None) -> dict[str, Any]:
+    """The PushObj physics options (``contact_friction``, ``inertia``) that episodes for a checkpoint run under:
+    those of its training data (:func:`~adajepa_mini.checkpoint.trained_physics` of ``payload``, read from
+    ``checkpoint`` when not given), so a model is always evaluated in the physics it learned. Without a
+    checkpoint (the oracle): the physics the goal source ``data`` was collected with; with neither, the
+    defaults. A record that names no physics means friction 1 and the true inertia (the data before them)."""
+    if payload is None and checkpoint is not None:
+        payload = read_checkpoint(checkpoint)
+    if payload is not None:
+        return trained_physics(payload)
+    if data is not None:
+        return recorded_physics(recorded_env_settings(data), f"goal data {data}")
+    return dict(PHYSICS_DEFAULTS)
 
 
 class LoadedBundle(NamedTuple):

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from adajepa_mini.adaptation import AdaptConfig, Adapter
-from adajepa_mini.checkpoint import load_checkpoint
+from adajepa_mini.checkpoint import load_checkpoint, trained_physics
 from adajepa_mini.data import FRAMESKIP, load_goal_split
 from adajepa_mini.envs import PushObjEnv
 from adajepa_mini.settings import set_threads
@@ -54,9 +54,9 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=6)
     p.add_argument("--chunks", type=int, default=8)
     args = p.parse_args()
-    model, _ = load_checkpoint(args.checkpoint)
+    model, payload = load_checkpoint(args.checkpoint)
     split = load_goal_split(args.data)
-    env = PushObjEnv("T", shift=args.shift)
+    env = PushObjEnv("T", shift=args.shift, **trained_physics(payload))  # the physics the model was trained in
     data = [chunks(model, split, env, i, args.chunks) for i in range(args.episodes)]
     rows = {}
     for name, kw in CONFIGS.items():

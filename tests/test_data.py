@@ -19,7 +19,7 @@ def dataset(tmp_path_factory):
 
 def test_collect_load_round_trip(dataset):
     meta, train, test = dataset.meta, dataset["train"], dataset["test"]
-    assert meta["env_config"] == {"image_size": 64, "shapes": ["T", "L"]}
+    assert meta["env_config"] == {"image_size": 64, "shapes": ["T", "L"], "contact_friction": 0.0, "inertia": "true"}
     assert meta["config"]["seed"] == 7 and meta["version"] == D.VERSION
     assert len(train) == 18 and len(test) <= 6
     assert train.states.shape == (18, 41, 7) and train.actions.shape == (18, 40, 2)

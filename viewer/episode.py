@@ -17,18 +17,22 @@ from adajepa_mini.data import Goal, load_goal_split, sample_goals
 from adajepa_mini.envs import PushObjEnv
 from adajepa_mini.model import to_uint8_image
 from adajepa_mini.mpc import Problem, run_episodes
+from adajepa_mini.shipped import episode_physics
 
 from .spec import EVAL_EPISODES, GOAL_OFFSET, RunSpec
 from .stream import ADAPTIVE, EpisodeStream
 
 
 class EpisodeRunner:
-    """Runs RunSpecs with one world model, goals from ``goal_source`` and an optional decoder."""
+    """Runs RunSpecs with one world model, goals from ``goal_source`` and an optional decoder, in the physics
+    of the checkpoint's training data (:func:`~adajepa_mini.shipped.episode_physics`; without a checkpoint,
+    that of the goal source)."""
 
     def __init__(self, model: Any, goal_source: str, decoder: Any = None, goal_split: Any = None,
                  checkpoint: str | None = None):
         self.model, self.goal_source, self.decoder, self.checkpoint = model, goal_source, decoder, checkpoint
         self._split = goal_split
+        self.physics = episode_physics(checkpoint, data=goal_source)
 
     def goal_split(self) -> Any:
         """The split goals are drawn from (loaded once)."""
@@ -40,7 +44,7 @@ class EpisodeRunner:
         """The evaluation harness's episode (seed, index) for the spec's shape (a fresh env each call)."""
         goal = sample_goals(self.goal_split(), max(EVAL_EPISODES, spec.index + 1), seed=spec.seed,
                             offset=GOAL_OFFSET, shape=spec.shape)[spec.index]
-        env = PushObjEnv(shape=goal.shape, shift=spec.shift, shift_level=spec.shift_level)
+        env = PushObjEnv(shape=goal.shape, shift=spec.shift, shift_level=spec.shift_level, **self.physics)
         return Problem(seed=spec.seed, index=spec.index, goal=goal, env=env)
 
     def decode(self, z: np.ndarray) -> np.ndarray:

@@ -6,8 +6,9 @@ command and PushObj user would otherwise pay).
 from typing import Any
 
 from .layouts import MAZES, MEDIUM_MAZE, diverse_layouts
-from .pushobj import (IMAGE_SIZE_RANGE, STATE_FIELDS, STATE_RANGES, PushObjEnv, check_action, check_state,
-                      success, wrap_angle)
+from .pushobj import (CONTACT_FRICTION_RANGE, IMAGE_SIZE_RANGE, INERTIA_MODELS, PHYSICS_DEFAULTS, STATE_FIELDS,
+                      STATE_RANGES, UNRECORDED_PHYSICS, PushObjEnv, check_action, check_physics, check_state,
+                      recorded_physics, success, wrap_angle)
 from .shapes import SHAPES, TRAIN_SHAPES, UNSEEN_SHAPES, get_shape
 from .shifts import SHIFT_LEVEL_RANGES, SHIFTS
 
@@ -37,5 +38,6 @@ def register_envs() -> None:
 
 __all__ = ["PushObjEnv", "success", "wrap_angle", "check_state", "check_action", "SHAPES", "TRAIN_SHAPES",
            "UNSEEN_SHAPES", "get_shape", "SHIFTS", "SHIFT_LEVEL_RANGES", "IMAGE_SIZE_RANGE", "STATE_FIELDS",
-           "STATE_RANGES", "ENV_IDS", "register_envs", "PointMazeEnv", "MASS_SCALE_RANGE", "DAMPING_SCALE_RANGE",
-           "MAZES", "MEDIUM_MAZE", "diverse_layouts"]
+           "STATE_RANGES", "CONTACT_FRICTION_RANGE", "INERTIA_MODELS", "PHYSICS_DEFAULTS", "UNRECORDED_PHYSICS",
+           "check_physics", "recorded_physics", "ENV_IDS", "register_envs", "PointMazeEnv", "MASS_SCALE_RANGE",
+           "DAMPING_SCALE_RANGE", "MAZES", "MEDIUM_MAZE", "diverse_layouts"]

@@ -5,27 +5,40 @@ Physics follows the PushT design (Diffusion Policy / DINO-WM): a 512 x 512 world
 block stops as soon as it is not pushed: quasi-static), 100 Hz physics and 10 Hz control. The agent is
 a kinematic circle (r = 15) driven by PD control (k_p = 100, k_v = 20) toward ``position + 100 * a``
 for a relative action ``a`` in [-1, 1]^2 (the target is clamped so the agent stays inside the walls,
-since a kinematic body is not stopped by static walls). The block has mass 1, friction 1, and a true
-centre of gravity and moment of inertia for its composite shape (see :meth:`Shape.moment`).
+since a kinematic body is not stopped by static walls). The block has mass 1.
+
+Two physics options (:data:`PHYSICS_DEFAULTS`; recorded in a dataset's ``env_config`` and so in every
+checkpoint trained on it):
+
+- ``contact_friction`` in :data:`CONTACT_FRICTION_RANGE`: the Coulomb coefficient of pusher-block
+  contact. Default 0 (frictionless), as in the whole PushT lineage (Diffusion Policy, gym-pusht, DINO-WM),
+  which writes ``friction = 1`` on the *Body*, an attribute pymunk ignores. Block-wall contact is always
+  frictionless. Data and checkpoints that record no friction were made with 1
+  (:data:`UNRECORDED_CONTACT_FRICTION`; see :func:`recorded_physics`).
+- ``inertia`` in :data:`INERTIA_MODELS`: ``"true"`` (default) gives the block its true centre of gravity
+  and moment of inertia (:attr:`Shape.centroid`, :meth:`Shape.moment`); ``"lineage"`` the lineage's
+  (:attr:`Shape.lineage_centroid`, :meth:`Shape.lineage_moment`: for T, (0, 45) and 3000 instead of
+  (0, 40.7) and 1931.6).
 
 State (7-D): agent x, y, block x, y, block angle, agent vx, vy. The block position is its local
 origin (for T: the middle of the bar's top edge), not its centre of gravity.
 
 Inputs are checked at the boundary (see ``docs/validation.md``): constructor kwargs against
-:data:`IMAGE_SIZE_RANGE` and :data:`~adajepa_mini.envs.shifts.SHIFT_LEVEL_RANGES`, reset and goal
-states against :data:`STATE_RANGES`, actions for finiteness (see :meth:`PushObjEnv.simulate`).
+:data:`IMAGE_SIZE_RANGE`, :data:`~adajepa_mini.envs.shifts.SHIFT_LEVEL_RANGES`,
+:data:`CONTACT_FRICTION_RANGE` and :data:`INERTIA_MODELS`, reset and goal states against
+:data:`STATE_RANGES`, actions for finiteness (see :meth:`PushObjEnv.simulate`).
 """
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Mapping
 
 import gymnasium as gym
 import numpy as np
 import pymunk
 from PIL import Image, ImageDraw
 
-from ..validation import check_action, check_number, check_vector
+from ..validation import check_action, check_choice, check_number, check_vector
 from .goal_env import RESET_OPTIONS, GoalEnv  # noqa: F401  (RESET_OPTIONS: kept importable here)
 from .shapes import Shape, get_shape
 from .shifts import COLOUR_SHIFTS, apply_pixel_shift, check_shift
@@ -42,6 +55,19 @@ SUCCESS_POS_TOL = 20.0
 SUCCESS_ANGLE_TOL = math.pi / 9
 IMAGE_SIZE_RANGE = (8, 1024)
 """valid ``image_size`` (pixels per side; the world is 512 px, so 1024 is already 2 px per unit)"""
+CONTACT_FRICTION_RANGE = (0.0, 2.0)
+"""valid ``contact_friction``: the pusher-block Coulomb coefficient (0 frictionless, 1 the data before it was
+an option; pymunk takes any value >= 0, rubber on rubber is about 1-2)"""
+INERTIA_MODELS = ("true", "lineage")
+"""valid ``inertia``: the block's true centre of gravity and moment, or the PushT lineage's"""
+PHYSICS_DEFAULTS: dict[str, Any] = {"contact_friction": 0.0, "inertia": "true"}
+"""the physics options of a new env or dataset: frictionless pusher-block contact (like the PushT lineage), the
+true inertia"""
+UNRECORDED_CONTACT_FRICTION = 1.0
+"""the pusher-block friction of a dataset or checkpoint that records none: every one made before friction became
+an option (the shipped models and all results until then) was collected with friction 1"""
+UNRECORDED_PHYSICS: dict[str, Any] = {"contact_friction": UNRECORDED_CONTACT_FRICTION, "inertia": "true"}
+"""the physics of a record (dataset ``env_config``, checkpoint ``dataset`` entry) that names none of the options"""
 STATE_FIELDS = ("agent_x", "agent_y", "block_x", "block_y", "block_angle", "agent_vx", "agent_vy")
 STATE_RANGES = {
     "agent_x": (0.0, WORLD), "agent_y": (0.0, WORLD),                  # the proprio observation space
@@ -74,6 +100,24 @@ def check_state(state: object, option: str = "state") -> np.ndarray:
     return check_vector(option, state, STATE_FIELDS, _STATE_BOUNDS)
 
 
+def check_physics(contact_friction: object = PHYSICS_DEFAULTS["contact_friction"],
+                  inertia: object = PHYSICS_DEFAULTS["inertia"], prefix: str = "") -> dict[str, Any]:
+    """The physics options as a checked dict (``contact_friction`` in :data:`CONTACT_FRICTION_RANGE`,
+    ``inertia`` one of :data:`INERTIA_MODELS`), else a ValueError naming ``prefix`` + the option."""
+    return {"contact_friction": check_number(f"{prefix}contact_friction", contact_friction, *CONTACT_FRICTION_RANGE),
+            "inertia": check_choice(f"{prefix}inertia", inertia, INERTIA_MODELS, kind="inertia model")}
+
+
+def recorded_physics(record: Mapping[str, Any] | None, what: str = "record") -> dict[str, Any]:
+    """The physics a record was made with: its ``contact_friction`` and ``inertia`` entries, each missing one
+    from :data:`UNRECORDED_PHYSICS` (a record from before the options: friction 1, true inertia), checked.
+
+    ``record``: a dataset's ``env_config`` or ``config``, a checkpoint's ``dataset`` entry (None: nothing
+    recorded); ``what`` names it in an error."""
+    record = record or {}
+    return check_physics(**{k: record.get(k, v) for k, v in UNRECORDED_PHYSICS.items()}, prefix=f"{what}: ")
+
+
 def success(state: np.ndarray, goal: np.ndarray) -> np.ndarray | bool:
     """The official PushT criterion on 7-D states (batched over leading dims).
 
@@ -96,6 +140,10 @@ class PushObjEnv(GoalEnv):
             (see :mod:`adajepa_mini.envs.shifts`); None = paper level; refused for other shifts.
         image_size: side of the rendered observation in pixels, in :data:`IMAGE_SIZE_RANGE`.
         render_mode: None or ``"rgb_array"`` (``render()`` returns the current observation image).
+        contact_friction: pusher-block friction coefficient in :data:`CONTACT_FRICTION_RANGE` (default 0:
+            frictionless, like the PushT lineage; the data before this option used 1).
+        inertia: ``"true"`` (the block's true centre of gravity and moment) or ``"lineage"`` (the PushT
+            lineage's; see :meth:`Shape.lineage_moment`).
 
     Every argument is checked before any work; a bad one raises a ValueError naming it, its value and
     the valid choices or range.
@@ -106,13 +154,18 @@ class PushObjEnv(GoalEnv):
     success = staticmethod(success)
 
     def __init__(self, shape: str = "T", shift: str | None = None, shift_level: float | None = None,
-                 image_size: int = 64, render_mode: str | None = None):
+                 image_size: int = 64, render_mode: str | None = None,
+                 contact_friction: float = PHYSICS_DEFAULTS["contact_friction"],
+                 inertia: str = PHYSICS_DEFAULTS["inertia"]):
         self.shape: Shape = get_shape(shape)
         self.shift_level = check_shift(shift, shift_level)
         self.shift = shift
         image_size = check_number("image_size", image_size, *IMAGE_SIZE_RANGE, integer=True)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"unknown render_mode {render_mode!r}; valid: None, 'rgb_array'")
+        physics = check_physics(contact_friction, inertia)
+        self.contact_friction: float = physics["contact_friction"]
+        self.inertia: str = physics["inertia"]
         self.image_size = image_size
         self.render_mode = render_mode
         self.observation_space = gym.spaces.Dict({
@@ -130,6 +183,11 @@ class PushObjEnv(GoalEnv):
         self._build_space()
 
     # ----------------------------------------------------------------- physics
+    @property
+    def physics(self) -> dict[str, Any]:
+        """The physics options of this env (``PushObjEnv(shape, **env.physics)`` builds the same physics)."""
+        return {"contact_friction": self.contact_friction, "inertia": self.inertia}
+
     def _build_space(self) -> None:
         self.space = pymunk.Space()
         self.space.gravity = (0.0, 0.0)
@@ -142,12 +200,15 @@ class PushObjEnv(GoalEnv):
             self.space.add(seg)
         self.agent = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
         circle = pymunk.Circle(self.agent, AGENT_RADIUS)
-        circle.friction = 1.0
+        # pymunk's contact friction is the product of the two shapes' frictions: the block's are 1, so the
+        # pusher-block coefficient is the pusher's; the walls keep pymunk's default 0 (block-wall frictionless).
+        circle.friction = self.contact_friction
         circle.collision_type = _AGENT_CT
         self.space.add(self.agent, circle)
         mass = 1.0
-        self.block = pymunk.Body(mass, self.shape.moment(mass))
-        self.block.center_of_gravity = tuple(self.shape.centroid)
+        true = self.inertia == "true"
+        self.block = pymunk.Body(mass, self.shape.moment(mass) if true else self.shape.lineage_moment(mass))
+        self.block.center_of_gravity = tuple(self.shape.centroid if true else self.shape.lineage_centroid)
         self.block_shapes = []
         for poly in self.shape.polygons:
             s = pymunk.Poly(self.block, [tuple(p) for p in poly])

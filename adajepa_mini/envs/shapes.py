@@ -11,6 +11,10 @@ the middle of the top edge of the bar, as in the PushT reference. Geometry follo
 - ``Z``: two 80x40 boxes offset by 40
 - ``square``: 80x80
 - ``I``: 40x160
+
+Two mass distributions (the env's ``inertia`` option): the true one (:attr:`Shape.centroid`,
+:meth:`Shape.moment`) and the PushT lineage's (:attr:`Shape.lineage_centroid`,
+:meth:`Shape.lineage_moment`), whose rule is written out in ``docs/environment.md``.
 """
 from __future__ import annotations
 
@@ -73,8 +77,7 @@ class Shape:
         """Moment of inertia about the centre of gravity for a uniform-density body of ``mass``.
 
         Each box contributes m_i (w^2 + h^2) / 12 plus m_i d_i^2 (parallel axis), with mass split
-        by area. (The PushT reference gives every part the full mass and takes the moment about the
-        local origin; we do not reproduce that.)
+        by area. (The PushT lineage's value is :meth:`lineage_moment`.)
         """
         c = self.centroid
         total = 0.0
@@ -84,6 +87,26 @@ class Shape:
             d2 = ((x0 + x1) / 2 - c[0]) ** 2 + ((y0 + y1) / 2 - c[1]) ** 2
             total += m * (w * w + h * h) / 12.0 + m * d2
         return float(total)
+
+
+    @property
+    def lineage_centroid(self) -> np.ndarray:
+        """The PushT lineage's centre of gravity: the unweighted mean of the boxes' centres (pymunk's
+        ``(shape1.center_of_gravity + shape2.center_of_gravity) / 2``; (0, 45) for T, whose true one is
+        (0, 40.7)). Equal to :attr:`centroid` when the boxes have equal areas."""
+        return np.array([((x0 + x1) / 2, (y0 + y1) / 2) for x0, y0, x1, y1 in self.boxes]).mean(0)
+
+    def lineage_moment(self, mass: float) -> float:
+        """The PushT lineage's moment of inertia: the number of boxes times the moment of the *first* box
+        with the full ``mass`` about the local origin (Diffusion Policy's ``add_tee`` computes
+        ``inertia2`` from ``vertices1``: 2 x 1500 = 3000 for T, whose true moment is 1931.6).
+
+        ``pymunk.moment_for_poly(mass, box)`` about the origin is m ((w^2 + h^2) / 12 + |c|^2), c the box
+        centre. The lineage only has the T; other shapes get the same rule over their boxes in order.
+        """
+        x0, y0, x1, y1 = self.boxes[0]
+        w, h, cx, cy = x1 - x0, y1 - y0, (x0 + x1) / 2, (y0 + y1) / 2
+        return float(len(self.boxes) * mass * ((w * w + h * h) / 12.0 + cx * cx + cy * cy))
 
 
 SHAPES: dict[str, Shape] = {
