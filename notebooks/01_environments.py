@@ -40,8 +40,9 @@ notebook.setup()  # torch threads: $ADAJEPA_THREADS or 1, as the CLI sets them
 
 # %% [markdown]
 # ## Every shape
-# Each block is a union of boxes with a true centre of gravity and moment of inertia. The state of the
-# world is 7 numbers: agent x, y, block x, y, block angle, agent vx, vy.
+# Each block is a union of boxes with a true centre of gravity and moment of inertia (`inertia="lineage"`
+# gives the PushT lineage's instead). The state of the world is 7 numbers: agent x, y, block x, y, block
+# angle, agent vx, vy.
 
 # %%
 figures.shape_gallery();
@@ -59,7 +60,9 @@ figures.shift_gallery("T");
 # ## The physics
 # The agent is a kinematic disc driven by a PD controller toward `position + 100 * action` (an action of
 # 0.15 means "aim 15 px further"); 100 Hz physics, 10 Hz control, quasi-static block (no sliding after
-# contact ends). `info["contacts"]` counts the physics substeps (of 10) with pusher-block contact.
+# contact ends), frictionless pusher-block contact by default (`contact_friction`, as in the PushT lineage;
+# the shipped models' data used 1, and their episodes still run with it). `info["contacts"]` counts the
+# physics substeps (of 10) with pusher-block contact.
 
 # %%
 demo = inspection.push_demo("T", action=(0.15, 0.0), steps=DEMO_STEPS)

@@ -70,6 +70,8 @@ def test_medium_maze_dataset(tmp_path):
     (dict(maze="large"), r"maze: unknown maze 'large'; valid mazes: medium, diverse"),
     (dict(shapes=("L",)), r"shapes=\('L',\) has no effect with env 'pointmaze'"),
     (dict(env="pushobj"), r"maze='diverse' has no effect with env 'pushobj'"),
+    (dict(contact_friction=1.0), r"contact_friction=1.0 has no effect with env 'pointmaze'"),
+    (dict(inertia="lineage"), r"inertia='lineage' has no effect with env 'pointmaze'"),
 ])
 def test_bad_maze_options_are_refused_before_work(tmp_path, kw, match):
     cfg = CollectConfig(**{**dict(out=str(tmp_path / "x"), env="pointmaze", maze="diverse"), **kw})

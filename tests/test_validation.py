@@ -51,6 +51,10 @@ BAD_KWARGS = [
     ({"shift": None, "shift_level": 2.0}, "needs a pixel shift"),
     ({"shift": "red_block", "shift_level": 0.5}, "needs a pixel shift"),
     ({"render_mode": "video"}, "valid: None, 'rgb_array'"),
+    ({"contact_friction": -0.1}, r"contact_friction must be a finite number in \[0, 2\], got -0.1"),
+    ({"contact_friction": NAN}, r"contact_friction must be a finite number in \[0, 2\], got nan"),
+    ({"contact_friction": "1"}, r"contact_friction must be a finite number"),
+    ({"inertia": "pymunk"}, "inertia: unknown inertia model 'pymunk'; valid inertia models: true, lineage"),
 ]
 
 
@@ -471,6 +475,8 @@ COLLECT_BAD = [
     ("policy.segment", (0, 5), r"policy.segment must be an integer in \[1, 10000\], got 0"),
     ("policy.segment", (5.5, 6), r"policy.segment must be an integer"),
     ("frames", None, r"= 115.6 GiB of frames exceeds the 8 GiB limit"),
+    ("contact_friction", 2.5, r"contact_friction must be a finite number in \[0, 2\], got 2.5"),
+    ("inertia", "false", "inertia: unknown inertia model 'false'; valid inertia models: true, lineage"),
 ]
 
 
@@ -516,7 +522,9 @@ CLI_BAD = [(["--trajectories", "0"], "trajectories must be an integer in [1, 100
            (["--shapes", "T,T"], "argument --shapes: 'T,T' lists T more than once"),
            (["--shapes", ","], "argument --shapes: ',' is not a comma-separated list"),
            (["--shapes", "T,hexagon"], "unknown shape 'hexagon'; valid shapes: T, L"),
-           (["--push-prob", "-0.5"], "policy.push_prob must be a finite number in [0, 1], got -0.5")]
+           (["--push-prob", "-0.5"], "policy.push_prob must be a finite number in [0, 1], got -0.5"),
+           (["--contact-friction", "-1"], "contact_friction must be a finite number in [0, 2], got -1.0"),
+           (["--inertia", "heavy"], "valid inertia models: true, lineage")]
 
 
 @pytest.mark.parametrize("args,message", CLI_BAD, ids=[" ".join(a) for a, _ in CLI_BAD])
