@@ -13,6 +13,7 @@ import pytest
 import adajepa_mini  # noqa: F401  (registers the gymnasium ids)
 from adajepa_mini.checkpoint import save_checkpoint, trained_physics
 from adajepa_mini.data import CollectConfig, collect, load_dataset, record_exploration
+from adajepa_mini.dataset_files import recorded_env_settings
 from adajepa_mini.envs import ENV_IDS, PHYSICS_DEFAULTS, SHAPES, UNRECORDED_PHYSICS, PushObjEnv, recorded_physics
 from adajepa_mini.envs.pushobj import SIM_HZ, UNRECORDED_CONTACT_FRICTION
 from adajepa_mini.evaluation import EvalConfig, evaluate, make_problems
@@ -178,12 +179,7 @@ def test_the_shipped_checkpoints_keep_the_friction_they_were_trained_with(name):
     if not bundle.exists():
         pytest.skip(f"{name} is not shipped")
     assert episode_physics(bundle.checkpoint) == {"contact_friction": 1.0, "inertia": "true"}
-    assert recorded_physics(_goal_meta(bundle.goals)) == {"contact_friction": 1.0, "inertia": "true"}
-
-
-def _goal_meta(path) -> dict:
-    from adajepa_mini.dataset_files import recorded_env_settings
-    return recorded_env_settings(path)
+    assert recorded_physics(recorded_env_settings(bundle.goals)) == {"contact_friction": 1.0, "inertia": "true"}
 
 
 def test_fresh_exploration_for_the_diagnostic_uses_the_given_physics():
