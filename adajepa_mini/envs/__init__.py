@@ -6,11 +6,12 @@ command and PushObj user would otherwise pay).
 from typing import Any
 
 from .layouts import MAZES, MEDIUM_MAZE, diverse_layouts
-from .pushobj import (CONTACT_FRICTION_RANGE, IMAGE_SIZE_RANGE, INERTIA_MODELS, PHYSICS_DEFAULTS, STATE_FIELDS,
-                      STATE_RANGES, UNRECORDED_PHYSICS, PushObjEnv, check_action, check_physics, check_state,
-                      recorded_physics, success, wrap_angle)
+from .pushobj import (IMAGE_SIZE_RANGE, STATE_FIELDS, STATE_RANGES, PushObjEnv, check_action, check_state,
+                      success, wrap_angle)
 from .shapes import SHAPES, TRAIN_SHAPES, UNSEEN_SHAPES, get_shape
 from .shifts import SHIFT_LEVEL_RANGES, SHIFTS
+from .pushobj import (CONTACT_FRICTION_RANGE, INERTIA_MODELS, PHYSICS_DEFAULTS, UNRECORDED_PHYSICS,  # noqa: I001
+                      check_physics, recorded_physics)
 
 ENV_IDS = {"pushobj": "adajepa_mini/PushObj-v0", "pointmaze": "adajepa_mini/PointMaze-v0"}
 _ENTRY_POINTS = {"pushobj": "adajepa_mini.envs.pushobj:PushObjEnv",
@@ -37,7 +38,8 @@ def register_envs() -> None:
 
 
 __all__ = ["PushObjEnv", "success", "wrap_angle", "check_state", "check_action", "SHAPES", "TRAIN_SHAPES",
+           "CONTACT_FRICTION_RANGE", "INERTIA_MODELS", "PHYSICS_DEFAULTS", "UNRECORDED_PHYSICS", "check_physics",
+           "recorded_physics",
            "UNSEEN_SHAPES", "get_shape", "SHIFTS", "SHIFT_LEVEL_RANGES", "IMAGE_SIZE_RANGE", "STATE_FIELDS",
-           "STATE_RANGES", "CONTACT_FRICTION_RANGE", "INERTIA_MODELS", "PHYSICS_DEFAULTS", "UNRECORDED_PHYSICS",
-           "check_physics", "recorded_physics", "ENV_IDS", "register_envs", "PointMazeEnv", "MASS_SCALE_RANGE",
-           "DAMPING_SCALE_RANGE", "MAZES", "MEDIUM_MAZE", "diverse_layouts"]
+           "STATE_RANGES", "ENV_IDS", "register_envs", "PointMazeEnv", "MASS_SCALE_RANGE", "DAMPING_SCALE_RANGE",
+           "MAZES", "MEDIUM_MAZE", "diverse_layouts"]
