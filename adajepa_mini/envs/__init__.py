@@ -10,7 +10,7 @@ from .pushobj import (IMAGE_SIZE_RANGE, STATE_FIELDS, STATE_RANGES, PushObjEnv, 
                       success, wrap_angle)
 from .shapes import SHAPES, TRAIN_SHAPES, UNSEEN_SHAPES, get_shape
 from .shifts import SHIFT_LEVEL_RANGES, SHIFTS
-from .pushobj import (CONTACT_FRICTION_RANGE, INERTIA_MODELS, PHYSICS_DEFAULTS, UNRECORDED_PHYSICS,  # noqa: I001
+from .pushobj import (CONTACT_FRICTION_RANGE, INERTIA_MODELS, PHYSICS_DEFAULTS, UNRECORDED_PHYSICS,
                       check_physics, recorded_physics)
 
 ENV_IDS = {"pushobj": "adajepa_mini/PushObj-v0", "pointmaze": "adajepa_mini/PointMaze-v0"}
