@@ -11,6 +11,8 @@ from .pushobj import (IMAGE_SIZE_RANGE, STATE_FIELDS, STATE_RANGES, PushObjEnv, 
                       success, wrap_angle)
 from .shapes import SHAPES, TRAIN_SHAPES, UNSEEN_SHAPES, get_shape
 from .shifts import SHIFT_LEVEL_RANGES, SHIFTS
+from .pushobj import (CONTACT_FRICTION_RANGE, INERTIA_MODELS, PHYSICS_DEFAULTS, UNRECORDED_PHYSICS,
+                      check_physics, recorded_physics)
 
 ENV_IDS = {"pushobj": "adajepa_mini/PushObj-v0", "pointmaze": "adajepa_mini/PointMaze-v0"}
 _ENTRY_POINTS = {"pushobj": "adajepa_mini.envs.pushobj:PushObjEnv",
@@ -37,6 +39,8 @@ def register_envs() -> None:
 
 
 __all__ = ["PushObjEnv", "success", "wrap_angle", "check_state", "check_action", "SHAPES", "TRAIN_SHAPES",
+           "CONTACT_FRICTION_RANGE", "INERTIA_MODELS", "PHYSICS_DEFAULTS", "UNRECORDED_PHYSICS", "check_physics",
+           "recorded_physics",
            "UNSEEN_SHAPES", "get_shape", "SHIFTS", "SHIFT_LEVEL_RANGES", "IMAGE_SIZE_RANGE", "STATE_FIELDS",
            "STATE_RANGES", "ENV_IDS", "register_envs", "PointMazeEnv", "MASS_SCALE_RANGE", "DAMPING_SCALE_RANGE",
            "MAZES", "MEDIUM_MAZE", "diverse_layouts", "PLANNING_OBJECTIVES"]
