@@ -339,6 +339,33 @@ def plot_maze_paths(layout: Sequence[Sequence[int]], paths: dict[str, np.ndarray
     return fig
 
 
+def plot_maze_episode_panels(panels: Sequence[dict], title: str, cols: int = 3) -> plt.Figure:
+    """Paired episodes side by side, as the paper's trajectory panels: per panel (a dict with ``layout``,
+    ``goal``, ``paths`` {method: states (T, >=2)} and ``title``) the maze, each method's executed ball path
+    from the common start (square; frozen blue, adapted red) and the goal (star, success radius)."""
+    from .envs.pointmaze import SUCCESS_DISTANCE
+
+    rows = -(-len(panels) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.3 * cols, 3.0 * rows + 0.5), squeeze=False)
+    for ax in axes.flat:
+        ax.axis("off")
+    for ax, panel in zip(axes.flat, panels):
+        ax.axis("on")
+        _hide(ax)
+        _draw_maze(ax, panel["layout"])
+        for name, st in panel["paths"].items():
+            st = np.asarray(st)
+            ax.plot(st[:, 0], st[:, 1], ".-", color=method_colour(name), ms=3, lw=1.3, label=name)
+            ax.plot(*st[0, :2], "s", color=method_colour(name), ms=5)
+        ax.add_patch(plt.Circle(tuple(panel["goal"][:2]), SUCCESS_DISTANCE, color="gold", alpha=0.35))
+        ax.plot(*panel["goal"][:2], "*", color="gold", mec="k", ms=12)
+        ax.set_title(panel["title"], fontsize=8)
+    axes.flat[0].legend(fontsize=7, loc="lower left")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
 def plot_maze_shift_demo(demo: dict) -> plt.Figure:
     """:func:`adajepa_mini.inspection.maze_shift_demo`: the paths on the maze and the speed per env step,
     with the velocity clip."""

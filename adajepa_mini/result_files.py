@@ -7,7 +7,8 @@ command) and per-episode records. Committed results keep them apart:
   ``"episodes_file": "NAME.episodes.json.gz"``;
 - ``NAME.episodes.json.gz``: ``{method label: [episode record, ...]}`` (gzip level 9, no timestamp, so
   the same records give the same bytes); each record keeps seed, index, shape, start and goal state,
-  success, MPC steps and the distances, without the per-MPC-step trace (``steps``).
+  success, MPC steps, the distances and the ``path`` of true states after each MPC step, without the rest
+  of the per-MPC-step trace (``steps``: plans, latent errors, adaptation losses).
 
 Per-step traces are not kept: rerun the result's command (:func:`rerun_command`) to get them; episodes
 are deterministic, so the records and summary come back the same (timings aside). A file in the older
@@ -40,8 +41,12 @@ def is_compare(result: dict) -> bool:
 
 
 def episode_record(episode: dict) -> dict:
-    """One episode's record without its per-MPC-step trace."""
-    return {k: v for k, v in episode.items() if k != "steps"}
+    """One episode's record without its per-MPC-step trace, but with its ``path``: the true state after
+    each executed MPC step (what the trajectory figures draw; a record that has it already keeps it)."""
+    record = {k: v for k, v in episode.items() if k != "steps"}
+    if "steps" in episode:
+        record["path"] = [step["state"] for step in episode["steps"]]
+    return record
 
 
 def split_result(result: dict) -> tuple[dict, dict[str, list] | None]:

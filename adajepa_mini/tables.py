@@ -14,6 +14,8 @@ the row; then each file's command. A bar chart (frozen vs adapted, 95% intervals
 ``python -m adajepa_mini.tables slim RESULT.json ...``: rewrite old single-file results as summary +
 episode sidecar (:mod:`adajepa_mini.result_files`). ``python -m adajepa_mini.tables command RESULT.json``:
 print the command that regenerates a result with its per-step traces.
+``python -m adajepa_mini.tables maze-paths OUT.png COMPARE.json [--method M] [--panels N]``: PointMaze
+trajectory panels (the maze, start, goal, frozen's and M's executed paths on the same episodes).
 
 Tables read only the summaries; each ends with the command that made it.
 """
@@ -189,7 +191,43 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("results", nargs="+")
     c = sub.add_parser("command", help="print the command that regenerates a result with its per-step traces")
     c.add_argument("result")
+    m = sub.add_parser("maze-paths", help="PointMaze trajectory panels: frozen vs one adapted method, same episodes")
+    m.add_argument("out", help="PNG file to write")
+    m.add_argument("result", help="a PointMaze compare JSON")
+    m.add_argument("--method", default=None, help="the adapted method (default: the compare's first)")
+    m.add_argument("--panels", type=int, default=6, help="episodes to draw, in [1, 24]")
     return p
+
+
+def maze_panels(result: dict, method: str | None, n: int) -> tuple[list[dict], str]:
+    """Panels for :func:`figures.plot_maze_episode_panels` from a PointMaze compare result read with its
+    episodes: the episodes only ``method`` solved first, then only frozen, then both, then neither (in
+    seed / index order within each), each with frozen's and ``method``'s paths from the common start."""
+    from .envs.layouts import MEDIUM_MAZE, diverse_layouts
+
+    if result.get("config", {}).get("env") != "pointmaze" or "results" not in result:
+        raise ValueError("result: maze-paths draws a PointMaze compare result (frozen and adapted methods)")
+    adapted = [m for m in result["results"] if m != "frozen"]
+    method = method or adapted[0]
+    if method not in adapted:
+        raise ValueError(f"method: {method!r} is not in the result; its adapted methods: {', '.join(adapted)}")
+    if not 1 <= n <= 24:
+        raise ValueError(f"panels must be an integer in [1, 24], got {n}")
+    pairs = list(zip(result["results"]["frozen"]["episodes"], result["results"][method]["episodes"]))
+    if any("path" not in e for pair in pairs for e in pair):
+        raise ValueError("result: its episode records keep no paths (made before paths were recorded); rerun "
+                         "its command")
+    order = {(False, True): 0, (True, False): 1, (True, True): 2, (False, False): 3}
+    pairs.sort(key=lambda p: order[(p[0]["success"], p[1]["success"])])
+    held = diverse_layouts()[1]
+    panels = []
+    for f, a in pairs[:n]:
+        layout = MEDIUM_MAZE if f["shape"] == "medium" else held[int(f["shape"].removeprefix("heldout"))]
+        paths = {name: [e["start_state"]] + e["path"] for name, e in (("frozen", f), (method, a))}
+        verdict = lambda e: "solved" if e["success"] else "failed"  # noqa: E731
+        panels.append({"layout": layout, "goal": f["goal_state"], "paths": paths,
+                       "title": f"seed {f['seed']} #{f['index']}: frozen {verdict(f)}, adapted {verdict(a)}"})
+    return panels, method
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -202,6 +240,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     if args.what == "command":
         print(rerun_command(read_result(args.result), args.result))
+        return 0
+    if args.what == "maze-paths":
+        from .figures import plot_maze_episode_panels
+
+        result = read_result(args.result, episodes=True)
+        panels, method = maze_panels(result, args.method, args.panels)
+        fig = plot_maze_episode_panels(panels, f"{maze_setting(result['config'])}, "
+                                               f"{result['config']['planner'].upper()}: frozen vs {method}")
+        atomic_write_figure(fig, args.out)
+        print(f"wrote {args.out} ({len(panels)} episodes)")
         return 0
     if args.what == "evaluations":
         lines = evaluations_table(args.results)

@@ -144,3 +144,26 @@ def test_episodes_plan_with_the_task_objective_when_left_unset(tmp_path, tiny_ma
         r = evaluate(maze_cfg(episodes=2, mpc=mpc), model=model, progress=False)
         finals[name] = [e["steps"][-1]["state"] for e in r["episodes"]]
     assert finals["unset"] == finals["paper"] and finals["other"] != finals["paper"]
+
+
+def test_maze_path_panels_from_a_compare_result(tmp_path, tiny_maze_world):
+    from adajepa_mini import tables
+    from adajepa_mini.result_files import write_result
+
+    ds, model = tiny_maze_world(tmp_path)
+    save_checkpoint(tmp_path / "m.pt", model, dataset={"path": str(tmp_path / "data"), **ds.meta["env_config"]})
+    cfg = maze_cfg(checkpoint=str(tmp_path / "m.pt"), episodes=3)
+    out = compare(cfg, ["predlast+enclast"], progress=False, command="test")
+    write_result(tmp_path / "c.json", out)
+    full = tables.read_result(tmp_path / "c.json", episodes=True)
+    panels, method = tables.maze_panels(full, None, 2)
+    assert method == "predlast+enclast" and len(panels) == 2
+    for p in panels:  # both paths start at the episode's start and have one point per executed MPC step
+        f, a = p["paths"]["frozen"], p["paths"][method]
+        assert f[0] == a[0] and len(f) >= 2 and np.asarray(f).shape[1] == 4
+    assert tables.main(["maze-paths", str(tmp_path / "p.png"), str(tmp_path / "c.json")]) == 0
+    assert (tmp_path / "p.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(ValueError, match="its adapted methods: predlast\\+enclast"):
+        tables.maze_panels(full, "lora", 2)
+    with pytest.raises(ValueError, match=r"panels must be an integer in \[1, 24\]"):
+        tables.maze_panels(full, None, 0)

@@ -10,6 +10,7 @@ import json
 import shlex
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from adajepa_mini import tables
@@ -83,6 +84,9 @@ def test_episode_records_restore_the_run_layout(small_compare, tmp_path):
                [(e["seed"], e["index"], e["success"], e["mpc_steps"]) for e in run["episodes"]]
         assert all("steps" not in e for e in got) and all(len(e["steps"]) >= 1 for e in run["episodes"])
         assert got[0]["start_state"] == pytest.approx(run["episodes"][0]["start_state"], rel=1e-5)
+        for e, full_e in zip(got, run["episodes"]):  # the path of true states after each MPC step is kept
+            assert len(e["path"]) == len(full_e["steps"])
+            assert np.ravel(e["path"]) == pytest.approx(np.ravel([st["state"] for st in full_e["steps"]]), rel=1e-5)
     first = episodes_path(path).read_bytes()
     write_result(path, small_compare)
     assert episodes_path(path).read_bytes() == first, "same records, different sidecar bytes"
