@@ -17,7 +17,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .checkpoint import load_checkpoint, trained_env
-from .data import ENVS, Goal, load_goal_split, sample_goals
+from .data import ENVS, GOAL_FILTER_RANGES, Goal, TooFewGoals, load_goal_split, sample_goals
 from .envs import SHAPES, PushObjEnv, wrap_angle
 from .envs.layouts import EVAL_MAZES, evaluation_tasks
 from .envs.shifts import check_shift
@@ -33,6 +33,9 @@ DEFAULT_ADAPT = "frozen"
 """the adaptation preset ``evaluate`` runs unless told otherwise (``compare`` runs frozen and the listed presets)"""
 EVAL_RANGES = {"episodes": (1, 1000), "batch": (1, 1000), "goal_offset": (1, 1000)}
 """closed ranges of the evaluation sizes (each seed is in ``validation.SEED_RANGE``)"""
+GOAL_FILTERS = {"goal_min_block_move": "min_block_move", "goal_min_block_turn": "min_block_turn"}
+"""the evaluation's goal filters and the :func:`adajepa_mini.data.sample_goals` argument each one sets (their
+ranges: ``data.GOAL_FILTER_RANGES``)"""
 MAX_SEEDS = 100
 """most evaluation seeds in one run"""
 MAX_PLAN_ROWS = 100_000
@@ -81,6 +84,11 @@ class EvalConfig:
     """episodes planned together in one batch"""
     goal_offset: int = 25
     """env steps between start and goal along the held-out trajectory"""
+    goal_min_block_move: float = 0.0
+    """goal filter: only start/goal pairs whose block moves at least this many px (0: no filter; pushobj)"""
+    goal_min_block_turn: float = 0.0
+    """goal filter: only start/goal pairs whose block turns at least this many rad (0: no filter; pushobj;
+    success allows 0.35 rad of angle error)"""
     out: str | None = None
     """output JSON path (a summary; the episode records and a PNG of cumulative success go beside it)"""
 
@@ -90,7 +98,7 @@ class EvalConfig:
         check_choice("env", self.env, ENVS, kind="env")
         if self.env == "pointmaze":
             from .envs.pointmaze import DAMPING_SCALE_RANGE, MASS_SCALE_RANGE
-            check_unused(self, ["shape", "shift", "shift_level", "data", "goal_offset"],
+            check_unused(self, ["shape", "shift", "shift_level", "data", "goal_offset", *GOAL_FILTERS],
                          "with env 'pointmaze' (its goals come from the maze's goal generator)")
             check_choice("maze", self.maze, EVAL_MAZES, kind="maze")
             check_number("mass_scale", self.mass_scale, *MASS_SCALE_RANGE)
@@ -112,6 +120,8 @@ class EvalConfig:
                              "the oracle plans without one)")
         for name, (lo, hi) in EVAL_RANGES.items():
             check_number(name, getattr(self, name), lo, hi, integer=True)
+        for name, data_name in GOAL_FILTERS.items():
+            setattr(self, name, check_number(name, getattr(self, name), *GOAL_FILTER_RANGES[data_name]))
         if isinstance(self.seeds, (str, bytes)) or not isinstance(self.seeds, Sequence) \
                 or not 1 <= len(self.seeds) <= MAX_SEEDS:
             raise ValueError(f"seeds must be a list of 1 to {MAX_SEEDS} seeds, got {self.seeds!r}")
@@ -170,9 +180,17 @@ def make_problems(cfg: EvalConfig, data: str | None) -> list[Problem]:
     if cfg.env == "pointmaze":
         return maze_problems(cfg)
     test = load_goal_split(data)
+    filters = {arg: getattr(cfg, name) for name, arg in GOAL_FILTERS.items()}
     problems = []
     for seed in cfg.seeds:
-        for i, g in enumerate(sample_goals(test, cfg.episodes, seed=seed, offset=cfg.goal_offset, shape=cfg.shape)):
+        try:
+            goals = sample_goals(test, cfg.episodes, seed=seed, offset=cfg.goal_offset, shape=cfg.shape, **filters)
+        except TooFewGoals as e:
+            if not any(filters.values()):
+                raise
+            option = next(name for name, arg in GOAL_FILTERS.items() if filters[arg])
+            raise TooFewGoals(f"{option}: {e} (goals from {data})") from e
+        for i, g in enumerate(goals):
             env = PushObjEnv(shape=g.shape, shift=cfg.shift, shift_level=cfg.shift_level)
             problems.append(Problem(seed=seed, index=i, goal=g, env=env))
     return problems

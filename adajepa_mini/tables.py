@@ -28,7 +28,7 @@ from typing import Sequence
 import numpy as np
 
 from .envs import UNSEEN_SHAPES
-from .evaluation import EvalConfig, goal_statistics, make_problems, maze_setting
+from .evaluation import GOAL_FILTERS, EvalConfig, goal_statistics, make_problems, maze_setting
 from .reports import ADAPTED_COLOUR, FROZEN_COLOUR
 from .result_files import read_result, rerun_command, slim
 from .storage import atomic_write_bytes, atomic_write_figure
@@ -65,7 +65,8 @@ def start_goal_line(r: dict) -> list[str]:
     stats = r.get("goal_stats")
     if stats is None and c.get("data") and Path(c["data"]).exists():
         cfg = EvalConfig(checkpoint=None, data=c["data"], shape=c["shape"], episodes=c["episodes"],
-                         seeds=tuple(c["seeds"]), goal_offset=c.get("goal_offset", EvalConfig.goal_offset))
+                         seeds=tuple(c["seeds"]), goal_offset=c.get("goal_offset", EvalConfig.goal_offset),
+                         **{k: c[k] for k in GOAL_FILTERS if k in c})
         stats = goal_statistics(make_problems(cfg, c["data"]))
     if stats is None:
         return []

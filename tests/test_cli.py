@@ -72,8 +72,9 @@ NUMERIC = {
               "--variance-weight", "--covariance-weight", "--reconstruction-weight", "--shape-weight", "--seed",
               "--val-windows", "--log-every"],
     "train-decoder": ["--epochs", "--minutes", "--batch-size", "--lr", "--seed"],
-    "evaluate": ["--episodes", "--batch", "--goal-offset", "--max-steps", "--alpha", "--cem-horizon", "--cem-samples",
-                 "--cem-topk", "--cem-iterations", "--cem-init-std", "--cem-min-std", "--cem-action-clamp"],
+    "evaluate": ["--episodes", "--batch", "--goal-offset", "--goal-min-block-move", "--goal-min-block-turn",
+                 "--max-steps", "--alpha", "--cem-horizon", "--cem-samples", "--cem-topk", "--cem-iterations",
+                 "--cem-init-std", "--cem-min-std", "--cem-action-clamp"],
     "evaluate --planner gd": ["--gd-horizon", "--gd-steps", "--gd-lr", "--gd-action-clamp"],
     "evaluate --adapt predlast+enclast": ["--adapt-steps", "--pred-lr", "--enc-lr", "--lr-scale", "--lr-decay",
                                           "--adapt-every", "--gate", "--adapt-chunk-rows"],
@@ -85,7 +86,8 @@ ALLOWED = {("--seed", "0"), ("--alpha", "0"), ("--cem-min-std", "0"), ("--warmup
            ("--weight-decay", "0"), ("--curvature-weight", "0"), ("--variance-weight", "0"),
            ("--covariance-weight", "0"), ("--reconstruction-weight", "0"), ("--shape-weight", "0"),
            ("--adapt-steps", "0"), ("--gate", "0"), ("--push-prob", "0"), ("--policy-wander-std", "0"),
-           ("--policy-noise", "0"), ("--test-fraction", "0")}
+           ("--policy-noise", "0"), ("--test-fraction", "0"), ("--goal-min-block-move", "0"),
+           ("--goal-min-block-turn", "0")}
 """(flag, value) pairs of NUMBERS that are valid (0 is a legitimate weight, seed, count of steps, ...)"""
 NUMERIC_CASES = [(cmd, flag, value) for cmd, flags in NUMERIC.items() for flag in flags for value in NUMBERS
                  if (flag, value) not in ALLOWED]
@@ -127,6 +129,7 @@ OTHER_CASES = [  # (command + fixed args, the flag's args, the flag the message 
     ("evaluate --adapt custom", [], "--adapt"),
     ("evaluate", ["--planner", "gd", "--cem-samples", "100"], "--cem-samples"),
     ("evaluate", ["--gd-steps", "5"], "--gd-steps"),
+    ("evaluate --env pointmaze", ["--goal-min-block-turn", "0.5"], "--goal-min-block-turn"),
     ("evaluate --planner oracle --data x", ["--alpha", "2"], "--alpha"),
     ("evaluate --planner oracle --data x", ["--batch", "10"], "--batch"),
     ("evaluate --planner oracle --data x", ["--adapt", "lora"], "--adapt"),
@@ -199,6 +202,8 @@ def test_choice_errors_list_the_valid_values(capsys, tmp_path, no_work):
     (lambda: EvalConfig(checkpoint="x", seeds=(1, 1)), "seeds"),
     (lambda: EvalConfig(checkpoint="x", seeds=()), "seeds"),
     (lambda: EvalConfig(checkpoint="x", episodes=10**9), "episodes"),
+    (lambda: EvalConfig(checkpoint="x", goal_min_block_turn=4.0), "goal_min_block_turn"),
+    (lambda: EvalConfig(checkpoint="x", goal_min_block_move=NAN), "goal_min_block_move"),
     (lambda: EvalConfig(checkpoint="x", mpc=MPCConfig(cem=CEMConfig(samples=10**6))), "mpc.cem.samples"),
     (lambda: EvalConfig(checkpoint="x", mpc=MPCConfig(planner="gd", gd=GDConfig(lr=INF))), "mpc.gd.lr"),
     (lambda: EvalConfig(checkpoint="x", mpc=MPCConfig(planner="gd", cem=CEMConfig(samples=8))), "mpc.cem.samples"),

@@ -6,7 +6,7 @@ import pytest
 
 from adajepa_mini import data as D
 from adajepa_mini.cli import main as cli_main
-from adajepa_mini.envs import PushObjEnv
+from adajepa_mini.envs import PushObjEnv, wrap_angle
 
 
 @pytest.fixture(scope="module")
@@ -91,6 +91,62 @@ def test_goal_sampler_is_reproducible_and_25_steps_ahead(dataset):
         assert np.linalg.norm(g.goal_state[2:4] - g.start_state[2:4]) >= 5.0
     with pytest.raises(ValueError, match="valid shapes"):
         D.sample_goals(test, 3, seed=0, shape="Q")
+
+
+def test_goal_filters_are_deterministic_and_every_goal_passes_both_thresholds(dataset):
+    test = dataset["test"]
+    pool = D.goal_pool_stats(test, offset=10)
+    move, turn = pool["block_move_px_median"], pool["block_turn_rad_median"]  # about half pass each
+    both = D.sample_goals(test, 4, seed=5, offset=10, min_block_move=move, min_block_turn=turn)
+    assert [(g.traj, g.t) for g in both] == [(g.traj, g.t) for g in
+                                             D.sample_goals(test, 4, seed=5, offset=10, min_block_move=move,
+                                                            min_block_turn=turn)]
+    for g in both:
+        assert np.linalg.norm(g.goal_state[2:4] - g.start_state[2:4]) >= move
+        assert abs(wrap_angle(g.goal_state[4] - g.start_state[4])) >= turn
+    cand, d, a = D.goal_candidates(test, 10, min_block_move=move, min_block_turn=turn)
+    assert {(g.traj, g.t) for g in both} <= set(map(tuple, cand.tolist()))
+    assert len(set(map(tuple, cand.tolist()))) == len(cand) and (d >= move).all() and (a >= turn).all()
+    # the same segments as one filter at a time, intersected (each filter narrows the pool)
+    only_move = set(map(tuple, D.goal_candidates(test, 10, min_block_move=move)[0].tolist()))
+    only_turn = set(map(tuple, D.goal_candidates(test, 10, min_block_turn=turn)[0].tolist()))
+    assert set(map(tuple, cand.tolist())) == only_move & only_turn
+    assert len(only_move & only_turn) < min(len(only_move), len(only_turn)) < pool["candidates"]
+    stats = D.goal_pool_stats(test, offset=10, min_block_move=move, min_block_turn=turn)
+    assert stats["candidates"] == len(cand) and stats["trajectories"] == len(set(cand[:, 0].tolist()))
+    assert stats["block_move_px_median"] >= move and stats["block_turn_rad_median"] >= turn
+
+
+def test_goal_filters_refuse_bad_values_and_too_few_goals(dataset):
+    test = dataset["test"]
+    for kw, match in [({"min_block_move": -1.0}, "min_block_move"), ({"min_block_turn": 4.0}, "min_block_turn"),
+                      ({"min_block_move": float("nan")}, "min_block_move"), ({"min_block_turn": True}, "min_block_turn")]:
+        with pytest.raises(ValueError, match=match):
+            D.sample_goals(test, 3, seed=0, **kw)
+    turn = D.goal_pool_stats(test, offset=10)["block_turn_rad_median"]
+    left = D.goal_pool_stats(test, offset=10, min_block_turn=turn)["candidates"]
+    assert 0 < left < len(D.goal_candidates(test, 10)[0])
+    with pytest.raises(D.TooFewGoals, match=f"leaves {left} start/goal pairs.*fewer than the {left + 1} episodes"):
+        D.sample_goals(test, left + 1, seed=0, offset=10, min_block_turn=turn)
+    # exactly the pool: every candidate once (drawn without replacement)
+    assert len({(g.traj, g.t) for g in D.sample_goals(test, left, seed=0, offset=10, min_block_turn=turn)}) == left
+    with pytest.raises(D.TooFewGoals, match="leaves 0 start/goal pairs"):
+        D.sample_goals(test, 1, seed=0, offset=10, min_block_turn=3.0)
+
+
+def test_evaluation_goal_filters_reach_the_problems_and_name_the_option(dataset, tmp_path):
+    from adajepa_mini.evaluation import EvalConfig, goal_statistics, make_problems
+
+    src = str(dataset.path)
+    cfg = EvalConfig(checkpoint="x", shape="T", episodes=3, seeds=(1, 2), goal_offset=10, goal_min_block_move=5.0,
+                     goal_min_block_turn=0.1).validate()
+    problems = make_problems(cfg, src)
+    assert len(problems) == 6
+    stats = goal_statistics(problems)
+    assert stats["block_move_px_p90"] >= 5.0 and all(
+        abs(wrap_angle(p.goal.goal_state[4] - p.goal.start_state[4])) >= 0.1 for p in problems)
+    with pytest.raises(D.TooFewGoals, match="^goal_min_block_turn: .*fewer than the 1000 episodes"):
+        make_problems(EvalConfig(checkpoint="x", shape="T", episodes=1000, goal_min_block_turn=0.1), src)
 
 
 def test_interrupted_write_leaves_no_loadable_dataset(tmp_path, monkeypatch, dataset):
