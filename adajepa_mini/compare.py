@@ -54,6 +54,9 @@ def loss_curve(result: dict, max_steps: int) -> list[float | None]:
 GRID_KEYS = ("lr_scale", "pred_lr", "enc_lr", "steps", "optimizer", "buffer", "every", "stop_grad", "gate", "gate_on",
              "lr_decay")
 """the AdaptConfig fields ``--grid`` may sweep"""
+GRID_VALUE_CONTEXT = {"gate_on": {"gate": 1.0}}
+"""what a grid value needs to be checked alone (a gate signal means nothing with gate 0, the default); the
+combinations with the other flags are checked by :func:`variants`"""
 TRUE_TEXT, FALSE_TEXT = ("1", "true", "yes"), ("0", "false", "no")
 
 
@@ -90,7 +93,7 @@ def parse_grid(items: list[str]) -> dict[str, list]:
                 raise ValueError("empty value")
             grid[key] = [_grid_value(key, t, hints[key]) for t in texts]
             for v in grid[key]:
-                AdaptConfig(**{key: v}).validate()
+                AdaptConfig(**{**GRID_VALUE_CONTEXT.get(key, {}), key: v}).validate()
         except ValueError as e:
             raise ValueError(f"bad grid values in {item!r}: {e}") from e
         if len(set(map(str, grid[key]))) != len(grid[key]):
