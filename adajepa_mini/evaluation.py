@@ -182,14 +182,20 @@ def make_problems(cfg: EvalConfig, data: str | None, physics: dict[str, Any] | N
     return problems
 
 
-def maze_problems(cfg: EvalConfig) -> list[Problem]:
+def maze_problems(cfg: EvalConfig, indices: Sequence[int] | None = None) -> list[Problem]:
     """PointMaze episodes: per seed, ``cfg.episodes`` tasks of ``cfg.maze``, each in its own env under the
-    config's mass and damping scales (the goal frame is rendered from the goal state)."""
+    config's mass and damping scales (the goal frame is rendered from the goal state). ``indices``: only
+    these episodes of each seed (the tasks are still drawn for all ``cfg.episodes``, so an index names the
+    same episode; the viewer builds one env instead of a seed's 50)."""
     from .envs.pointmaze import PointMazeEnv
 
+    keep = None if indices is None else {check_number("indices", i, 0, cfg.episodes - 1, integer=True)
+                                         for i in indices}
     problems = []
     for seed in cfg.seeds:
         for i, (label, task) in enumerate(evaluation_tasks(cfg.maze, cfg.episodes, seed)):
+            if keep is not None and i not in keep:
+                continue
             env = PointMazeEnv(maze=task.layout, mass_scale=cfg.mass_scale, damping_scale=cfg.damping_scale)
             goal = Goal(traj=-1, t=-1, shape=label, start_state=task.start_state, goal_state=task.goal_state,
                         goal_pixels=env.render_state(task.goal_state))

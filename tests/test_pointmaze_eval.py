@@ -12,7 +12,7 @@ from adajepa_mini.checkpoint import save_checkpoint
 from adajepa_mini.compare import compare
 from adajepa_mini.envs.layouts import diverse_layouts, heldout_tasks, medium_tasks
 from adajepa_mini.envs.pointmaze import success
-from adajepa_mini.evaluation import EvalConfig, evaluate, make_problems
+from adajepa_mini.evaluation import EvalConfig, evaluate, make_problems, maze_problems
 from adajepa_mini.mpc import MPCConfig
 from adajepa_mini.planning import GDConfig
 
@@ -61,6 +61,21 @@ def test_heldout_problems_are_the_heldout_tasks_balanced_over_the_layouts():
     held = diverse_layouts()[1]
     five = make_problems(maze_cfg(maze="heldout", episodes=5), None)
     assert [p.env.layout for p in five] == list(held) and [p.goal.shape for p in five] == [f"heldout{k}" for k in range(5)]
+
+
+@pytest.mark.parametrize("maze", ["medium", "heldout"])
+def test_maze_problems_of_chosen_indices_are_those_episodes(maze):
+    """``indices`` builds only those episodes, the same ones as the whole seed (the viewer's one episode)."""
+    cfg = maze_cfg(maze=maze, episodes=12, seeds=(3, 4), damping_scale=50.0)
+    every, some = maze_problems(cfg), maze_problems(cfg, indices=[7, 2])
+    assert [(p.seed, p.index) for p in some] == [(3, 2), (3, 7), (4, 2), (4, 7)]
+    for p in some:
+        ref = every[(p.seed - 3) * 12 + p.index]
+        assert np.array_equal(p.goal.start_state, ref.goal.start_state) and p.goal.shape == ref.goal.shape
+        assert np.array_equal(p.goal.goal_pixels, ref.goal.goal_pixels) and p.env.layout == ref.env.layout
+        assert p.env.damping_scale == 50.0
+    with pytest.raises(ValueError, match=r"indices must be an integer in \[0, 11\], got 12"):
+        maze_problems(cfg, indices=[12])
 
 
 def test_evaluate_gd_on_pointmaze_with_success_from_the_env(tmp_path, tiny_maze_world):
