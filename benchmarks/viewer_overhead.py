@@ -64,7 +64,7 @@ def main() -> None:
 
     def harness() -> None:
         prob = app.problem(spec)
-        for _ in run_episodes(app.model, [prob], spec.mpc()):
+        for _ in run_episodes(app.bundle(spec).model, [prob], spec.mpc()):
             pass
 
     def viewer_run(streaming: bool, live3d: bool = True):
@@ -73,7 +73,7 @@ def main() -> None:
             app.run_blocking(spec, timeout=600)
         return run
 
-    res: dict = {"checkpoint": args.checkpoint, "spec": spec.to_dict(), "decoder": app.decoder is not None,
+    res: dict = {"checkpoint": args.checkpoint, "spec": spec.to_dict(), "decoder": app.bundle(spec).decoder is not None,
                  "repeats": args.repeats, "cpu_count": os.cpu_count(), "load_avg_1min_start": os.getloadavg()[0]}
     conditions = {"harness": harness, "viewer_no_draw": viewer_run(False), "viewer_no_client": viewer_run(True)}
     pw = browser = page = None

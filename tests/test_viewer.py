@@ -23,14 +23,18 @@ from adajepa_mini.adaptation import AdaptConfig, Adapter
 from adajepa_mini.checkpoint import save_checkpoint
 from adajepa_mini.data import sample_goals
 from adajepa_mini.decoder import save_decoder
-from adajepa_mini.envs import SHAPES, PushObjEnv
+from adajepa_mini.envs import SHAPES, MEDIUM_MAZE, PointMazeEnv, PushObjEnv, diverse_layouts
+from adajepa_mini.envs.pointmaze import WALL_COLOUR, WALL_HEIGHT
 from adajepa_mini.envs.shifts import PIXEL_SHIFTS
 from adajepa_mini.model import Decoder
+from adajepa_mini.evaluation import EvalConfig, maze_problems
 from adajepa_mini.mpc import EpisodeRecord, MPCConfig, Problem, StepEvent, StepRecord, run_episodes
+from adajepa_mini.oracle import simulator
 from adajepa_mini.planning import CEMConfig, GDConfig, PlanResult
+from viewer.maze_scene import maze_to_scene, wall_boxes
 from viewer.plots import PlotPanel
-from viewer.scene import SCALE, block_parts, polyline_segments, to_scene, yaw_wxyz
-from viewer.spec import LIMITS, SHIFT_LEVELS, RunSpec, shown
+from viewer.scene import BOARD_SIDE, SCALE, block_parts, polyline_segments, to_scene, yaw_wxyz
+from viewer.spec import LIMITS, MAZE_NUMBERS, SHIFT_LEVELS, RunSpec, shown
 from viewer.stream import ADAPTIVE, FROZEN, HEX, EpisodeStream, planned_agent_path
 
 SMALL_CEM = CEMConfig(samples=16, topk=4, iterations=2)
@@ -112,7 +116,7 @@ def _run_side_by_side(setup, max_steps=3):
         with torch.no_grad():
             return to_uint8_image(dec(torch.from_numpy(z[..., :model.visual_dim]))).numpy()
 
-    stream = EpisodeStream([FROZEN, ADAPTIVE], max_steps, model=model, decode=decode, shape=goal.shape)
+    stream = EpisodeStream([FROZEN, ADAPTIVE], max_steps, model=model, decode=decode, path_env=PushObjEnv(goal.shape))
     gens = {FROZEN: run_episodes(model, [Problem(0, 0, goal, PushObjEnv(goal.shape))], cfg),
             ADAPTIVE: run_episodes(model, [Problem(0, 0, goal, PushObjEnv(goal.shape))], cfg,
                                    Adapter(model, 1, AdaptConfig()))}
@@ -238,7 +242,7 @@ def app(setup):
 def test_app_runs_stops_refuses_and_exports(app):
     from viewer.app import BusyError
 
-    assert app.server.get_host() == "127.0.0.1" and app.decoder is not None
+    assert app.server.get_host() == "127.0.0.1" and app.bundles["pushobj"].decoder is not None
     spec = RunSpec(mode="side by side", max_steps=2, cem=SMALL_CEM)
     stream = app.run_blocking(spec, timeout=60)
     assert stream.finished and not stream.stopped and stream.n_steps >= 1 and not app.running
@@ -306,7 +310,7 @@ TEXT_CASES = [("shift level", "blur", v) for v in ("1e9", "nan", "inf", "-1", "s
               ("shift level", "red_block", "0.3")] + \
              [("buffer", None, v) for v in ("lifo3", "recent0", "hard101", "recent-1", "", "recent5; rm", "y" * 100_000,
                                             "recent" + "9" * 30)]
-DROPDOWN_CASES = [("environment", "PointMaze"), ("shape", "Q"), ("visual shift", "fog"), ("planner", "mppi"),
+DROPDOWN_CASES = [("environment", "PointMazeLarge"), ("shape", "Q"), ("visual shift", "fog"), ("planner", "mppi"),
                   ("mode", "both"), ("adaptation preset", "frozen"), ("adaptation preset", "custom")]
 
 
@@ -334,6 +338,8 @@ def _click_run(app) -> str:
 
 @pytest.mark.parametrize("label,value", list(_number_cases()))
 def test_bad_number_is_refused_naming_control_value_and_range(app, controls, label, value):
+    if label in MAZE_NUMBERS:
+        controls.env_in.value = "PointMaze"  # (their controls show and count only there)
     controls.numbers[label].value = value
     notice = _click_run(app)
     assert notice.startswith("Refused") and label in notice and shown(value) in notice
@@ -441,17 +447,119 @@ def test_default_checkpoint_missing_is_a_clear_error(monkeypatch, tmp_path):
     import viewer
     import viewer.bundle
 
-    monkeypatch.setattr(viewer.bundle, "DEFAULT_CHECKPOINT", tmp_path / "missing.pt")
+    monkeypatch.setitem(viewer.bundle.DEFAULT_CHECKPOINTS, "pushobj", tmp_path / "missing.pt")
     with pytest.raises(FileNotFoundError, match="--checkpoint"):
         viewer.launch(port=free_port())
 
 
-def test_a_pointmaze_checkpoint_is_refused_before_a_server_starts():
-    from adajepa_mini.shipped import ShippedBundle
-    from viewer.bundle import load_bundle
+# ------------------------------------------------------------------------------ PointMaze
+def test_maze_walls_in_the_scene_are_where_the_observation_draws_them():
+    """Seen from above, the 3D maze is the observation image: one box per wall cell, each centred on a wall
+    pixel of the env's own drawing, and a maze point lands where the env draws it."""
+    for layout in (MEDIUM_MAZE, diverse_layouts()[1][0]):
+        env = PointMazeEnv(maze=layout, image_size=64)  # 8 x 8 cells: 8 px per cell
+        boxes = wall_boxes(layout)
+        assert len(boxes) == sum(map(sum, layout))
+        for _, centre, dims in boxes:
+            u, v = centre[0] / BOARD_SIDE * 64, (1 - centre[1] / BOARD_SIDE) * 64
+            assert tuple(env.background[int(v), int(u)]) == WALL_COLOUR
+            assert np.allclose(dims, np.array([1, 1, WALL_HEIGHT]) * BOARD_SIDE / 8)
+        xy = np.array([[-2.3, 1.7], [0.6, -3.1]])
+        on_image = [env.to_pixels(*q) for q in xy]
+        drawn = maze_to_scene(layout, xy)
+        assert np.allclose(np.stack([drawn[:, 0] / BOARD_SIDE * 64, (1 - drawn[:, 1] / BOARD_SIDE) * 64], 1), on_image)
 
-    with pytest.raises(ValueError, match="trained on pointmaze data; the viewer plays PushT / PushObj"):
-        load_bundle(ShippedBundle("pointmaze").checkpoint)
+
+def test_planned_ball_path_is_the_maze_envs_own_path():
+    """The planned ball path is the episode's physics (its layout and shift: ``oracle.simulator``) driving the
+    actions: the same positions as stepping the episode's env (walls included), not the unshifted ball's."""
+    p = maze_problems(EvalConfig(checkpoint="m.pt", env="pointmaze", mass_scale=0.2, episodes=3, seeds=(100,)),
+                      indices=[1])[0]
+    p.env.reset(options={"state": p.goal.start_state})
+    actions = np.clip(np.random.default_rng(0).normal(0, 0.8, (40, 2)), -1.5, 1.5)
+    path = np.array([p.env.get_state()[:2]] + [p.env.step(a)[4]["state"][:2] for a in actions])
+    assert sum(p.env.simulate(a) for a in actions) > 0  # the ball does run into walls on such a path
+    assert np.array_equal(planned_agent_path(simulator(p), p.goal.start_state, actions), path)
+    unshifted = planned_agent_path(PointMazeEnv(maze=p.env.layout), p.goal.start_state, actions)
+    assert np.abs(unshifted - path).max() > 0.1
+
+
+def test_app_plays_pointmaze_through_the_harness(app):
+    """Choosing PointMaze shows its controls at the showcase setting (medium maze, damping 50, GD, tuning
+    seed 100, episode 0: evaluate's episode), draws the maze, and runs the shipped model's episode through
+    the harness: ball paths with a planned path that starts where the step started, no imagination panel
+    (no decoder ships for it), an export."""
+    app.wait_idle(30)
+    c, d = app.controls, app.display
+    try:
+        c.env_in.value = "PointMaze"
+        assert [h.visible for h in (c.maze_in, c.mass_in, c.damping_in, c.shape_in, c.shift_in, c.level_in)] == \
+            [True] * 3 + [False] * 3
+        assert c.maze_in.options == ("medium",)  # what the shipped medium-maze model plays
+        spec = app.spec_from_controls()
+        assert (spec.maze, spec.mass_scale, spec.damping_scale, spec.planner, spec.seed, spec.index) == \
+            ("medium", EvalConfig().mass_scale, 50.0, "gd", 100, 0)
+        assert d.maze.visible and not d.board.visible and d.maze.n_walls == sum(map(sum, MEDIUM_MAZE))
+        ref = maze_problems(EvalConfig(checkpoint="m.pt", env="pointmaze", damping_scale=50.0, seeds=(100,)))[0]
+        got = app.problem(spec)
+        assert np.array_equal(got.goal.start_state, ref.goal.start_state)
+        assert np.array_equal(got.goal.goal_state, ref.goal.goal_state) and got.env.damping_scale == 50.0
+        spec.fast, spec.max_steps = True, 2
+        stream = app.run_blocking(spec, timeout=120)
+        assert stream.n_steps == 2 and not d.imag_img.visible and len(d.maze.markers) == 2
+        for a in (FROZEN, ADAPTIVE):
+            t = stream.tracks[a]
+            assert t.states().shape == (3, 4) and app.drawings[a].n_points("agent_path") == 3
+            for k, step in enumerate(t.steps):
+                assert np.array_equal(step.planned_xy[0], t.states()[k][:2])
+                # its first chunk is the executed one (MuJoCo's contact solver warm-starts from the last step:
+                # equal up to its tolerance, far below a pixel)
+                assert np.allclose(step.planned_xy[5], step.state[:2], atol=1e-6)
+            drawn = app.drawings[a].lines["planned_path"].points
+            assert np.allclose(drawn, polyline_segments(maze_to_scene(MEDIUM_MAZE, t.steps[-1].planned_xy, 0.06)))
+        out = json.loads((app.export() / "episode.json").read_text())
+        assert out["config"]["damping_scale"] == 50.0 and len(out["agents"][FROZEN]["steps"][0]["state"]) == 4
+        refusals = [(dict(env="PointMaze", maze="heldout"), "maze (what pointmaze.pt plays) must be one of medium"),
+                    (dict(env="PointMaze", shape="L"), "shape='L' has no effect with environment PointMaze"),
+                    (dict(env="PointMaze", damping_scale=101), "damping scale (damping_scale) must be a number in "
+                                                               "[0, 100]"),
+                    (dict(env="PointMaze", mass_scale="heavy"), "mass scale (mass_scale) must be a number in "
+                                                                "[0.1, 10]"),
+                    (dict(mass_scale=0.2), "mass_scale=0.2 has no effect with environment PushObj")]
+        for fields_, words in refusals:
+            with pytest.raises(ValueError) as e:
+                app.request_run(RunSpec(**fields_))
+            assert words in str(e.value) and not app.running
+    finally:
+        c.env_in.value = "PushObj"
+    assert (c.planner_in.value, c.seed_in.value) == (RunSpec().planner, RunSpec().seed)  # PushObj's start again
+    assert d.board.visible and not d.maze.visible and app.stream is None
+
+
+def test_a_diverse_layouts_checkpoint_starts_on_pointmaze_and_plays_the_heldout_layouts(tmp_path, tiny_world):
+    import viewer
+
+    ds, model = tiny_world(tmp_path, trajectories=10, steps=20, env="pointmaze", maze="diverse")
+    ckpt = tmp_path / "diverse.pt"
+    save_checkpoint(ckpt, model, dataset={"path": str(tmp_path / "data"), **ds.meta["env_config"]})
+    with pytest.raises(ValueError, match="--data is for PushT / PushObj"):
+        viewer.launch(checkpoint=ckpt, data=str(tmp_path / "data"), port=free_port(), verbose=False)
+    app = viewer.launch(checkpoint=ckpt, port=free_port(), export_dir=tmp_path / "exports", verbose=False)
+    try:
+        c = app.controls
+        assert c.env_in.value == "PointMaze" and c.env_in.options == ("PointMaze", "PushObj")
+        assert c.maze_in.options == ("heldout",)
+        spec = app.spec_from_controls()  # no showcase for the held-out layouts: the library's defaults
+        assert (spec.maze, spec.damping_scale, spec.planner, spec.seed) == ("heldout", 1.0, RunSpec().planner, 0)
+        spec.index, spec.max_steps, spec.cem = 3, 1, SMALL_CEM
+        stream = app.run_blocking(spec, timeout=60)
+        layout = diverse_layouts()[1][3]  # episode 3 of a seed is on held-out layout 3 (balanced in turn)
+        assert stream.n_steps == 1 and app.display.maze.layout == layout
+        assert app.display.maze.n_walls == sum(map(sum, layout))
+        with pytest.raises(ValueError, match=r"maze \(what diverse.pt plays\) must be one of heldout"):
+            app.request_run(RunSpec(env="PointMaze"))
+    finally:
+        app.stop()
 
 
 # ------------------------------------------------------------------------------ real browser
@@ -562,3 +670,54 @@ def test_browser_run_plot_stop_and_two_tabs(app, tmp_path):
             assert all(v["pixels"] > 100 and v["xmax"] == app.stream.n_steps for v in final.values()), final
         finally:
             browser.close()
+
+
+SCENE_JS = """() => {
+  // the page's scene tree: wall boxes of the maze it shows, whether maze and board are visible, the paths
+  const s = window.__viserSceneTree?.getState() || {}, vis = k => !!(s[k] && s[k].effectiveVisibility);
+  const walls = Object.keys(s).filter(k => k.startsWith("/maze/walls/") && vis(k)).length;
+  return {walls, board: vis("/board/floor"), paths: Object.keys(s).filter(k => k.startsWith("/agents/") && vis(k))};
+}"""
+
+
+@pytest.mark.skipif(not os.path.exists(CHROMIUM), reason=f"{CHROMIUM} is missing (apt-get install -y chromium)")
+def test_browser_pointmaze_shows_walls_ball_paths_and_plots(app):
+    """PointMaze in the page: its controls instead of PushObj's, the medium maze's walls in the page's scene
+    (the PushObj board hidden), and a side-by-side episode of the shipped model whose ball paths and both
+    plots draw."""
+    from playwright.sync_api import sync_playwright
+
+    app.wait_idle(30)
+    c = app.controls
+    c.env_in.value = "PointMaze"  # what choosing it in the dropdown does (the same callback)
+    c.fast_in.value, c.steps_in.value, c.mode_in.value = True, 3, "side by side"
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            try:
+                page = browser.new_page(viewport={"width": 1200, "height": 800})
+                page.goto(app.url)
+                page.get_by_text("max MPC steps").first.wait_for(timeout=30_000)
+                for label in ("maze", "mass scale", "damping scale"):
+                    assert page.get_by_text(label, exact=True).count() >= 1, label
+                assert page.get_by_text("shape", exact=True).count() == 0  # hidden controls are not drawn
+                box: dict = {}
+                wait_for(lambda: box.update(page.evaluate(SCENE_JS)) or box["walls"] == sum(map(sum, MEDIUM_MAZE)),
+                         30, "the medium maze's walls in the page's scene")
+                assert not box["board"], "the PushObj board shows under the maze"
+                previous = app.stream
+                page.get_by_role("button", name="Run").click()
+                def two_steps() -> bool:
+                    return app.stream is not previous and min(len(t.steps) for t in app.stream.tracks.values()) >= 2
+                wait_for(two_steps, 60, "two MPC steps of both balls after the click")
+                assert all(v["pixels"] > 100 for v in wait_drawn(page, 2).values())
+                wanted = {f"/agents/{a}/{part}" for a in (FROZEN, ADAPTIVE)
+                          for part in ("ball", "agent_path", "planned_path")}
+                wait_for(lambda: wanted <= set(page.evaluate(SCENE_JS)["paths"]), 30, "both balls and their paths")
+                assert app.wait_idle(60) and app.last_error is None and app.stream.n_steps == 3
+                final = wait_drawn(page, 3)
+                assert all(v["pixels"] > 100 and v["xmax"] == 3 for v in final.values()), final
+            finally:
+                browser.close()
+    finally:
+        c.env_in.value = "PushObj"

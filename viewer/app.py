@@ -1,7 +1,9 @@
 """The live viewer: a viser server, its controls and display, and ONE background worker that runs episodes.
 
 GUI callbacks (viser runs them in a thread pool) only read and validate the controls and hand a
-:class:`RunSpec` to the worker; a Run while an episode runs is refused with a notice. The worker runs
+:class:`RunSpec` to the worker; a Run while an episode runs is refused with a notice. The viewer holds one
+world model per environment family (:func:`viewer.bundle.load_bundles`); choosing an environment (or a
+maze) while no episode runs clears the last episode and shows that board. The worker runs
 ``mpc.run_episodes`` (side by side: a frozen and an adaptive generator on the same start/goal,
 stepped alternately), feeds each StepEvent to :class:`viewer.stream.EpisodeStream` and has
 :class:`viewer.display.Display` draw it for every connected tab. Stop / Pause act between MPC steps,
@@ -18,15 +20,16 @@ from typing import Any, Callable
 
 import viser
 
+from adajepa_mini.envs.layouts import MAZES
 from adajepa_mini.mpc import Problem
 
 from .address import DEFAULT_HOST, DEFAULT_PORT, bindable_port, url_of
-from .bundle import DEFAULT_CHECKPOINT, load_bundle
+from .bundle import DEFAULT_CHECKPOINT, DEFAULT_ENV, Bundle, load_bundles
 from .controls import RunControls, ViewControls
 from .display import Display
 from .episode import EpisodeRunner
 from .export import check_export_dir, export_episode
-from .spec import BusyError, RunSpec, shown
+from .spec import ENV_LABELS, BusyError, RunSpec, shown
 from .stream import EpisodeStream
 
 __all__ = ["DEFAULT_CHECKPOINT", "DEFAULT_EXPORT_DIR", "BusyError", "RunSpec", "ViewerApp", "launch"]
@@ -38,15 +41,17 @@ BUSY = "an episode is already running: press Stop first (or wait for it to finis
 
 
 class ViewerApp:
-    """A running viewer. ``server`` is the viser server; ``stop()`` ends the worker and the server."""
+    """A running viewer. ``server`` is the viser server; ``stop()`` ends the worker and the server.
 
-    def __init__(self, model: Any, goal_source: str, decoder: Any = None, host: str = DEFAULT_HOST,
-                 port: int = DEFAULT_PORT, export_dir: str | Path = DEFAULT_EXPORT_DIR, checkpoint: str | None = None,
-                 verbose: bool = True, goal_split: Any = None):
+    ``bundles``: the world model (and goals, decoder) of each environment family offered; ``env``: the
+    family selected first.
+    """
+
+    def __init__(self, bundles: dict[str, Bundle], env: str = DEFAULT_ENV, host: str = DEFAULT_HOST,
+                 port: int = DEFAULT_PORT, export_dir: str | Path = DEFAULT_EXPORT_DIR, verbose: bool = True):
         port = bindable_port(host, port)
-        self.model, self.goal_source, self.decoder = model, goal_source, decoder
-        self.checkpoint, self.export_dir = checkpoint, check_export_dir(export_dir)
-        self.runner = EpisodeRunner(model, goal_source, decoder, goal_split=goal_split, checkpoint=checkpoint)
+        self.runner = EpisodeRunner(bundles)
+        self.bundles, self.export_dir = self.runner.bundles, check_export_dir(export_dir)
         self.streaming = True
         """draw every step (False: the worker only records; used by the overhead benchmark)"""
         self.stream: EpisodeStream | None = None
@@ -65,9 +70,11 @@ class ViewerApp:
         self._jobs: queue.Queue[RunSpec] = queue.Queue()
         self.server = viser.ViserServer(host=host, port=port, label="adajepa-mini viewer", verbose=verbose)
         self.server.gui.configure_theme(control_width="large", show_logo=False)
-        self.controls = RunControls(self.server.gui)
-        self.display = Display(self.server, has_decoder=decoder is not None)
+        self.controls = RunControls(self.server.gui, {ENV_LABELS[k]: b.mazes for k, b in self.bundles.items()},
+                                    ENV_LABELS[env])
+        self.display = Display(self.server)
         self.view = ViewControls(self.server.gui, self.export_dir)
+        self._show_chosen_env()
         self._connect()
         self._worker = threading.Thread(target=self._work, name="viewer-worker", daemon=True)
         self._worker.start()
@@ -100,6 +107,7 @@ class ViewerApp:
         if not isinstance(spec, RunSpec):
             raise ValueError(f"a run needs a RunSpec, got {shown(spec)}")
         spec.validate()
+        self.runner.bundle(spec)  # a model of its family here, and one that plays its maze
         with self._lock:
             if self._running:
                 raise BusyError(BUSY)
@@ -152,10 +160,15 @@ class ViewerApp:
         """The evaluation harness's episode (seed, index) for the spec (see :class:`EpisodeRunner`)."""
         return self.runner.problem(spec)
 
+    def bundle(self, spec: RunSpec) -> Bundle:
+        """The world model, goals and decoder that play ``spec`` (ValueError if none here does)."""
+        return self.runner.bundle(spec)
+
     # ================================================================== callbacks
     def _connect(self) -> None:
         c, v = self.controls, self.view
-        c.env_in.on_update(self._guard(lambda ev: c.env_changed()))
+        c.env_in.on_update(self._guard(lambda ev: (c.env_changed(), self._show_chosen_env())))
+        c.maze_in.on_update(self._guard(lambda ev: (c.maze_changed(), self._show_chosen_env())))
         c.run_button.on_click(self._guard(self._on_run))
         c.pause_button.on_click(self._guard(lambda ev: self.pause(not self.paused) if self.running else None))
         c.stop_button.on_click(self._guard(lambda ev: self.stop_episode()))
@@ -215,6 +228,15 @@ class ViewerApp:
         self.view.enable_replay(None)
         self.stream = None
 
+    def _show_chosen_env(self) -> None:
+        """The chosen environment's board (PointMaze: the chosen maze's walls, if it is one layout; the
+        held-out layouts are drawn per episode), unless an episode is running (the scene is its)."""
+        if self.running:
+            return
+        self._clear()
+        key = self.controls.env_key
+        self.display.show_env(key, MAZES.get(self.controls.maze_in.value) if key == "pointmaze" else None)
+
     # ================================================================== worker
     def _work(self) -> None:
         while not self._closing.is_set():
@@ -240,10 +262,10 @@ class ViewerApp:
                 self._idle.set()
 
     def _run(self, spec: RunSpec) -> None:
-        def begin(stream: EpisodeStream, goal: Any) -> None:
+        def begin(stream: EpisodeStream, problem: Problem) -> None:
             self.stream = stream
             self.view.enable_replay(None)
-            self.display.prepare(spec, goal.start_state, goal.goal_state)
+            self.display.prepare(spec, problem, has_decoder=stream.decode is not None)
 
         def step(stream: EpisodeStream) -> None:
             if self.streaming:
@@ -260,17 +282,17 @@ class ViewerApp:
 
 def launch(checkpoint: str | Path | None = None, port: int = DEFAULT_PORT, host: str = DEFAULT_HOST,
            data: str | None = None, decoder: str | Path | None = None,
-           export_dir: str | Path = DEFAULT_EXPORT_DIR, verbose: bool = True) -> ViewerApp:
+           export_dir: str | Path = DEFAULT_EXPORT_DIR, verbose: bool = True, env: str | None = None) -> ViewerApp:
     """Start the viewer (returns at once; the server and worker run in background threads).
 
     Arguments are checked before anything loads (ValueError / FileNotFoundError naming the bad one):
     ``host`` must resolve to an address of this machine (default 127.0.0.1: this machine only);
-    ``port`` 0..65535 (a busy one moves to the next free port); see :func:`load_bundle` for the rest.
+    ``port`` 0..65535 (a busy one moves to the next free port); ``env`` (``pushobj`` or ``pointmaze``) the
+    environment selected first; see :func:`viewer.bundle.load_bundles` for the rest.
     """
     port = bindable_port(host, port)
     check_export_dir(export_dir)
     if not isinstance(verbose, bool):
         raise ValueError(f"verbose must be True or False, got {shown(verbose)}")
-    model, goal_source, split, dec, ckpt = load_bundle(checkpoint, data, decoder)
-    return ViewerApp(model, goal_source, decoder=dec, host=host, port=port, export_dir=export_dir,
-                     checkpoint=str(ckpt), verbose=verbose, goal_split=split)
+    bundles, start = load_bundles(checkpoint, data, decoder, env)
+    return ViewerApp(bundles, start, host=host, port=port, export_dir=export_dir, verbose=verbose)

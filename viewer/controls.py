@@ -1,8 +1,11 @@
 """The viewer's GUI controls: :class:`RunControls` (what to run, read into a validated RunSpec, and the
 Run / Pause / Stop / Reset buttons) and :class:`ViewControls` (replay, export and display options).
 
-Initial values come from ``RunSpec()`` and ``AdaptConfig()`` (themselves the library's defaults) and
-each number widget's bounds from ``spec.LIMITS``: no knob is restated here. Values arriving from a tab
+Initial values come from ``RunSpec.default(env)`` and ``AdaptConfig()`` (themselves the library's
+defaults, plus the PointMaze showcase setting) and each number widget's bounds from ``spec.LIMITS``: no
+knob is restated here. Choosing an environment shows its controls (PushObj: shape, visual shift and
+level; PointMaze: maze, mass and damping scale) and sets planner, seed, index and the PointMaze knobs to
+where that environment starts. Values arriving from a tab
 are never trusted: :meth:`RunControls.read` checks every one on the server (a hostile client can send
 NaN, 1e9 or a megabyte of text whatever the widget's bounds) and names the control, the value and the
 allowed range.
@@ -17,8 +20,8 @@ import viser
 
 from adajepa_mini.adaptation import AdaptConfig
 
-from .spec import (ENVIRONMENTS, FAST_CEM, FAST_GD, LIMITS, MODES, NO_SHIFT, PLANNERS, SHIFT_LEVELS, VIEWER_PRESETS,
-                   Range, RunSpec, buffer_text, check_choice, parse_buffer, parse_level)
+from .spec import (ENVIRONMENTS, FAST_CEM, FAST_GD, LIMITS, MAZE_NUMBERS, MODES, NO_SHIFT, PLANNERS, SHIFT_LEVELS,
+                   VIEWER_PRESETS, Range, RunSpec, buffer_text, check_choice, parse_buffer, parse_level)
 
 
 def _level_hint() -> str:
@@ -27,18 +30,31 @@ def _level_hint() -> str:
 
 
 class RunControls:
-    """The "Episode" and "Planner and adaptation" folders and the run buttons."""
+    """The "Episode" and "Planner and adaptation" folders and the run buttons.
 
-    def __init__(self, gui: Any):
-        self.gui = gui
+    ``mazes``: the environments offered (dropdown labels, in order) with the mazes each one's model plays
+    (() for PushObj); ``env``: the one selected first.
+    """
+
+    def __init__(self, gui: Any, mazes: dict[str, tuple[str, ...]], env: str):
+        self.gui, self.mazes = gui, dict(mazes)
         spec, adapt = RunSpec(), AdaptConfig()
-        env = ENVIRONMENTS[spec.env]
+        pushobj = ENVIRONMENTS[spec.env]
+        maze = RunSpec.default("PointMaze")
+        maze_options = next((m for m in self.mazes.values() if m), (maze.maze,))
         with gui.add_folder("Episode"):
-            self.env_in = gui.add_dropdown("environment", tuple(ENVIRONMENTS), initial_value=spec.env)
-            self.shape_in = gui.add_dropdown("shape", env.variants, initial_value=spec.shape)
-            self.shift_in = gui.add_dropdown("visual shift", (NO_SHIFT, *env.shifts),
+            self.env_in = gui.add_dropdown("environment", tuple(self.mazes), initial_value=env)
+            self.shape_in = gui.add_dropdown("shape", pushobj.variants, initial_value=spec.shape)
+            self.shift_in = gui.add_dropdown("visual shift", (NO_SHIFT, *pushobj.shifts),
                                              initial_value=spec.shift or NO_SHIFT)
             self.level_in = gui.add_text("shift level", "", hint=_level_hint())
+            self.maze_in = gui.add_dropdown("maze", maze_options, initial_value=maze_options[0],
+                                            hint="the goal set: medium (the medium maze) or heldout (the 5 "
+                                                 "held-out 8x8 layouts); the ones this model plays")
+            self.mass_in = self._number("mass scale", maze.mass_scale, step=0.1,
+                                        hint="ball mass x this (0.2: the paper's low mass)")
+            self.damping_in = self._number("damping scale", maze.damping_scale, step=1,
+                                           hint="joint damping x this (20: the paper's high damping)")
             self.seed_in = self._number("episode seed", spec.seed)
             self.index_in = self._number("episode index", spec.index)
             self.steps_in = self._number("max MPC steps", spec.max_steps)
@@ -64,9 +80,11 @@ class RunControls:
         self.stop_button = gui.add_button("Stop", color="red", icon=viser.Icon.PLAYER_STOP)
         self.reset_button = gui.add_button("Reset", icon=viser.Icon.REFRESH)
         self.numbers = {"episode seed": self.seed_in, "episode index": self.index_in, "max MPC steps": self.steps_in,
-                        "lr scale (log10)": self.lr_in, "gradient steps": self.grad_in, "surprise gate": self.gate_in}
+                        "lr scale (log10)": self.lr_in, "gradient steps": self.grad_in, "surprise gate": self.gate_in,
+                        "mass scale": self.mass_in, "damping scale": self.damping_in}
         """every numeric control by its label (= its key in spec.LIMITS)"""
         self.shift_in.on_update(lambda _: setattr(self.level_in, "value", ""))  # a level belongs to its shift
+        self.env_changed()
 
     def _number(self, label: str, initial: float, step: float = 1, hint: str | None = None) -> Any:
         """A number widget bounded by LIMITS[label]; float-typed, so that a fractional or NaN value a tab
@@ -74,26 +92,62 @@ class RunControls:
         rng = LIMITS[label]
         return self.gui.add_number(label, float(initial), min=rng.lo, max=rng.hi, step=step, hint=hint)
 
+    @property
+    def env_key(self) -> str:
+        """The library name of the selected environment family (ValueError for a value outside the options)."""
+        return ENVIRONMENTS[check_choice("environment", self.env_in.value, tuple(self.env_in.options))].key
+
     def env_changed(self) -> None:
-        """Offer the chosen environment's variants and shifts."""
-        choice = ENVIRONMENTS[check_choice("environment", self.env_in.value, tuple(ENVIRONMENTS))]
-        self.shape_in.options = choice.variants
-        self.shift_in.options = (NO_SHIFT, *choice.shifts)
+        """Show the chosen environment's controls and offer its shapes and shifts or mazes; then
+        :meth:`maze_changed` (PointMaze) or PushObj's defaults for planner, seed and index."""
+        env = self.env_in.value
+        maze = self.env_key == "pointmaze"
+        for h in (self.shape_in, self.shift_in, self.level_in):
+            h.visible = not maze
+        for h in (self.maze_in, self.mass_in, self.damping_in):
+            h.visible = maze
+        if maze:
+            self.maze_in.options = self.mazes[env]
+            self.maze_in.value = self.maze_in.options[0]
+            self.maze_changed()
+        else:
+            choice = ENVIRONMENTS[env]
+            self.shape_in.options = choice.variants
+            self.shift_in.options = (NO_SHIFT, *choice.shifts)
+            self._start_at(RunSpec.default(env))
+
+    def maze_changed(self) -> None:
+        """Planner, seed, index, mass and damping scale to where the chosen maze starts."""
+        maze = check_choice("maze", self.maze_in.value, tuple(self.maze_in.options))
+        self._start_at(RunSpec.default(self.env_in.value, maze))
+
+    def _start_at(self, spec: RunSpec) -> None:
+        self.planner_in.value = spec.planner
+        for h, v in ((self.seed_in, spec.seed), (self.index_in, spec.index), (self.mass_in, spec.mass_scale),
+                     (self.damping_in, spec.damping_scale)):
+            h.value = float(v)
 
     def read(self) -> RunSpec:
-        """The controls as a validated RunSpec (ValueError naming the control, the value and the range)."""
+        """The controls as a validated RunSpec (ValueError naming the control, the value and the range): the
+        chosen environment's own controls and the shared ones."""
+        maze = self.env_key == "pointmaze"
+        own = (self.maze_in,) if maze else (self.shape_in, self.shift_in)
         pick = {h.label: check_choice(h.label, h.value, tuple(h.options)) for h in
-                (self.env_in, self.shape_in, self.shift_in, self.planner_in, self.mode_in, self.preset_in)}
-        num = {label: LIMITS[label].check(label, h.value) for label, h in self.numbers.items()}
-        shift = None if pick["visual shift"] == NO_SHIFT else pick["visual shift"]
+                (self.env_in, *own, self.planner_in, self.mode_in, self.preset_in)}
+        num = {label: LIMITS[label].check(label, h.value) for label, h in self.numbers.items()
+               if maze or label not in MAZE_NUMBERS}
         kind, size = parse_buffer(self.buffer_in.value)
         adapt = AdaptConfig(preset=pick["adaptation preset"], steps=num["gradient steps"],
                             lr_scale=float(10 ** num["lr scale (log10)"]), buffer=kind, buffer_size=size,
                             gate=num["surprise gate"])
-        return RunSpec(env=pick["environment"], shape=pick["shape"], shift=shift,
-                       shift_level=parse_level(self.level_in.value, shift), planner=pick["planner"],
-                       fast=bool(self.fast_in.value), mode=pick["mode"], adapt=adapt, seed=num["episode seed"],
-                       index=num["episode index"], max_steps=num["max MPC steps"]).validate()
+        if maze:
+            own_fields = dict(maze=pick["maze"], mass_scale=num["mass scale"], damping_scale=num["damping scale"])
+        else:
+            shift = None if pick["visual shift"] == NO_SHIFT else pick["visual shift"]
+            own_fields = dict(shape=pick["shape"], shift=shift, shift_level=parse_level(self.level_in.value, shift))
+        return RunSpec(env=pick["environment"], planner=pick["planner"], fast=bool(self.fast_in.value),
+                       mode=pick["mode"], adapt=adapt, seed=num["episode seed"], index=num["episode index"],
+                       max_steps=num["max MPC steps"], **own_fields).validate()
 
 
 class ViewControls:

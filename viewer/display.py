@@ -1,7 +1,9 @@
-"""What every tab shows: the 3D board and agents, the image panels, the plots and the status line.
+"""What every tab shows: the 3D board (PushObj) or maze (PointMaze) and agents, the image panels, the plots
+and the status line.
 
 :class:`Display` draws an :class:`~viewer.stream.EpisodeStream` as of any step (the latest while an
-episode runs, step k for the replay slider). It only draws: running episodes is the app's worker.
+episode runs, step k for the replay slider). It only draws: running episodes is the app's worker. The
+imagination panel is shown only for a model with a decoder (none ships for PointMaze).
 """
 from __future__ import annotations
 
@@ -9,13 +11,16 @@ from typing import Any
 
 import numpy as np
 
-from adajepa_mini.envs import PushObjEnv, get_shape
+from adajepa_mini.envs import get_shape
+from adajepa_mini.envs.layouts import Layout
 from adajepa_mini.envs.pushobj import ANCHOR_POSE
+from adajepa_mini.mpc import Problem
 
+from .maze_scene import BallDrawing, MazeBoard
 from .plots import PlotPanel
 from .scene import AgentDrawing, Board
 from .spec import RunSpec
-from .stream import ADAPTIVE, COLOURS, FROZEN, EpisodeStream, tile, upscale
+from .stream import ADAPTIVE, COLOURS, FROZEN, AgentTrack, EpisodeStream, tile, upscale
 
 IMAGE_SCALE = 3
 """observation and goal panels are upscaled (nearest) this many times"""
@@ -27,10 +32,10 @@ def placeholder(grey: int = 200, size: int = 64) -> np.ndarray:
 
 
 class Display:
-    """The status line, image panels and plots (in the GUI panel) and the 3D board (in the scene)."""
+    """The status line, image panels and plots (in the GUI panel) and the 3D board or maze (in the scene)."""
 
-    def __init__(self, server: Any, has_decoder: bool):
-        self.server, self.has_decoder = server, has_decoder
+    def __init__(self, server: Any):
+        self.server = server
         gui, scene = server.gui, server.scene
         scene.set_up_direction("+z")
         server.initial_camera.position = (2.56, -2.4, 6.2)
@@ -38,13 +43,14 @@ class Display:
         self.set_lighting(False)
         self.board = Board(scene)
         self.board.set_anchor(get_shape("T").boxes, ANCHOR_POSE)
-        self.drawings: dict[str, AgentDrawing] = {}
+        self.maze = MazeBoard(scene)
+        self.maze.visible = False
+        self.drawings: dict[str, AgentDrawing | BallDrawing] = {}
         self.status_md = gui.add_markdown("**status:** ready")
         with gui.add_folder("Images"):
             self.obs_img = gui.add_image(placeholder(), label="observation (as the model sees it)")
             self.goal_img = gui.add_image(placeholder(), label="goal")
-            note = "" if has_decoder else " (no decoder found)"
-            self.imag_img = gui.add_image(placeholder(), label=f"decoded imagination, now..+H{note}")
+            self.imag_img = gui.add_image(placeholder(), label="decoded imagination, now..+H")
         self.plots = PlotPanel(gui, gui.add_folder("Plots"))
         self.plots.reset((FROZEN, ADAPTIVE))
 
@@ -56,28 +62,45 @@ class Display:
         self.server.scene.configure_environment_map("warehouse" if nice else None)
         self.server.scene.configure_default_lights(True, cast_shadow=nice)
 
-    def prepare(self, spec: RunSpec, start_state: np.ndarray, goal_state: np.ndarray) -> None:
-        """A new run: the agents' drawings, the goal, empty plots, the start and goal images, the status."""
-        boxes = get_shape(spec.shape).boxes
+    def show_env(self, env: str, layout: Layout | None = None) -> None:
+        """Show the board of env family ``env`` (``pushobj`` or ``pointmaze``), and for PointMaze the walls of
+        ``layout`` (None: those drawn last)."""
+        with self.server.atomic():
+            self.board.visible = env == "pushobj"
+            self.maze.visible = env == "pointmaze"
+            if layout is not None:
+                self.maze.set_layout(layout)
+
+    def prepare(self, spec: RunSpec, problem: Problem, has_decoder: bool) -> None:
+        """A new run: the board or maze, the agents' drawings, the start and goal, empty plots, the start and
+        goal images (drawn by the problem's env: what the model sees), the imagination panel, the status."""
+        start_state, goal_state = problem.goal.start_state, problem.goal.goal_state
+        maze = spec.env_key == "pointmaze"
+        self.show_env(spec.env_key, problem.env.layout if maze else None)
         with self.server.atomic():
             self._remove_drawings()
-            self.drawings = {a: AgentDrawing(self.server.scene, a, COLOURS[a], boxes) for a in spec.agents}
-            self.board.set_goal(boxes, goal_state)
-            for d in self.drawings.values():
-                d.set_state(start_state)
-                d.set_paths(None, None, None)
+            if maze:
+                self.drawings = {a: BallDrawing(self.server.scene, a, COLOURS[a], problem.env.layout)
+                                 for a in spec.agents}
+                self.maze.set_markers(start_state, goal_state)
+            else:
+                boxes = get_shape(spec.shape).boxes
+                self.drawings = {a: AgentDrawing(self.server.scene, a, COLOURS[a], boxes) for a in spec.agents}
+                self.board.set_goal(boxes, goal_state)
+            for a, d in self.drawings.items():  # at the start: no paths yet
+                d.set_track(AgentTrack(a, start_state, goal_state), 0)
             self.plots.reset(spec.agents)
-            env = PushObjEnv(shape=spec.shape, shift=spec.shift, shift_level=spec.shift_level)
+            env = problem.env
             self.goal_img.image = upscale(env.render_state(goal_state), IMAGE_SCALE)
             self.obs_img.image = tile([upscale(env.render_state(start_state), IMAGE_SCALE)] * len(spec.agents))
-            self.imag_img.image = placeholder()
             who = " | ".join(spec.agents)
             self.obs_img.label = f"observation: {who} (as the model sees it)"
-            self.imag_img.label = (f"decoded imagination, now..+{spec.mpc().horizon}: {who}" if self.has_decoder
-                                   else "decoded imagination (no decoder found)")
+            self.imag_img.image = placeholder()
+            self.imag_img.label = f"decoded imagination, now..+{spec.mpc().horizon}: {who}"
+            self.imag_img.visible = has_decoder
             self.set_status(f"running {spec.mode}, {spec.planner}{' (fast)' if spec.fast else ''}, "
-                            f"{spec.shape}{' / ' + spec.shift if spec.shift else ''}, seed {spec.seed} "
-                            f"episode {spec.index}")
+                            f"{spec.setting()}, seed {spec.seed} episode {spec.index}"
+                            f"{'' if has_decoder else ' (no decoder: no imagination panel)'}")
 
     def draw(self, stream: EpisodeStream, k: int | None = None, scene: bool = True) -> None:
         """Images, plots, status and (if ``scene``) the 3D board as of step k (None: the latest)."""
@@ -86,9 +109,7 @@ class Display:
                 t = stream.tracks.get(a)
                 if t is None or not scene:
                     continue
-                n = len(t.steps) if k is None else min(k, len(t.steps))
-                d.set_state(t.states(n)[-1])
-                d.set_paths(t.agent_xy(n), t.block_xy(n), t.steps[n - 1].planned_xy if n else None)
+                d.set_track(t, len(t.steps) if k is None else min(k, len(t.steps)))
             imgs = stream.frames(k, scale=IMAGE_SCALE)
             if imgs["observation"] is not None:
                 self.obs_img.image = imgs["observation"]
@@ -102,6 +123,7 @@ class Display:
         with self.server.atomic():
             self._remove_drawings()
             self.board.clear_goal()
+            self.maze.clear_markers()
             self.plots.reset((FROZEN, ADAPTIVE))
             for h in (self.obs_img, self.goal_img, self.imag_img):
                 h.image = placeholder()

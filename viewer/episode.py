@@ -1,8 +1,11 @@
 """One viewer run: an episode per agent (frozen, adaptive) on the same start and goal, stepped
 alternately through ``mpc.run_episodes`` into an :class:`~viewer.stream.EpisodeStream`.
 
-Stop and Pause act between MPC steps (``mpc.run_episodes`` checks the stop flag too); the spec's
-validated ranges bound the work of one step, so a Stop always takes effect within seconds.
+The episode (seed, index) is the evaluation harness's: PushObj goals from ``data.sample_goals`` on the
+bundle's goal split, in the physics of the checkpoint's training data (``Bundle.physics``); PointMaze
+problems from ``evaluation.maze_problems`` (the maze's goal generator, the env under the spec's mass and
+damping scales). Stop and Pause act between MPC steps (``mpc.run_episodes`` checks the stop flag too);
+the spec's validated ranges bound the work of one step, so a Stop always takes effect within seconds.
 """
 from __future__ import annotations
 
@@ -13,62 +16,81 @@ import numpy as np
 import torch
 
 from adajepa_mini.adaptation import Adapter
-from adajepa_mini.data import Goal, load_goal_split, sample_goals
+from adajepa_mini.data import sample_goals
 from adajepa_mini.envs import PushObjEnv
+from adajepa_mini.evaluation import EvalConfig, maze_problems
 from adajepa_mini.model import to_uint8_image
 from adajepa_mini.mpc import Problem, run_episodes
-from adajepa_mini.shipped import episode_physics
+from adajepa_mini.oracle import simulator
 
-from .spec import EVAL_EPISODES, GOAL_OFFSET, RunSpec
+from .bundle import Bundle
+from .spec import ENV_LABELS, EVAL_EPISODES, GOAL_OFFSET, RunSpec, check_choice
 from .stream import ADAPTIVE, EpisodeStream
 
 
 class EpisodeRunner:
-    """Runs RunSpecs with one world model, goals from ``goal_source`` and an optional decoder, in the physics
-    of the checkpoint's training data (:func:`~adajepa_mini.shipped.episode_physics`; without a checkpoint,
-    that of the goal source)."""
+    """Runs RunSpecs with one bundle (world model, goals, optional decoder) per environment family."""
 
-    def __init__(self, model: Any, goal_source: str, decoder: Any = None, goal_split: Any = None,
-                 checkpoint: str | None = None):
-        self.model, self.goal_source, self.decoder, self.checkpoint = model, goal_source, decoder, checkpoint
-        self._split = goal_split
-        self.physics = episode_physics(checkpoint, data=goal_source)
+    def __init__(self, bundles: dict[str, Bundle]):
+        if not bundles:
+            raise ValueError("the viewer needs at least one world model")
+        self.bundles = dict(bundles)
 
-    def goal_split(self) -> Any:
-        """The split goals are drawn from (loaded once)."""
-        if self._split is None:
-            self._split = load_goal_split(self.goal_source)
-        return self._split
+    def bundle(self, spec: RunSpec) -> Bundle:
+        """The bundle that plays ``spec`` (ValueError if this viewer has no model of its family, or the
+        model does not play the spec's maze)."""
+        b = self.bundles.get(spec.env_key)
+        if b is None:
+            offered = ", ".join(ENV_LABELS[k] for k in self.bundles)
+            raise ValueError(f"environment must be one of {offered} (the families this viewer has a model "
+                             f"of); got {spec.env!r}")
+        if b.env == "pointmaze":
+            check_choice(f"maze (what {b.checkpoint.name} plays)", spec.maze, b.mazes)
+        return b
 
     def problem(self, spec: RunSpec) -> Problem:
-        """The evaluation harness's episode (seed, index) for the spec's shape (a fresh env each call)."""
-        goal = sample_goals(self.goal_split(), max(EVAL_EPISODES, spec.index + 1), seed=spec.seed,
-                            offset=GOAL_OFFSET, shape=spec.shape)[spec.index]
-        env = PushObjEnv(shape=goal.shape, shift=spec.shift, shift_level=spec.shift_level, **self.physics)
+        """The evaluation harness's episode (seed, index) for the spec (a fresh env each call): (seed, index)
+        names the same episode as ``evaluate`` with its default episodes per seed."""
+        b = self.bundle(spec)
+        n = max(EVAL_EPISODES, spec.index + 1)
+        if b.env == "pointmaze":
+            cfg = EvalConfig(checkpoint=str(b.checkpoint), env="pointmaze", maze=spec.maze, mass_scale=spec.mass_scale,
+                             damping_scale=spec.damping_scale, episodes=n, seeds=(spec.seed,))
+            return maze_problems(cfg.validate(), indices=[spec.index])[0]
+        goal = sample_goals(b.goal_split, n, seed=spec.seed, offset=GOAL_OFFSET, shape=spec.shape)[spec.index]
+        env = PushObjEnv(shape=goal.shape, shift=spec.shift, shift_level=spec.shift_level, **b.physics)
         return Problem(seed=spec.seed, index=spec.index, goal=goal, env=env)
 
-    def decode(self, z: np.ndarray) -> np.ndarray:
-        """Latents (n, obs_dim) -> uint8 frames (n, S, S, 3) through the decoder."""
-        with torch.no_grad():
-            x = self.decoder(torch.from_numpy(np.ascontiguousarray(z[..., :self.model.visual_dim])).float())
-        return to_uint8_image(x).numpy()
+    @staticmethod
+    def decoder_of(b: Bundle) -> Callable[[np.ndarray], np.ndarray] | None:
+        """Latents (n, obs_dim) -> uint8 frames (n, S, S, 3) through the bundle's decoder (None without one)."""
+        if b.decoder is None:
+            return None
+
+        def decode(z: np.ndarray) -> np.ndarray:
+            with torch.no_grad():
+                x = b.decoder(torch.from_numpy(np.ascontiguousarray(z[..., :b.model.visual_dim])).float())
+            return to_uint8_image(x).numpy()
+        return decode
 
     def run(self, spec: RunSpec, stop: threading.Event, resume: threading.Event,
-            on_begin: Callable[[EpisodeStream, Goal], None], on_step: Callable[[EpisodeStream], None]) -> EpisodeStream:
+            on_begin: Callable[[EpisodeStream, Problem], None],
+            on_step: Callable[[EpisodeStream], None]) -> EpisodeStream:
         """Run ``spec`` until every agent is done or ``stop`` is set; waits while ``resume`` is clear.
 
-        ``on_begin(stream, goal)`` runs before the first MPC step, ``on_step(stream)`` after each one.
+        ``on_begin(stream, problem)`` runs before the first MPC step, ``on_step(stream)`` after each one.
         """
+        b = self.bundle(spec)
         problems = {a: self.problem(spec) for a in spec.agents}
-        adapters = {a: (Adapter(self.model, 1, spec.adapt) if a == ADAPTIVE else None) for a in spec.agents}
-        stream = EpisodeStream(list(spec.agents), spec.max_steps, model=self.model,
-                               decode=self.decode if self.decoder is not None else None,
-                               config={**spec.to_dict(), "checkpoint": self.checkpoint}, shape=spec.shape)
-        goal = next(iter(problems.values())).goal
+        adapters = {a: (Adapter(b.model, 1, spec.adapt) if a == ADAPTIVE else None) for a in spec.agents}
+        first = next(iter(problems.values()))
+        stream = EpisodeStream(list(spec.agents), spec.max_steps, model=b.model, decode=self.decoder_of(b),
+                               config={**spec.to_dict(), "checkpoint": str(b.checkpoint)}, path_env=simulator(first))
+        goal = first.goal
         for a in spec.agents:
             stream.begin(a, goal.start_state, goal.goal_state)
-        on_begin(stream, goal)
-        gens = {a: run_episodes(self.model, [problems[a]], spec.mpc(), adapters[a], stop=stop) for a in spec.agents}
+        on_begin(stream, first)
+        gens = {a: run_episodes(b.model, [problems[a]], spec.mpc(), adapters[a], stop=stop) for a in spec.agents}
         active = list(spec.agents)
         try:
             while active and not stop.is_set():

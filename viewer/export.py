@@ -51,7 +51,8 @@ def export_episode(stream: EpisodeStream, export_dir: str | Path, extra: dict | 
     if not stream.finished or stream.n_steps == 0:
         raise ValueError("no finished episode to export: run one first")
     cfg = stream.config
-    name = (f"{time.strftime('%Y%m%d-%H%M%S')}_{cfg.get('shape', 'episode')}_"
+    what = cfg.get("maze") if cfg.get("env") == "PointMaze" else cfg.get("shape", "episode")
+    name = (f"{time.strftime('%Y%m%d-%H%M%S')}_{what}_"
             f"{str(cfg.get('mode', '')).replace(' ', '-')}_s{cfg.get('seed')}_i{cfg.get('index')}")
     out = Path(export_dir) / name
     frames = gif_frames(stream)

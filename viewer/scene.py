@@ -1,4 +1,5 @@
-"""3D drawing of the PushObj board in viser (pure geometry helpers + handles that stream poses).
+"""3D drawing of the PushObj board in viser (pure geometry helpers + handles that stream poses; the
+PointMaze scene is :mod:`viewer.maze_scene`).
 
 World pixels map to scene units with ``SCALE`` px per unit; the image's y axis points down, the
 scene's up, so a world point (x, y) is drawn at (x / SCALE, (512 - y) / SCALE, z) and a block angle
@@ -65,18 +66,58 @@ def shade(colour: tuple[int, int, int], f: float) -> tuple[int, int, int]:
     return tuple(int(v + (255 - v) * (f - 1)) for v in colour)  # type: ignore[return-value]
 
 
+BOARD_SIDE = WORLD / SCALE
+"""the board's side in scene units (the PointMaze scene is drawn on the same square: one camera frames both)"""
+
+
+class Lines:
+    """Named polylines under one scene path (executed and planned paths), each redrawn whole."""
+
+    def __init__(self, scene: Any, root: str):
+        self.scene, self.root = scene, root
+        self.lines: dict[str, Any] = {}
+
+    def set_line(self, name: str, points: np.ndarray | None, colour: tuple[int, int, int], thickness: float) -> None:
+        """Draw scene points (N, 3) as the polyline ``name`` (None or under 2 points: remove it)."""
+        path = f"{self.root}/{name}"
+        if points is None or len(points) < 2:
+            self.scene.remove_by_name(path)
+            self.lines.pop(name, None)
+            return
+        self.lines[name] = self.scene.add_line_segments(path, polyline_segments(points), colors=colour,
+                                                        thickness=thickness)
+
+    def n_points(self, name: str) -> int:
+        """Points of a drawn polyline (e.g. "agent_path", "planned_path"); 0 if not drawn."""
+        h = self.lines.get(name)
+        return 0 if h is None else len(h.points) + 1
+
+    def remove_lines(self) -> None:
+        for name in list(self.lines):
+            self.set_line(name, None, (0, 0, 0), 0)
+
+
 class Board:
     """The static board: floor, walls, the green anchor pattern and the (translucent green) goal."""
 
     def __init__(self, scene: Any, root: str = "/board"):
         self.scene, self.root = scene, root
-        w = WORLD / SCALE
+        self.frame = scene.add_frame(root, show_axes=False)
+        w = BOARD_SIDE
         scene.add_box(f"{root}/floor", color=BOARD_COLOUR, dimensions=(w, w, 0.02), position=(w / 2, w / 2, -0.011),
                       cast_shadow=False)
         for name, pos, dims in (("n", (w / 2, w, 0.1), (w, 0.05, 0.2)), ("s", (w / 2, 0, 0.1), (w, 0.05, 0.2)),
                                 ("e", (w, w / 2, 0.1), (0.05, w, 0.2)), ("w", (0, w / 2, 0.1), (0.05, w, 0.2))):
             scene.add_box(f"{root}/wall_{name}", color=(90, 90, 90), dimensions=dims, position=pos)
         self.goal_handles: list[Any] = []
+
+    @property
+    def visible(self) -> bool:
+        return bool(self.frame.visible)
+
+    @visible.setter
+    def visible(self, on: bool) -> None:
+        self.frame.visible = on
 
     def clear_goal(self) -> None:
         for h in self.goal_handles:
@@ -106,12 +147,12 @@ class Board:
                                cast_shadow=False, receive_shadow=False)
 
 
-class AgentDrawing:
+class AgentDrawing(Lines):
     """One agent's block, pusher, executed trajectories and planned pusher path, in one colour."""
 
     def __init__(self, scene: Any, name: str, colour: tuple[int, int, int], boxes: tuple):
-        self.scene, self.root, self.colour, self.boxes = scene, f"/agents/{name}", colour, boxes
-        self.lines: dict[str, Any] = {}
+        super().__init__(scene, f"/agents/{name}")
+        self.colour, self.boxes = colour, boxes
         self.parts = [scene.add_box(f"{self.root}/block/part{i}", color=shade(colour, 1.35),
                                     dimensions=tuple(dims))
                       for i, (_, dims) in enumerate(block_parts(boxes, np.zeros(3)))]
@@ -126,27 +167,21 @@ class AgentDrawing:
         self.pusher.position = tuple(to_scene(state[:2], AGENT_HEIGHT / 2))
 
     def _line(self, name: str, xy: np.ndarray | None, z: float, colour: tuple[int, int, int], thickness: float) -> None:
-        path = f"{self.root}/{name}"
-        if xy is None or len(xy) < 2:
-            self.scene.remove_by_name(path)
-            self.lines.pop(name, None)
-            return
-        self.lines[name] = self.scene.add_line_segments(path, polyline_segments(to_scene(xy, z)), colors=colour,
-                                                        thickness=thickness)
+        self.set_line(name, None if xy is None else to_scene(xy, z), colour, thickness)
 
-    def n_points(self, name: str) -> int:
-        """Points of a drawn polyline ("agent_path", "block_path", "planned_path"); 0 if not drawn."""
-        h = self.lines.get(name)
-        return 0 if h is None else len(h.points) + 1
-
-    def set_paths(self, agent_xy: np.ndarray, block_xy: np.ndarray, planned_xy: np.ndarray | None) -> None:
+    def set_paths(self, agent_xy: np.ndarray | None, block_xy: np.ndarray | None,
+                  planned_xy: np.ndarray | None) -> None:
         """Executed pusher and block trajectories (world px) and the planned pusher path."""
         self._line("agent_path", agent_xy, 0.03, shade(self.colour, 0.8), 0.025)
         self._line("block_path", block_xy, BLOCK_HEIGHT + 0.02, shade(self.colour, 1.2), 0.02)
         self._line("planned_path", planned_xy, 0.05, (250, 170, 20), 0.02)
 
+    def set_track(self, track: Any, n: int) -> None:
+        """Draw an :class:`~viewer.stream.AgentTrack` as of its step ``n`` (0: the start)."""
+        self.set_state(track.states(n)[-1])
+        self.set_paths(track.agent_xy(n), track.block_xy(n), track.steps[n - 1].planned_xy if n else None)
+
     def remove(self) -> None:
         for h in self.parts + [self.pusher]:
             h.remove()
-        for name in ("agent_path", "block_path", "planned_path"):
-            self._line(name, None, 0, self.colour, 0)
+        self.remove_lines()

@@ -5,7 +5,8 @@ Defaults come from the library's config dataclasses (``MPCConfig``, ``EvalConfig
 ranges live in ``LIMITS`` / ``SHIFT_LEVELS`` and are read both by the GUI widgets and by the checks, so
 a control's bounds are written once. Every check runs before any work starts and raises ValueError
 naming the control, the value and what is allowed. Environments are listed in ``ENVIRONMENTS`` (an
-:class:`EnvChoice` each: its variants and shifts); PointMaze joins there once the library has it.
+:class:`EnvChoice` each: PushObj with its shapes and visual shifts, PointMaze with its mazes and the mass
+and damping scales); :func:`RunSpec.default` is where each one's controls start.
 """
 from __future__ import annotations
 
@@ -16,12 +17,14 @@ from typing import Any
 
 from adajepa_mini.adaptation import PRESETS, AdaptConfig
 from adajepa_mini.envs import SHAPES, SHIFTS
+from adajepa_mini.envs.layouts import EVAL_MAZES
+from adajepa_mini.envs.pointmaze import DAMPING_SCALE_RANGE, MASS_SCALE_RANGE
 from adajepa_mini.envs.shifts import COLOUR_SHIFTS, DEFAULT_LEVELS, SHIFT_LEVEL_RANGES, check_shift
-from adajepa_mini.evaluation import EvalConfig
+from adajepa_mini.evaluation import EvalConfig, maze_setting
 from adajepa_mini.mpc import MPCConfig
 from adajepa_mini.planning import PLANNERS as PLANNER_KINDS
 from adajepa_mini.planning import CEMConfig, GDConfig
-from adajepa_mini.validation import check_number, range_text
+from adajepa_mini.validation import check_number, check_unused, range_text
 
 from .stream import ADAPTIVE, FROZEN
 
@@ -81,9 +84,14 @@ LIMITS = {
     "buffer size": Range(1, 100, integer=True),
     "lr scale (log10)": Range(-2.0, 1.0),
     "surprise gate": Range(0.0, 1.0),
+    "mass scale": Range(*MASS_SCALE_RANGE),
+    "damping scale": Range(*DAMPING_SCALE_RANGE),
 }
 """every numeric control's range; each bounds the work of one MPC step or of one episode, so that Stop
-(checked between MPC steps) always acts within seconds"""
+(checked between MPC steps) always acts within seconds (the PointMaze scales are the library's
+``MASS_SCALE_RANGE`` / ``DAMPING_SCALE_RANGE``)"""
+MAZE_NUMBERS = ("mass scale", "damping scale")
+"""the numeric controls of PointMaze only"""
 SHIFT_LEVELS = {shift: Range(lo, hi) for shift, (lo, hi) in SHIFT_LEVEL_RANGES.items()}
 """the shift level's range per pixel shift (the library's ``SHIFT_LEVEL_RANGES``)"""
 PLANNER_LIMITS = {"horizon": Range(1, 20, integer=True), "samples": Range(1, 2000, integer=True),
@@ -138,14 +146,27 @@ def buffer_text(cfg: AdaptConfig) -> str:
 
 @dataclass(frozen=True)
 class EnvChoice:
-    """An environment family the viewer offers: its variants and shifts (PointMaze joins here)."""
+    """An environment family the viewer offers: its library key (``evaluate --env``), block shapes and
+    visual shifts (PushObj; PointMaze has neither: its mazes depend on the checkpoint, see
+    :data:`PLAYABLE_MAZES`, and its shifts are the mass and damping scales)."""
 
     key: str
     variants: tuple[str, ...]
     shifts: tuple[str, ...]
 
 
-ENVIRONMENTS = {"PushObj": EnvChoice("pushobj", tuple(SHAPES), SHIFTS)}
+ENVIRONMENTS = {"PushObj": EnvChoice("pushobj", tuple(SHAPES), SHIFTS), "PointMaze": EnvChoice("pointmaze", (), ())}
+ENV_LABELS = {c.key: label for label, c in ENVIRONMENTS.items()}
+"""the dropdown label of each library env key (``pushobj`` -> ``PushObj``)"""
+PLAYABLE_MAZES = {"medium": ("medium",), "diverse": ("heldout",)}
+"""the evaluation mazes (``layouts.EVAL_MAZES``) a PointMaze model plays, by the ``maze`` of the data it was
+trained on: a medium-maze model the medium maze, a diverse-layouts model the 5 held-out layouts (the
+paper's unseen-layout test); a checkpoint that names neither plays both"""
+MAZE_SHOWCASE = {"medium": {"damping_scale": 50.0, "planner": "gd", "seed": 100, "index": 0}}
+"""where the PointMaze controls start, per maze, beyond the library's defaults: the medium maze under
+damping 50 with GD, tuning seed 100, episode 0 (docs/pointmaze.md's damping-50 row, where adaptation
+changes the outcome: frozen 5/20, adapted 10/20; in this episode the frozen ball misses the goal in 20 MPC
+steps and the adapted one reaches it at step 14)"""
 
 
 class BusyError(RuntimeError):
@@ -160,6 +181,12 @@ class RunSpec:
     shape: str = _EVAL.shape
     shift: str | None = None
     shift_level: float | None = None
+    maze: str = _EVAL.maze
+    """PointMaze: the evaluation maze (``medium`` or ``heldout``; which ones a checkpoint plays: PLAYABLE_MAZES)"""
+    mass_scale: float = _EVAL.mass_scale
+    """PointMaze: the ball's mass scale"""
+    damping_scale: float = _EVAL.damping_scale
+    """PointMaze: the joint damping scale"""
     planner: str = _MPC.planner
     fast: bool = False
     mode: str = "side by side"
@@ -172,13 +199,44 @@ class RunSpec:
     gd: GDConfig | None = None
     """explicit GD settings (programmatic use; overrides ``fast``)"""
 
+    @classmethod
+    def default(cls, env: str = "PushObj", maze: str | None = None) -> "RunSpec":
+        """Where the controls of ``env`` start: the library's defaults, and for PointMaze ``maze`` (default:
+        the library's) with its :data:`MAZE_SHOWCASE` setting."""
+        check_choice("environment", env, tuple(ENVIRONMENTS))
+        if ENVIRONMENTS[env].key != "pointmaze":
+            return cls(env=env)
+        maze = _EVAL.maze if maze is None else check_choice("maze", maze, EVAL_MAZES)
+        return cls(env=env, maze=maze, **MAZE_SHOWCASE.get(maze, {}))
+
+    @property
+    def env_key(self) -> str:
+        """The library's name of the environment family (``pushobj`` or ``pointmaze``)."""
+        return ENVIRONMENTS[self.env].key
+
+    def setting(self) -> str:
+        """What the episode faces: ``T / blur`` or ``PointMaze medium / damping 50``."""
+        if self.env_key == "pointmaze":
+            return maze_setting(asdict(self))
+        return f"{self.shape}{' / ' + self.shift if self.shift else ''}"
+
     def validate(self) -> "RunSpec":
         """Check every field (ValueError naming the control, the value and what is allowed); returns self."""
         check_choice("environment", self.env, tuple(ENVIRONMENTS))
-        check_choice("shape", self.shape, ENVIRONMENTS[self.env].variants)
-        if self.shift is not None:
-            check_choice("visual shift", self.shift, ENVIRONMENTS[self.env].shifts)
-        self.shift_level = check_shift(self.shift, check_level(self.shift, self.shift_level))
+        if self.env_key == "pointmaze":
+            check_unused(self, ["shape", "shift", "shift_level"], "with environment PointMaze (its shifts are the "
+                         "mass and damping scales)")
+            check_choice("maze", self.maze, EVAL_MAZES)
+            self.mass_scale = float(LIMITS["mass scale"].check("mass scale (mass_scale)", self.mass_scale))
+            self.damping_scale = float(LIMITS["damping scale"].check("damping scale (damping_scale)",
+                                                                     self.damping_scale))
+        else:
+            check_unused(self, ["maze", "mass_scale", "damping_scale"], f"with environment {self.env} (they are "
+                         "PointMaze's)")
+            check_choice("shape", self.shape, ENVIRONMENTS[self.env].variants)
+            if self.shift is not None:
+                check_choice("visual shift", self.shift, ENVIRONMENTS[self.env].shifts)
+            self.shift_level = check_shift(self.shift, check_level(self.shift, self.shift_level))
         check_choice("planner", self.planner, PLANNERS)
         check_choice("mode", self.mode, tuple(MODES))
         if not isinstance(self.fast, bool):

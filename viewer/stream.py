@@ -1,7 +1,8 @@
 """Turn the MPC harness's per-step ``StepEvent``s into what the viewer draws (no viser, no browser).
 
 :class:`EpisodeStream` keeps one :class:`AgentTrack` per agent ("frozen", "adaptive"; one episode
-each) and answers the drawing questions: executed pusher/block trajectories, the planned pusher path,
+each) and answers the drawing questions: executed pusher/block (PushObj) or ball (PointMaze) trajectories,
+the planned pusher or ball path,
 plot series (latent prediction error per MPC step, cumulative success), the status line, images, and
 the JSON of a finished episode. Everything can be asked "as of step k" for the replay slider.
 """
@@ -15,7 +16,6 @@ import numpy as np
 import torch
 
 from adajepa_mini.data import FRAMESKIP
-from adajepa_mini.envs import PushObjEnv
 from adajepa_mini.mpc import StepEvent
 
 FROZEN, ADAPTIVE = "frozen", "adaptive"
@@ -23,12 +23,14 @@ COLOURS = {FROZEN: (31, 119, 180), ADAPTIVE: (214, 39, 40)}
 HEX = {FROZEN: "#1f77b4", ADAPTIVE: "#d62728"}
 
 
-def planned_agent_path(env: PushObjEnv, state: np.ndarray, raw_actions: np.ndarray) -> np.ndarray:
-    """Pusher positions (K+1, 2) in world px after each of K raw env actions (K, 2), from ``state``.
+def planned_agent_path(env: Any, state: np.ndarray, raw_actions: np.ndarray) -> np.ndarray:
+    """Agent positions (K+1, 2) after each of K raw env actions (K, 2), from ``state``: the pusher in world
+    px (PushObj) or the ball in maze coordinates (PointMaze).
 
-    ``env`` is set to ``state`` and simulates the actions with its own physics (no rendering). The
-    pusher is kinematic (the block never pushes back), so this is the path the planned actions drive in
-    the episode's env. ``env``'s previous state is lost: pass one kept for this purpose.
+    ``env`` (a PushObj or PointMaze env with the episode's physics, e.g. ``oracle.simulator``) is set to
+    ``state`` and simulates the actions with its own physics (no rendering): the path the planned actions
+    drive in the episode's env (the PushObj pusher is kinematic: the block never pushes back). ``env``'s
+    previous state is lost: pass one kept for this purpose.
     """
     env.set_state(np.asarray(state, dtype=np.float64))
     out = [env.get_state()[:2]]
@@ -61,7 +63,7 @@ class StepView:
 
     step: int
     state: np.ndarray
-    """true 7-D state after the executed chunk"""
+    """true state after the executed chunk (7-D PushObj, 4-D PointMaze)"""
     pred_error: float
     plan_ms: float
     plan_cost: float
@@ -72,7 +74,7 @@ class StepView:
     imagined: np.ndarray
     """(H+1, obs_dim) latents the planner imagined for its chosen plan"""
     planned_xy: np.ndarray
-    """(H*5+1, 2) pusher path in world px the planned actions drive, from the state before the chunk"""
+    """(H*5+1, 2) pusher (or ball) path the planned actions drive, from the state before the chunk"""
     imagined_frames: np.ndarray | None = None
     """(H+1, S, S, 3) decoded imagination (None without a decoder)"""
 
@@ -93,7 +95,7 @@ class AgentTrack:
     steps: list[StepView] = field(default_factory=list)
 
     def states(self, upto: int | None = None) -> np.ndarray:
-        """(n+1, 7): the start state then the state after each of the first ``upto`` steps (all: None)."""
+        """(n+1, 7 or 4): the start state then the state after each of the first ``upto`` steps (all: None)."""
         steps = self.steps if upto is None else self.steps[:upto]
         return np.stack([self.start_state] + [s.state for s in steps])
 
@@ -101,6 +103,7 @@ class AgentTrack:
         return self.states(upto)[:, 0:2]
 
     def block_xy(self, upto: int | None = None) -> np.ndarray:
+        """PushObj's block positions (PointMaze has no block)."""
         return self.states(upto)[:, 2:4]
 
     @property
@@ -112,20 +115,21 @@ class AgentTrack:
 class EpisodeStream:
     """Collects the StepEvents of one viewer run (one episode per agent) and derives what to draw.
 
-    ``model`` (optional) denormalises the planned actions for the planned pusher path, which a
-    PushObj env of ``shape`` simulates; ``decode`` (optional) maps latents (n, obs_dim) to uint8
-    frames (n, S, S, 3) for the imagination panel.
+    ``model`` and ``path_env`` (optional, together) give the planned path: the model denormalises the
+    planned actions and ``path_env``, an env with the episode's physics kept for this (e.g.
+    ``oracle.simulator(problem)``; never rendered), simulates them; ``decode`` (optional) maps latents
+    (n, obs_dim) to uint8 frames (n, S, S, 3) for the imagination panel.
     """
 
     def __init__(self, agents: list[str], max_steps: int, model: Any = None,
                  decode: Callable[[np.ndarray], np.ndarray] | None = None, config: dict | None = None,
-                 shape: str = "T"):
+                 path_env: Any = None):
         if not agents or len(set(agents)) != len(agents):
             raise ValueError(f"agents must be distinct names, got {agents!r}")
         self.agents, self.max_steps, self.model, self.decode = list(agents), int(max_steps), model, decode
         self.config = dict(config or {})
-        self.path_env = PushObjEnv(shape) if model is not None else None
-        """the env that simulates planned actions for the planned pusher path (no shift: never rendered)"""
+        self.path_env = path_env
+        """the env that simulates planned actions for the planned path"""
         self.tracks: dict[str, AgentTrack] = {}
         self.finished = False
         self.stopped = False
@@ -165,7 +169,7 @@ class EpisodeStream:
             raise ValueError(f"unknown agent {agent!r}; this run has {', '.join(self.agents)}")
 
     def _planned(self, state: np.ndarray, actions: torch.Tensor) -> np.ndarray:
-        if self.model is None:
+        if self.model is None or self.path_env is None:
             return state[None, :2].copy()
         with torch.no_grad():
             raw = self.model.denormalize_actions(actions.detach()).reshape(-1, FRAMESKIP, 2).clamp(-1, 1)
