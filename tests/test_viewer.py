@@ -23,7 +23,7 @@ from adajepa_mini.adaptation import AdaptConfig, Adapter
 from adajepa_mini.checkpoint import save_checkpoint
 from adajepa_mini.data import sample_goals
 from adajepa_mini.decoder import save_decoder
-from adajepa_mini.envs import SHAPES, MEDIUM_MAZE, PointMazeEnv, PushObjEnv, diverse_layouts
+from adajepa_mini.envs import MEDIUM_MAZE, PLANNING_OBJECTIVES, SHAPES, PointMazeEnv, PushObjEnv, diverse_layouts
 from adajepa_mini.envs.pointmaze import WALL_COLOUR, WALL_HEIGHT
 from adajepa_mini.envs.shifts import PIXEL_SHIFTS
 from adajepa_mini.model import Decoder
@@ -486,7 +486,7 @@ def test_planned_ball_path_is_the_maze_envs_own_path():
 
 def test_app_plays_pointmaze_through_the_harness(app):
     """Choosing PointMaze shows its controls at the showcase setting (medium maze, damping 50, GD, tuning
-    seed 100, episode 0: evaluate's episode), draws the maze, and runs the shipped model's episode through
+    seed 100, episode 14: evaluate's episode), draws the maze, and runs the shipped model's episode through
     the harness: ball paths with a planned path that starts where the step started, no imagination panel
     (no decoder ships for it), an export."""
     app.wait_idle(30)
@@ -498,9 +498,9 @@ def test_app_plays_pointmaze_through_the_harness(app):
         assert c.maze_in.options == ("medium",)  # what the shipped medium-maze model plays
         spec = app.spec_from_controls()
         assert (spec.maze, spec.mass_scale, spec.damping_scale, spec.planner, spec.seed, spec.index) == \
-            ("medium", EvalConfig().mass_scale, 50.0, "gd", 100, 0)
+            ("medium", EvalConfig().mass_scale, 50.0, "gd", 100, 14)
         assert d.maze.visible and not d.board.visible and d.maze.n_walls == sum(map(sum, MEDIUM_MAZE))
-        ref = maze_problems(EvalConfig(checkpoint="m.pt", env="pointmaze", damping_scale=50.0, seeds=(100,)))[0]
+        ref = maze_problems(EvalConfig(checkpoint="m.pt", env="pointmaze", damping_scale=50.0, seeds=(100,)))[14]
         got = app.problem(spec)
         assert np.array_equal(got.goal.start_state, ref.goal.start_state)
         assert np.array_equal(got.goal.goal_state, ref.goal.goal_state) and got.env.damping_scale == 50.0
@@ -519,6 +519,8 @@ def test_app_plays_pointmaze_through_the_harness(app):
             assert np.allclose(drawn, polyline_segments(maze_to_scene(MEDIUM_MAZE, t.steps[-1].planned_xy, 0.06)))
         out = json.loads((app.export() / "episode.json").read_text())
         assert out["config"]["damping_scale"] == 50.0 and len(out["agents"][FROZEN]["steps"][0]["state"]) == 4
+        mpc = out["config"]["mpc"]  # the medium maze's planning objective, which the loop planned with
+        assert (mpc["cost_mode"], mpc["alpha"]) == PLANNING_OBJECTIVES["medium"]
         refusals = [(dict(env="PointMaze", maze="heldout"), "maze (what pointmaze.pt plays) must be one of medium"),
                     (dict(env="PointMaze", shape="L"), "shape='L' has no effect with environment PointMaze"),
                     (dict(env="PointMaze", damping_scale=101), "damping scale (damping_scale) must be a number in "

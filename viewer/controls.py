@@ -5,10 +5,9 @@ Initial values come from ``RunSpec.default(env)`` and ``AdaptConfig()`` (themsel
 defaults, plus the PointMaze showcase setting) and each number widget's bounds from ``spec.LIMITS``: no
 knob is restated here. Choosing an environment shows its controls (PushObj: shape, visual shift and
 level; PointMaze: maze, mass and damping scale) and sets planner, seed, index and the PointMaze knobs to
-where that environment starts. Values arriving from a tab
-are never trusted: :meth:`RunControls.read` checks every one on the server (a hostile client can send
-NaN, 1e9 or a megabyte of text whatever the widget's bounds) and names the control, the value and the
-allowed range.
+where that environment starts. Values arriving from a tab are never trusted: :meth:`RunControls.read`
+checks every one on the server (a hostile client can send NaN, 1e9 or a megabyte of text whatever the
+widget's bounds) and names the control, the value and the allowed range.
 """
 from __future__ import annotations
 

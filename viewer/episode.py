@@ -10,6 +10,7 @@ the spec's validated ranges bound the work of one step, so a Stop always takes e
 from __future__ import annotations
 
 import threading
+from dataclasses import asdict
 from typing import Any, Callable
 
 import numpy as np
@@ -84,8 +85,10 @@ class EpisodeRunner:
         problems = {a: self.problem(spec) for a in spec.agents}
         adapters = {a: (Adapter(b.model, 1, spec.adapt) if a == ADAPTIVE else None) for a in spec.agents}
         first = next(iter(problems.values()))
+        config = {**spec.to_dict(), "checkpoint": str(b.checkpoint),  # the objective the loop plans with
+                  "mpc": asdict(spec.mpc().with_objective(first.env.planning_objective()))}
         stream = EpisodeStream(list(spec.agents), spec.max_steps, model=b.model, decode=self.decoder_of(b),
-                               config={**spec.to_dict(), "checkpoint": str(b.checkpoint)}, path_env=simulator(first))
+                               config=config, path_env=simulator(first))
         goal = first.goal
         for a in spec.agents:
             stream.begin(a, goal.start_state, goal.goal_state)

@@ -17,7 +17,7 @@ import numpy as np
 from adajepa_mini.envs.layouts import Layout, cell_to_xy
 from adajepa_mini.envs.pointmaze import BALL_DRAW_RADIUS, SUCCESS_DISTANCE, WALL_COLOUR, WALL_HEIGHT
 
-from .scene import BOARD_COLOUR, BOARD_SIDE, GOAL_COLOUR, Lines, shade
+from .scene import BOARD_COLOUR, BOARD_SIDE, GOAL_COLOUR, Layer, Lines, shade
 
 START_COLOUR = (90, 90, 90)
 
@@ -44,24 +44,15 @@ def wall_boxes(layout: Layout) -> list[tuple[tuple[int, int], np.ndarray, np.nda
             for r, row in enumerate(layout) for c, v in enumerate(row) if v]
 
 
-class MazeBoard:
+class MazeBoard(Layer):
     """The maze: floor and walls of the current layout, the start (a grey disc) and the goal (the
     translucent green disc of success distance around it)."""
 
     def __init__(self, scene: Any, root: str = "/maze"):
-        self.scene, self.root = scene, root
-        self.frame = scene.add_frame(root, show_axes=False)
+        super().__init__(scene, root)
         self.layout: Layout | None = None
         self.walls: list[Any] = []
         self.markers: list[Any] = []
-
-    @property
-    def visible(self) -> bool:
-        return bool(self.frame.visible)
-
-    @visible.setter
-    def visible(self, on: bool) -> None:
-        self.frame.visible = on
 
     def set_layout(self, layout: Layout) -> None:
         """Draw ``layout``'s floor and walls (nothing to do if it is already drawn)."""

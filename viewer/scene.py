@@ -97,19 +97,12 @@ class Lines:
             self.set_line(name, None, (0, 0, 0), 0)
 
 
-class Board:
-    """The static board: floor, walls, the green anchor pattern and the (translucent green) goal."""
+class Layer:
+    """Scene nodes under one frame at ``root``, shown or hidden together (the PushObj board, the maze)."""
 
-    def __init__(self, scene: Any, root: str = "/board"):
+    def __init__(self, scene: Any, root: str):
         self.scene, self.root = scene, root
         self.frame = scene.add_frame(root, show_axes=False)
-        w = BOARD_SIDE
-        scene.add_box(f"{root}/floor", color=BOARD_COLOUR, dimensions=(w, w, 0.02), position=(w / 2, w / 2, -0.011),
-                      cast_shadow=False)
-        for name, pos, dims in (("n", (w / 2, w, 0.1), (w, 0.05, 0.2)), ("s", (w / 2, 0, 0.1), (w, 0.05, 0.2)),
-                                ("e", (w, w / 2, 0.1), (0.05, w, 0.2)), ("w", (0, w / 2, 0.1), (0.05, w, 0.2))):
-            scene.add_box(f"{root}/wall_{name}", color=(90, 90, 90), dimensions=dims, position=pos)
-        self.goal_handles: list[Any] = []
 
     @property
     def visible(self) -> bool:
@@ -118,6 +111,20 @@ class Board:
     @visible.setter
     def visible(self, on: bool) -> None:
         self.frame.visible = on
+
+
+class Board(Layer):
+    """The static board: floor, walls, the green anchor pattern and the (translucent green) goal."""
+
+    def __init__(self, scene: Any, root: str = "/board"):
+        super().__init__(scene, root)
+        w = BOARD_SIDE
+        scene.add_box(f"{root}/floor", color=BOARD_COLOUR, dimensions=(w, w, 0.02), position=(w / 2, w / 2, -0.011),
+                      cast_shadow=False)
+        for name, pos, dims in (("n", (w / 2, w, 0.1), (w, 0.05, 0.2)), ("s", (w / 2, 0, 0.1), (w, 0.05, 0.2)),
+                                ("e", (w, w / 2, 0.1), (0.05, w, 0.2)), ("w", (0, w / 2, 0.1), (0.05, w, 0.2))):
+            scene.add_box(f"{root}/wall_{name}", color=(90, 90, 90), dimensions=dims, position=pos)
+        self.goal_handles: list[Any] = []
 
     def clear_goal(self) -> None:
         for h in self.goal_handles:

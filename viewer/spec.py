@@ -162,11 +162,12 @@ PLAYABLE_MAZES = {"medium": ("medium",), "diverse": ("heldout",)}
 """the evaluation mazes (``layouts.EVAL_MAZES``) a PointMaze model plays, by the ``maze`` of the data it was
 trained on: a medium-maze model the medium maze, a diverse-layouts model the 5 held-out layouts (the
 paper's unseen-layout test); a checkpoint that names neither plays both"""
-MAZE_SHOWCASE = {"medium": {"damping_scale": 50.0, "planner": "gd", "seed": 100, "index": 0}}
+MAZE_SHOWCASE = {"medium": {"damping_scale": 50.0, "planner": "gd", "seed": 100, "index": 14}}
 """where the PointMaze controls start, per maze, beyond the library's defaults: the medium maze under
-damping 50 with GD, tuning seed 100, episode 0 (docs/pointmaze.md's damping-50 row, where adaptation
-changes the outcome: frozen 5/20, adapted 10/20; in this episode the frozen ball misses the goal in 20 MPC
-steps and the adapted one reaches it at step 14)"""
+damping 50 with GD, tuning seed 100, episode 14, where adaptation changes the outcome. With the library's
+defaults (the medium maze's objective, the default adaptation) frozen solves 5 of that seed's first 20
+episodes and adapted 9 (results/pointmaze_tuning2/all0_damping50_gate0.md); in episode 14 the frozen ball
+misses the goal in 20 MPC steps and the adapted one reaches it at step 14"""
 
 
 class BusyError(RuntimeError):
