@@ -422,7 +422,9 @@ def test_launch_refuses_bad_paths(setup, tmp_path):
 @pytest.mark.parametrize("argv,words", [(["--port", "-1"], "port must be"), (["--port", "70000"], "port must be"),
                                         (["--port", "abc"], "port must be"),
                                         (["--host", "nonexistent.invalid"], "does not resolve"),
-                                        (["--host", "192.0.2.1"], "cannot listen")])
+                                        (["--host", "192.0.2.1"], "cannot listen"),
+                                        (["--env", "maze"], "invalid choice: 'maze' (choose from 'pushobj', "
+                                                            "'pointmaze')")])
 def test_cli_bad_port_or_host_is_one_clear_error(setup, capsys, argv, words):
     from viewer.__main__ import main
 
