@@ -149,6 +149,7 @@ def test_a_record_without_physics_means_friction_1_and_new_data_records_its_phys
 def test_every_env_built_for_a_checkpoint_gets_the_physics_of_its_training_data(tmp_path, tiny_world):
     """A checkpoint whose dataset record has no friction entry (as every shipped one) is evaluated at friction 1;
     one trained on new data at the 0 it records; the oracle's planning simulator and the viewer copy it."""
+    from viewer.bundle import load_bundle
     from viewer.episode import EpisodeRunner
     from viewer.spec import RunSpec
 
@@ -167,7 +168,7 @@ def test_every_env_built_for_a_checkpoint_gets_the_physics_of_its_training_data(
         assert simulator(problems[0]).physics == problems[0].env.physics
         result = evaluate(cfg, progress=False)
         assert result["config"]["physics"] == {"contact_friction": friction, "inertia": "true"}
-        runner = EpisodeRunner(model, data, checkpoint=str(tmp_path / f"{name}.pt"))
+        runner = EpisodeRunner({"pushobj": load_bundle(tmp_path / f"{name}.pt", data)})
         assert runner.problem(RunSpec()).env.contact_friction == friction
     oracle = EvalConfig(data=str(tmp_path / "data"), episodes=1, seeds=(0,), mpc=MPCConfig(planner="oracle"))
     assert {p.env.contact_friction for p in make_problems(oracle.validate(), data)} == {0.0}  # the data's
