@@ -19,6 +19,14 @@ MAX_THREADS = 1024
 
 def set_threads(n: int | None = None) -> int:
     """Set torch's intra-op thread count (``None``: ``$ADAJEPA_THREADS`` or 1). Returns it."""
+    n = resolve_threads(n)
+    torch.set_num_threads(n)
+    return n
+
+
+def resolve_threads(n: int | None = None) -> int:
+    """The thread count :func:`set_threads` would set (``None``: ``$ADAJEPA_THREADS`` or 1), checked, without
+    setting it (a sweep sizes its worker pool by it)."""
     option = "threads"
     if n is None:
         text, option = os.environ.get(THREADS_ENV, str(DEFAULT_THREADS)), f"${THREADS_ENV}"
@@ -26,9 +34,7 @@ def set_threads(n: int | None = None) -> int:
             n = int(text)
         except ValueError:
             raise ValueError(f"{option} must be an integer in [1, {MAX_THREADS}], got {text!r}") from None
-    n = check_number(option, n, 1, MAX_THREADS, integer=True)
-    torch.set_num_threads(n)
-    return n
+    return check_number(option, n, 1, MAX_THREADS, integer=True)
 
 
 def resolve_device(name: str | None = None) -> torch.device:

@@ -1,0 +1,324 @@
+"""Sweep runner: a grid of independent cells run on a local process pool or a Ray cluster, each cell's result
+written atomically the moment it finishes, so an interrupted sweep resumes without recomputing finished cells.
+
+A cell is a unique id, the path of a function (``"package.module:function"``) and a JSON spec it is called
+with; the function returns a JSON-serialisable result. :mod:`adajepa_mini.cells` has the project's cell
+functions (``cells:evaluate_cell`` runs ``evaluate`` from an EvalConfig dict).
+
+    grid = [Cell(f"{shape}-s{seed}", "adajepa_mini.cells:evaluate_cell",
+                 {"eval": {"checkpoint": "m.pt", "shape": shape, "seeds": [seed]}})
+            for shape in ("T", "L") for seed in (0, 1)]
+    summary = run_sweep(grid, "results/my-grid")                                 # local pool
+    summary = run_sweep(grid, "results/my-grid", "ray", ray_address="auto")      # a Ray cluster
+
+A command that runs a grid (``experiment NAME``) adds the executor flags with :func:`add_sweep_arguments` and
+passes :func:`sweep_options` of its parsed arguments to :func:`run_sweep`.
+
+``out_dir`` holds ``cells/<id>.json`` ({id, fn, spec, result, wall_s}) per finished cell, ``cells/<id>.error.json``
+({id, fn, spec, error, traceback}) per failed one, and ``summary.json``. A rerun skips every cell whose file
+records the same fn and spec, recomputes one whose spec changed (and says so) and retries failed ones. A
+failing cell does not stop the others; KeyboardInterrupt (Ctrl-C, or raised by a cell) stops the sweep and
+keeps what finished. Results are the function's return value round-tripped through JSON, so a fresh result
+equals one loaded from disk.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import importlib
+import json
+import multiprocessing
+import os
+import re
+import signal
+import sys
+import time
+import traceback
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+from tqdm.auto import tqdm
+
+from . import settings
+from .config_cli import value_parser
+from .storage import atomic_write_json, check_writable_output
+from .validation import check_choice, check_number
+
+EXECUTORS = ("local", "ray")
+SUMMARY_FORMAT = "adajepa_mini.sweep"
+CELL_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._=,+-]{0,199}")
+"""a cell id: a file name (letters, digits and ``._=,+-``, at most 200 characters)"""
+RAY_HINT = "pip install 'adajepa-mini[ray]' (or pip install ray)"
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One independent task of a grid: ``fn(spec)`` returns its JSON-serialisable result."""
+
+    id: str
+    """unique in the grid; names the result file ``cells/<id>.json``"""
+    fn: str
+    """the function that runs it: ``"package.module:function"``"""
+    spec: dict = field(default_factory=dict)
+    """JSON-serialisable arguments (a config dict); a cell is deterministic given its spec"""
+    gpu: bool = False
+    """needs a GPU (Ray gives it ``num_gpus=1``; the local pool does not schedule GPUs)"""
+
+
+def resolve_function(path: str) -> Callable[[dict], Any]:
+    """The function a cell's ``fn`` names (``"package.module:function"``); ValueError if it cannot be found."""
+    module, _, name = path.partition(":") if isinstance(path, str) else ("", "", "")
+    if not module or not name:
+        raise ValueError(f"cell fn must be 'package.module:function', got {path!r}")
+    try:
+        fn = getattr(importlib.import_module(module), name, None)
+    except ImportError as e:
+        raise ValueError(f"cell fn {path!r}: cannot import {module} ({e})") from e
+    if not callable(fn):
+        raise ValueError(f"cell fn {path!r}: {module} has no function {name!r}")
+    return fn
+
+
+def _canonical_json(cell_id: str, what: str, value: Any) -> Any:
+    """``value`` round-tripped through JSON (tuples become lists), or a ValueError naming the cell."""
+    try:
+        return json.loads(json.dumps(value, allow_nan=False))
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"cell {cell_id!r}: its {what} is not JSON-serialisable ({e}); use dicts with string "
+                         "keys, lists, strings, finite numbers, booleans and None") from None
+
+
+def check_cells(cells: list[Cell]) -> list[Cell]:
+    """The grid with each spec in canonical JSON form, after refusing a non-Cell, a bad or duplicate id, an fn
+    that cannot be imported and a spec that is not JSON-serialisable."""
+    if isinstance(cells, (str, bytes, dict)) or not hasattr(cells, "__iter__"):
+        raise ValueError(f"cells must be a list of Cell, got {type(cells).__name__}")
+    out, seen = [], set()
+    for c in cells:
+        if not isinstance(c, Cell):
+            raise ValueError(f"cells must be Cell objects, got {c!r}")
+        if not isinstance(c.id, str) or not CELL_ID.fullmatch(c.id) or c.id.endswith(".error"):
+            raise ValueError(f"cell id {c.id!r}: must be 1-200 letters, digits or ._=,+- starting with a letter or "
+                             "digit, not ending in '.error' (it names a file)")
+        if c.id in seen:
+            raise ValueError(f"cell id {c.id!r} appears more than once; every cell needs its own id")
+        seen.add(c.id)
+        resolve_function(c.fn)
+        if not isinstance(c.spec, dict):
+            raise ValueError(f"cell {c.id!r}: spec must be a dict, got {type(c.spec).__name__}")
+        out.append(Cell(c.id, c.fn, _canonical_json(c.id, "spec", c.spec), bool(c.gpu)))
+    return out
+
+
+def run_cell(cell: Cell, threads: int | None = None) -> Any:
+    """Run one cell here, in this process (what a worker does; also for re-running a single cell by hand):
+    torch threads set to ``threads`` (``None``: ``$ADAJEPA_THREADS`` or 1), returns the result in JSON form."""
+    settings.set_threads(threads)
+    return _canonical_json(cell.id, "result", resolve_function(cell.fn)(cell.spec))
+
+
+def _attempt(cell: Cell, threads: int) -> dict[str, Any]:
+    """A worker's run of a cell: ``{"result", "wall_s"}``, or ``{"error", "traceback", "wall_s"}`` if it raised."""
+    t0 = time.perf_counter()
+    try:
+        out = {"result": run_cell(cell, threads)}
+    except Exception as e:  # noqa: BLE001 - a failing cell is recorded, the sweep goes on
+        out = {"error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}
+    return {**out, "wall_s": round(time.perf_counter() - t0, 3)}
+
+
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the parent, which ends the workers
+
+
+def _pool_context(modules: list[str]) -> multiprocessing.context.BaseContext:
+    """Fresh worker processes, not forks of the caller (its threads and state stay its own): forked from a
+    forkserver that imported torch, this module and the cells' ``modules`` once per calling process, where
+    there is one (spawning imports them again in every worker, seconds each on a loaded machine), else
+    spawned. Scripts that run a sweep need the usual ``if __name__ == "__main__":`` guard."""
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload([__name__, *modules])  # no effect once this process's forkserver runs
+    return ctx
+
+
+def _local_outcomes(todo: list[Cell], threads: int, workers: int) -> Iterator[tuple[Cell, dict]]:
+    """(cell, outcome) as each finishes on a pool of ``workers`` fresh processes."""
+    modules = sorted({c.fn.partition(":")[0] for c in todo})
+    pool = ProcessPoolExecutor(workers, mp_context=_pool_context(modules), initializer=_ignore_sigint)
+    try:
+        futures = {pool.submit(_attempt, c, threads): c for c in todo}
+        for f in as_completed(futures):
+            try:
+                outcome = f.result()
+            except Exception as e:  # noqa: BLE001 - the worker died (killed, out of memory): a failed cell
+                outcome = {"error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}
+            yield futures[f], outcome
+    except BaseException:  # interrupted: end the running cells too (Python 3.11 has no terminate_workers)
+        for p in list((getattr(pool, "_processes", None) or {}).values()):
+            p.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    pool.shutdown()
+
+
+def _import_ray() -> Any:
+    try:
+        import ray
+    except ImportError as e:
+        raise ImportError(f"executor 'ray' needs Ray, which is not installed: {RAY_HINT}") from e
+    return ray
+
+
+def _ray_outcomes(todo: list[Cell], threads: int, address: str | None) -> Iterator[tuple[Cell, dict]]:
+    """(cell, outcome) as each finishes on Ray: each cell a task asking for ``threads`` CPUs (and a GPU if it
+    needs one). Uses this process's Ray connection if there is one, else ``ray.init(address)``."""
+    ray = _import_ray()
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=address)
+    task = ray.remote(_attempt)
+    refs = {task.options(num_cpus=threads, num_gpus=1 if c.gpu else 0).remote(c, threads): c for c in todo}
+    pending = list(refs)
+    try:
+        while pending:
+            (ref,), pending = ray.wait(pending, num_returns=1)
+            try:
+                outcome = ray.get(ref)
+            except Exception as e:  # noqa: BLE001 - the task's worker or node died: a failed cell
+                outcome = {"error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}
+            yield refs[ref], outcome
+    except BaseException:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _is_sweep_dir(path: Path) -> bool:
+    return not any(path.iterdir()) or (path / "cells").is_dir()
+
+
+def _recorded(path: Path) -> dict | None:
+    """A cell file's record, or None when it cannot be read (then the cell runs again)."""
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return record if isinstance(record, dict) and "result" in record else None
+
+
+def default_workers(n_cells: int, threads: int) -> int:
+    """Local pool size: one worker per ``threads`` cores this process may use, at most one per cell."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, min(n_cells, cores // threads))
+
+
+def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", workers: int | None = None,
+              ray_address: str | None = None, threads: int | None = None, progress: bool = True) -> dict[str, Any]:
+    """Run every cell of the grid not already finished in ``out_dir`` (see the module docstring); returns the
+    summary (also written to ``out_dir/summary.json``) plus ``results``: {id: result} of every finished cell,
+    in grid order.
+
+    Args:
+        cells: the grid (unique ids; checked before any work, as are the other arguments).
+        out_dir: the sweep's directory (created; an existing one must be empty or a sweep's).
+        executor: ``"local"`` (a process pool) or ``"ray"``.
+        workers: local pool size (default :func:`default_workers`: cores // threads, at most one per cell).
+        ray_address: the Ray cluster (``"auto"``, ``"ray://host:10001"``; default: this process's Ray
+            connection, else a new local instance).
+        threads: torch threads per cell (default ``$ADAJEPA_THREADS`` or 1); a Ray task asks for that many CPUs.
+        progress: show a progress bar over the cells.
+
+    The summary lists the ids ``done`` (computed now), ``skipped`` (finished before, same spec), ``changed``
+    (recomputed because the spec changed) and ``failed`` (``errors``: id -> message), ``cell_wall_s`` of the
+    cells run now, and the sweep's ``wall_s``; ``interrupted`` is true when it was stopped. Failures are also
+    printed at the end; they do not raise.
+    """
+    check_choice("executor", executor, EXECUTORS, kind="executor")
+    if executor == "ray" and workers is not None:
+        raise ValueError("workers: applies to executor 'local'; Ray runs as many cells at once as the cluster's "
+                         "CPUs allow (set threads to give each cell more)")
+    if executor == "local" and ray_address is not None:
+        raise ValueError(f"ray_address={ray_address!r} needs executor 'ray' (valid executors: {', '.join(EXECUTORS)})")
+    threads = settings.resolve_threads(threads)
+    if workers is not None:
+        workers = check_number("workers", workers, 1, None, integer=True)
+    cells = check_cells(cells)
+    out = check_writable_output(out_dir, "directory", overwrite=True, is_ours=_is_sweep_dir, what="sweep directory",
+                                option="out_dir")
+    if executor == "ray":
+        _import_ray()  # the missing extra fails before any work
+    cell_dir = out / "cells"
+    cell_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    results, skipped, changed, todo = {}, [], [], []
+    for c in cells:
+        record = _recorded(cell_dir / f"{c.id}.json")
+        if record is not None and record.get("fn") == c.fn and record.get("spec") == c.spec:
+            results[c.id] = record["result"]
+            skipped.append(c.id)
+            continue
+        if record is not None:
+            changed.append(c.id)
+            print(f"sweep: cell {c.id}: its spec or fn changed since cells/{c.id}.json was written; recomputing",
+                  file=sys.stderr)
+        todo.append(c)
+    summary: dict[str, Any] = {"format": SUMMARY_FORMAT, "executor": executor, "threads": threads,
+                               "cells": len(cells), "done": [], "skipped": skipped, "changed": changed,
+                               "failed": [], "errors": {}, "cell_wall_s": {}, "interrupted": False}
+    if executor == "local":
+        workers = workers or default_workers(len(todo), threads)
+        summary["workers"] = workers
+        outcomes = _local_outcomes(todo, threads, workers) if todo else iter(())
+    else:
+        summary["ray_address"] = ray_address
+        outcomes = _ray_outcomes(todo, threads, ray_address) if todo else iter(())
+    bar = tqdm(total=len(cells), initial=len(skipped), desc="sweep", unit="cell", disable=not progress)
+    try:
+        with contextlib.closing(outcomes):
+            for c, outcome in outcomes:
+                record = {"id": c.id, "fn": c.fn, "spec": c.spec, **outcome}
+                summary["cell_wall_s"][c.id] = outcome["wall_s"]
+                if "error" in outcome:
+                    atomic_write_json(cell_dir / f"{c.id}.error.json", record)
+                    summary["failed"].append(c.id)
+                    summary["errors"][c.id] = outcome["error"]
+                else:
+                    atomic_write_json(cell_dir / f"{c.id}.json", record)
+                    (cell_dir / f"{c.id}.error.json").unlink(missing_ok=True)
+                    results[c.id] = outcome["result"]
+                    summary["done"].append(c.id)
+                bar.update(1)
+                bar.set_postfix(failed=len(summary["failed"]))
+    except BaseException:
+        summary["interrupted"] = True
+        raise
+    finally:
+        bar.close()
+        summary["wall_s"] = round(time.perf_counter() - t0, 3)
+        atomic_write_json(out / "summary.json", summary)
+        for cid in summary["failed"]:
+            print(f"sweep: cell {cid} failed: {summary['errors'][cid]} (traceback: {cell_dir / cid}.error.json)",
+                  file=sys.stderr)
+    return {**summary, "results": {c.id: results[c.id] for c in cells if c.id in results}}
+
+
+def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
+    """Add a grid command's executor flags: ``--workers N`` (local pool size) and ``--ray-address ADDRESS``."""
+    p.add_argument("--workers", type=value_parser(int), default=None, metavar="N",
+                   help="cells run at once on this machine (default: cores // threads, at most one per cell)")
+    p.add_argument("--ray-address", default=None, metavar="ADDRESS",
+                   help="run the grid on a Ray cluster instead: its address, 'auto' (the cluster this machine "
+                        f"belongs to) or 'local' (a new local instance); needs {RAY_HINT}")
+
+
+def sweep_options(args: argparse.Namespace) -> dict[str, Any]:
+    """:func:`run_sweep`'s ``executor``, ``workers`` and ``ray_address`` from :func:`add_sweep_arguments`' flags."""
+    return {"executor": "ray" if args.ray_address else "local", "workers": args.workers,
+            "ray_address": args.ray_address}
