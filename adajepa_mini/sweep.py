@@ -124,7 +124,7 @@ def _attempt(cell: Cell, threads: int) -> dict[str, Any]:
     t0 = time.perf_counter()
     try:
         out = {"result": run_cell(cell, threads)}
-    except Exception as e:  # noqa: BLE001 - a failing cell is recorded, the sweep goes on
+    except Exception as e:  # a failing cell is recorded, the sweep goes on
         out = {"error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}
     return {**out, "wall_s": round(time.perf_counter() - t0, 3)}
 
@@ -147,6 +147,8 @@ def _pool_context(modules: list[str]) -> multiprocessing.context.BaseContext:
 
 def _local_outcomes(todo: list[Cell], threads: int, workers: int) -> Iterator[tuple[Cell, dict]]:
     """(cell, outcome) as each finishes on a pool of ``workers`` fresh processes."""
+    if not todo:
+        return
     modules = sorted({c.fn.partition(":")[0] for c in todo})
     pool = ProcessPoolExecutor(workers, mp_context=_pool_context(modules), initializer=_ignore_sigint)
     try:
@@ -154,7 +156,7 @@ def _local_outcomes(todo: list[Cell], threads: int, workers: int) -> Iterator[tu
         for f in as_completed(futures):
             try:
                 outcome = f.result()
-            except Exception as e:  # noqa: BLE001 - the worker died (killed, out of memory): a failed cell
+            except Exception as e:  # the worker died (killed, out of memory): a failed cell
                 outcome = {"error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}
             yield futures[f], outcome
     except BaseException:  # interrupted: end the running cells too (Python 3.11 has no terminate_workers)
@@ -176,6 +178,8 @@ def _import_ray() -> Any:
 def _ray_outcomes(todo: list[Cell], threads: int, address: str | None) -> Iterator[tuple[Cell, dict]]:
     """(cell, outcome) as each finishes on Ray: each cell a task asking for ``threads`` CPUs (and a GPU if it
     needs one). Uses this process's Ray connection if there is one, else ``ray.init(address)``."""
+    if not todo:
+        return
     ray = _import_ray()
     started = not ray.is_initialized()
     if started:
@@ -188,7 +192,7 @@ def _ray_outcomes(todo: list[Cell], threads: int, address: str | None) -> Iterat
             (ref,), pending = ray.wait(pending, num_returns=1)
             try:
                 outcome = ray.get(ref)
-            except Exception as e:  # noqa: BLE001 - the task's worker or node died: a failed cell
+            except Exception as e:  # the task's worker or node died: a failed cell
                 outcome = {"error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}
             yield refs[ref], outcome
     except BaseException:
@@ -275,10 +279,10 @@ def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", w
     if executor == "local":
         workers = workers or default_workers(len(todo), threads)
         summary["workers"] = workers
-        outcomes = _local_outcomes(todo, threads, workers) if todo else iter(())
+        outcomes = _local_outcomes(todo, threads, workers)
     else:
         summary["ray_address"] = ray_address
-        outcomes = _ray_outcomes(todo, threads, ray_address) if todo else iter(())
+        outcomes = _ray_outcomes(todo, threads, ray_address)
     bar = tqdm(total=len(cells), initial=len(skipped), desc="sweep", unit="cell", disable=not progress)
     try:
         with contextlib.closing(outcomes):

@@ -136,6 +136,9 @@ def test_a_failing_cell_is_recorded_and_does_not_stop_the_others(tmp_path, capsy
     second = run_sweep(cells, out, progress=False)
     assert second["done"] == ["b"] and sorted(second["skipped"]) == ["a", "c"] and not second["failed"]
     assert not (out / "cells" / "b.error.json").exists() and runs(log) == {"a": 1, "b": 2, "c": 1}
+    third = run_sweep(cells, out, progress=False)  # nothing left to run: no pool, every result read back
+    assert third["skipped"] == ["a", "b", "c"] and not third["done"] and runs(log) == {"a": 1, "b": 2, "c": 1}
+    assert third["results"] == {n: {"x2": 2 * i} for i, n in enumerate("abc")}
 
 
 @pytest.mark.parametrize("cells, kw, match", [
