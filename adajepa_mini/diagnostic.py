@@ -1,8 +1,8 @@
 """Fast adaptation diagnostic: does an adaptation step improve the prediction of the chunks that follow?
 
-Recorded held-out trajectories are replayed in a chosen setting (shape, visual shift) and fed chunk by chunk
-(one chunk = ``FRAMESKIP`` env steps = one MPC action, passed to ``Adapter.observe`` exactly as
-``mpc.run_episodes`` passes it) to one :class:`~adajepa_mini.adaptation.Adapter` per adaptation config, all
+Recorded held-out trajectories are replayed in a chosen setting (PushObj: shape, visual shift; PointMaze: maze,
+mass and damping shifts) and fed chunk by chunk (one chunk = ``FRAMESKIP`` env steps = one MPC action, passed
+to ``Adapter.observe`` exactly as ``mpc.run_episodes`` passes it) to one :class:`~adajepa_mini.adaptation.Adapter` per adaptation config, all
 trajectories batched as episodes. After k adapted chunks (k = 0 .. ``chunks``) the *next* chunk k, which the
 adapter has not seen, is scored: the one-step (teacher-forced) latent error of frame k+1 and the planner's
 open-loop rollout error over chunks k .. k+horizon-1 (``rollout`` from the last <= history real frames, as
@@ -21,8 +21,11 @@ the planner imagines), next to the frozen model. Errors are latent MSEs in these
 Replays: the stored states of the held-out split are re-rendered (exactly; re-simulating recorded actions
 would not reproduce the contacts) by an env with the shift, its noise seeded per trajectory by
 [seed, trajectory]; a shape without stored trajectories is recorded fresh with the exploration policy
-(:func:`adajepa_mini.data.record_exploration`) in the physics of the checkpoint's training data.
-``python -m adajepa_mini.diagnostic --help``.
+(:func:`adajepa_mini.data.record_exploration`) in the physics of the checkpoint's training data. PointMaze is
+deterministic, so its trajectories are recorded fresh (:mod:`adajepa_mini.maze_exploration`, seeded like
+``collect``) on the maze's layouts directly under the shifted dynamics, rendered by the env.
+``python -m adajepa_mini.diagnostic --help``. (A little over 400 lines: the replays, their scoring and the command
+line all follow the one :class:`Replay` and result layout.)
 """
 from __future__ import annotations
 
@@ -42,9 +45,11 @@ from .adaptation import AdaptConfig, Adapter
 from .compare import parse_grid, variants
 from .data import FRAMESKIP, load_goal_split, proprio_from_states, record_exploration
 from .envs import SHAPES, PushObjEnv
+from .envs.layouts import EVAL_MAZES, MEDIUM_MAZE, diverse_layouts
 from .envs.shifts import check_shift
+from .evaluation import EvalConfig, check_checkpoint_env, check_env_options, maze_setting
 from .mpc import MPCConfig
-from .validation import check_number
+from .validation import check_choice, check_number
 
 SPACES = ("frozen", "own", "clean", "normalised")
 DEFAULT_HORIZON = MPCConfig().horizon
@@ -55,15 +60,25 @@ class DiagnosticConfig:
     """The setting a diagnostic replays (``python -m adajepa_mini.diagnostic``)."""
 
     checkpoint: str | None = None
-    """world-model checkpoint (default: the shipped pusht.pt)"""
+    """world-model checkpoint (default: the shipped pusht.pt, or pointmaze.pt with env pointmaze)"""
     data: str | None = None
-    """held-out split to replay (dataset dir or states-only .npz; default: the goal set beside the checkpoint)"""
+    """held-out split to replay (dataset dir or states-only .npz; default: the goal set beside the checkpoint;
+    pushobj)"""
+    env: str = EvalConfig.env
+    """environment family: pushobj (stored held-out trajectories) or pointmaze (exploration recorded fresh
+    under the dynamics shift)"""
     shape: str = "T"
-    """block shape (recorded fresh with the exploration policy when the split holds none)"""
+    """block shape (recorded fresh with the exploration policy when the split holds none; pushobj)"""
     shift: str | None = None
-    """visual shift of the replay env (blur, snp1, snp5, dark, red_block, red_anchor, red_agent)"""
+    """visual shift of the replay env (blur, snp1, snp5, dark, red_block, red_anchor, red_agent; pushobj)"""
     shift_level: float | None = None
-    """shift strength (None: the paper's level)"""
+    """shift strength (None: the paper's level; pushobj)"""
+    maze: str = EvalConfig.maze
+    """pointmaze: medium (the medium maze) or heldout (the 5 held-out 8x8 layouts, round-robin)"""
+    mass_scale: float = EvalConfig.mass_scale
+    """pointmaze dynamics shift: ball mass scale (0.2 = the paper's low mass)"""
+    damping_scale: float = EvalConfig.damping_scale
+    """pointmaze dynamics shift: joint damping scale (20 = the paper's high damping)"""
     trajectories: int = 20
     """trajectories replayed (batched as episodes through each adapter)"""
     chunks: int = 10
@@ -76,6 +91,8 @@ class DiagnosticConfig:
     """output JSON (.md table and .png figure beside it)"""
 
     def validate(self) -> "DiagnosticConfig":
+        check_env_options(self, ["data", "shape", "shift", "shift_level"],
+                          "its trajectories are recorded fresh in the maze")
         if self.shape not in SHAPES:
             raise ValueError(f"unknown shape {self.shape!r}; valid shapes: {', '.join(SHAPES)}")
         check_shift(self.shift, self.shift_level)
@@ -101,7 +118,7 @@ class Replay:
     trajectories: list[int]
     """indices into the split they came from"""
     source: str
-    """"stored" (a held-out split) or "recorded" (fresh exploration)"""
+    """"stored" (a held-out split) or "recorded" (fresh exploration; always for PointMaze)"""
 
     @property
     def n_chunks(self) -> int:
@@ -143,6 +160,25 @@ def make_replay(split: Any, shape: str, n: int, n_chunks: int, seed: int, shift:
                   proprio=proprio_from_states(states[:, t]),
                   actions=np.ascontiguousarray(actions[:, :steps].reshape(len(trajs), n_chunks, -1)),
                   trajectories=trajs, source=source)
+
+
+def make_maze_replay(maze: str, n: int, n_chunks: int, seed: int, mass_scale: float = 1.0,
+                     damping_scale: float = 1.0, image_size: int = 64) -> Replay:
+    """``n`` PointMaze exploration trajectories of ``n_chunks`` chunks, recorded as ``collect`` records them
+    (trajectory i seeded by [seed, i]) round-robin over the layouts of ``maze`` (medium: the medium maze;
+    heldout: the 5 held-out layouts) under the shifted dynamics, frames rendered by the env. The physics is
+    deterministic and the policy ignores the state, so every shift replays the same actions from the same starts."""
+    from .maze_exploration import collect_maze_rollouts
+
+    check_choice("maze", maze, EVAL_MAZES, kind="maze")
+    layouts = (MEDIUM_MAZE,) if maze == "medium" else diverse_layouts()[1]
+    rec = collect_maze_rollouts(layouts, n, n_chunks * FRAMESKIP, seed, image_size, mass_scale, damping_scale,
+                                progress=False)
+    t = np.arange(n_chunks + 1) * FRAMESKIP
+    return Replay(pixels=np.ascontiguousarray(rec["frames"][:, t]), clean=None,
+                  proprio=proprio_from_states(rec["states"][:, t]),
+                  actions=np.ascontiguousarray(rec["actions"].reshape(n, n_chunks, -1)),
+                  trajectories=list(range(n)), source="recorded")
 
 
 @torch.no_grad()
@@ -308,14 +344,22 @@ def run(cfg: DiagnosticConfig, configs: dict[str, AdaptConfig], command: str = "
     from .shipped import ShippedBundle, default_goal_source, episode_physics
 
     cfg.validate()
-    ckpt = cfg.checkpoint or str(ShippedBundle("pusht").checkpoint)
+    ckpt = cfg.checkpoint or str(ShippedBundle("pusht" if cfg.env == "pushobj" else "pointmaze").checkpoint)
     model, payload = load_checkpoint(ckpt)
-    split = load_goal_split(cfg.data or default_goal_source(ckpt, payload))
-    replay = make_replay(split, cfg.shape, cfg.trajectories, cfg.chunks + cfg.horizon, cfg.seed, cfg.shift,
-                         cfg.shift_level, model.cfg.image_size, physics=episode_physics(ckpt, payload))
+    check_checkpoint_env(replace(cfg, checkpoint=ckpt), payload)
+    n_chunks = cfg.chunks + cfg.horizon
+    if cfg.env == "pointmaze":
+        replay = make_maze_replay(cfg.maze, cfg.trajectories, n_chunks, cfg.seed, cfg.mass_scale, cfg.damping_scale,
+                                  model.cfg.image_size)
+        what = maze_setting(asdict(cfg))
+    else:
+        split = load_goal_split(cfg.data or default_goal_source(ckpt, payload))
+        replay = make_replay(split, cfg.shape, cfg.trajectories, n_chunks, cfg.seed, cfg.shift,
+                             cfg.shift_level, model.cfg.image_size, physics=episode_physics(ckpt, payload))
+        shift = f"{cfg.shift}{'' if cfg.shift_level is None else ' ' + str(cfg.shift_level)}" if cfg.shift else "clean"
+        what = f"shape {cfg.shape}, {shift}"
     result = run_diagnostic(model, replay, configs, cfg.chunks, cfg.horizon, progress)
-    shift = f"{cfg.shift}{'' if cfg.shift_level is None else ' ' + str(cfg.shift_level)}" if cfg.shift else "clean"
-    result = {"setting": f"{Path(ckpt).name}, shape {cfg.shape}, {shift}, {len(replay.trajectories)} {replay.source} "
+    result = {"setting": f"{Path(ckpt).name}, {what}, {len(replay.trajectories)} {replay.source} "
                          f"trajectories, seed {cfg.seed}", "command": command, "config": asdict(cfg), **result}
     if cfg.out:
         write_outputs(result, cfg.out)

@@ -50,6 +50,22 @@ def maze_setting(cfg: dict[str, Any]) -> str:
     return " / ".join([f"PointMaze {cfg.get('maze')}"] + shifts)
 
 
+def check_env_options(cfg: Any, pushobj_options: Sequence[str], why: str) -> None:
+    """The env family of a config with fields ``env``, ``maze``, ``mass_scale`` and ``damping_scale``
+    (:class:`EvalConfig`, the adaptation diagnostic's): pointmaze's maze in :data:`EVAL_MAZES` and its dynamics
+    shifts in the env's ranges, with ``pushobj_options`` left at their defaults (``why``: where pointmaze's
+    episodes come from instead); with pushobj, pointmaze's options at theirs."""
+    check_choice("env", cfg.env, ENVS, kind="env")
+    if cfg.env == "pointmaze":
+        from .envs.pointmaze import DAMPING_SCALE_RANGE, MASS_SCALE_RANGE
+        check_unused(cfg, pushobj_options, f"with env 'pointmaze' ({why})")
+        check_choice("maze", cfg.maze, EVAL_MAZES, kind="maze")
+        check_number("mass_scale", cfg.mass_scale, *MASS_SCALE_RANGE)
+        check_number("damping_scale", cfg.damping_scale, *DAMPING_SCALE_RANGE)
+    else:
+        check_unused(cfg, ["maze", "mass_scale", "damping_scale"], f"with env {cfg.env!r} (they are pointmaze's)")
+
+
 @dataclass
 class EvalConfig:
     """Arguments of ``python -m adajepa_mini evaluate``."""
@@ -95,16 +111,8 @@ class EvalConfig:
     def validate(self) -> "EvalConfig":
         """Check every option before any work (one ValueError naming the option, the value and what is
         allowed), including options the planner ignores; returns self."""
-        check_choice("env", self.env, ENVS, kind="env")
-        if self.env == "pointmaze":
-            from .envs.pointmaze import DAMPING_SCALE_RANGE, MASS_SCALE_RANGE
-            check_unused(self, ["shape", "shift", "shift_level", "data", "goal_offset", *GOAL_FILTERS],
-                         "with env 'pointmaze' (its goals come from the maze's goal generator)")
-            check_choice("maze", self.maze, EVAL_MAZES, kind="maze")
-            check_number("mass_scale", self.mass_scale, *MASS_SCALE_RANGE)
-            check_number("damping_scale", self.damping_scale, *DAMPING_SCALE_RANGE)
-        else:
-            check_unused(self, ["maze", "mass_scale", "damping_scale"], f"with env {self.env!r} (they are pointmaze's)")
+        check_env_options(self, ["shape", "shift", "shift_level", "data", "goal_offset", *GOAL_FILTERS],
+                          "its goals come from the maze's goal generator")
         check_choice("shape", self.shape, SHAPES, kind="shape")
         check_shift(self.shift, self.shift_level)
         planner = check_choice("mpc.planner", self.mpc.planner, PLANNERS, kind="planner")

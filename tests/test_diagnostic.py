@@ -1,5 +1,6 @@
 """The adaptation diagnostic: frozen scores are the model's own errors, the adapter never sees the chunk it is
-scored on, pretrained weights stay untouched, shifts change the replayed pixels, bad names list the choices."""
+scored on, pretrained weights stay untouched, shifts change the replayed pixels (PointMaze: dynamics shifts the
+replayed states), bad names and values list the choices."""
 import json
 
 import numpy as np
@@ -8,8 +9,8 @@ import torch
 
 from adajepa_mini.adaptation import AdaptConfig, Adapter
 from adajepa_mini.checkpoint import save_checkpoint
-from adajepa_mini.diagnostic import (DiagnosticConfig, build_configs, main, make_replay, next_chunk_errors,
-                                     run_diagnostic)
+from adajepa_mini.diagnostic import (DiagnosticConfig, build_configs, main, make_maze_replay, make_replay,
+                                     next_chunk_errors, run_diagnostic)
 
 K, H = 3, 2  # adapted chunks, rollout horizon: 5 of the tiny world's 8 chunks per trajectory
 HUGE = dict(pred_lr=0.05, enc_lr=0.05, gate=0.0)  # every update visibly moves the scores
@@ -141,3 +142,59 @@ def test_command_line_writes_json_table_and_figure(world, tmp_path):
     assert r["methods"]["predlast+encfrozen"]["adapt"]["gate"] == 0.0  # the paper's loop unless told otherwise
     assert out.with_suffix(".md").read_text().count("| predlast+encfrozen |") == 3
     assert out.with_suffix(".png").stat().st_size > 1000
+
+
+# ------------------------------------------------------------------------------------------- PointMaze
+@pytest.fixture(scope="module")
+def maze_world(tmp_path_factory, tiny_maze_world):
+    root = tmp_path_factory.mktemp("mazediag")
+    ds, model = tiny_maze_world(root)
+    save_checkpoint(root / "m.pt", model, dataset={"path": str(root / "data"), **ds.meta["env_config"]})
+    return root, model
+
+
+def test_shifted_dynamics_change_the_replayed_states_as_physics_says(maze_world):
+    _, model = maze_world
+    n = K + H
+    clean, damped, light = (make_maze_replay("medium", 3, n, seed=100, image_size=model.cfg.image_size, **kw)
+                            for kw in ({}, {"damping_scale": 20.0}, {"mass_scale": 0.2}))
+    np.testing.assert_array_equal(damped.actions, clean.actions)  # same policy draws, same start
+    np.testing.assert_array_equal(damped.proprio[:, 0], clean.proprio[:, 0])
+    assert not np.array_equal(damped.pixels[:, 1:], clean.pixels[:, 1:])
+    speed = {name: float(np.abs(r.proprio[:, 1:, 2:]).mean()) for name, r in
+             (("clean", clean), ("damped", damped), ("light", light))}
+    # damping slows the ball, a low mass speeds it up (measured 1.3 / 2.3 / 4.3 over these 15 steps)
+    assert speed["damped"] < 0.7 * speed["clean"] and speed["light"] > 1.5 * speed["clean"]
+    again = make_maze_replay("medium", 3, n, seed=100, damping_scale=20.0, image_size=model.cfg.image_size)
+    np.testing.assert_array_equal(again.pixels, damped.pixels)
+    heldout = make_maze_replay("heldout", 5, n, seed=100, image_size=model.cfg.image_size)
+    assert len({r.tobytes() for r in heldout.pixels[:, 0]}) == 5 and heldout.clean is None  # one per layout
+
+
+def test_pointmaze_diagnostic_runs_on_the_tiny_maze_world(maze_world, tmp_path):
+    root, _ = maze_world
+    out = tmp_path / "maze.json"
+    code = main(["--checkpoint", str(root / "m.pt"), "--env", "pointmaze", "--damping-scale", "20", "--trajectories",
+                 "3", "--chunks", str(K), "--horizon", str(H), "--configs", "predlast+enclast",
+                 "--variant", "predhead+encfrozen optimizer=sgd pred_lr=0.1", "--out", str(out), "--quiet"])
+    r = json.loads(out.read_text())
+    assert code == 0 and r["source"] == "recorded" and r["spaces"] == ["frozen", "own", "normalised"]
+    assert "PointMaze medium / damping 20" in r["setting"] and r["config"]["damping_scale"] == 20.0
+    assert set(r["methods"]) == {"frozen", "predlast+enclast", "predhead+encfrozen optimizer=sgd pred_lr=0.1"}
+    assert all(r["methods"][m]["param_change"][-1] > 0 for m in r["methods"] if m != "frozen")
+    assert out.with_suffix(".png").stat().st_size > 1000
+
+
+def test_bad_pointmaze_options_are_refused(maze_world, capsys):
+    root, _ = maze_world
+    for bad, match in ((dict(damping_scale=101.0), r"damping_scale .*\[0, 100\], got 101"),
+                       (dict(mass_scale=0.0), r"mass_scale.*0\.1"), (dict(maze="diverse"), "valid mazes: medium, heldout"),
+                       (dict(shift="dark"), "shift='dark' has no effect with env 'pointmaze'")):
+        with pytest.raises(ValueError, match=match):
+            DiagnosticConfig(env="pointmaze", **bad).validate()
+    with pytest.raises(ValueError, match="mass_scale=0.2 has no effect with env 'pushobj'"):
+        DiagnosticConfig(mass_scale=0.2).validate()
+    with pytest.raises(ValueError, match="valid envs: pushobj, pointmaze"):
+        DiagnosticConfig(env="maze").validate()
+    assert main(["--checkpoint", str(root / "m.pt"), "--shape", "T", "--quiet"]) == 2  # a maze model on PushObj
+    assert "trained on pointmaze data, not pushobj" in capsys.readouterr().err
