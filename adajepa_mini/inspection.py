@@ -81,6 +81,31 @@ def episode_path(record: Any) -> np.ndarray:
     return np.vstack([record.start_state, [s.state for s in record.steps]])
 
 
+def maze_episode_panels(frozen: Sequence[Any], adapted: Sequence[Any], method: str, n: int) -> list[dict]:
+    """Panels for :func:`figures.plot_maze_episode_panels` from paired PointMaze episodes (the same problems,
+    frozen and ``method``; EpisodeRecords or their result-file dicts): the episodes only ``method`` solved
+    first, then only frozen, then both, then neither (in seed / index order within each), each with the
+    maze, the goal and both executed paths from the common start. ``n``: panels, in [1, 24]."""
+    from .envs.layouts import MEDIUM_MAZE, diverse_layouts
+    from .result_files import episode_record
+
+    if not 1 <= n <= 24:
+        raise ValueError(f"panels must be an integer in [1, 24], got {n}")
+    as_record = lambda e: episode_record(e if isinstance(e, dict) else e.to_dict())  # noqa: E731
+    pairs = [(as_record(f), as_record(a)) for f, a in zip(frozen, adapted, strict=True)]
+    order = {(False, True): 0, (True, False): 1, (True, True): 2, (False, False): 3}
+    pairs.sort(key=lambda p: order[(p[0]["success"], p[1]["success"])])
+    held = diverse_layouts()[1]
+    verdict = lambda e: "solved" if e["success"] else "failed"  # noqa: E731
+    panels = []
+    for f, a in pairs[:n]:
+        layout = MEDIUM_MAZE if f["shape"] == "medium" else held[int(f["shape"].removeprefix("heldout"))]
+        paths = {name: [e["start_state"]] + e["path"] for name, e in (("frozen", f), (method, a))}
+        panels.append({"layout": layout, "goal": f["goal_state"], "paths": paths,
+                       "title": f"seed {f['seed']} #{f['index']}: frozen {verdict(f)}, adapted {verdict(a)}"})
+    return panels
+
+
 # -------------------------------------------------------------------------------- world model
 @torch.no_grad()
 def open_loop_rollout(model: Any, decoder: Any, split: Any, traj: int = 0, start: int = 0, steps: int = 5,

@@ -75,17 +75,18 @@ def notebook_model(quick: bool, name: str = DEFAULT_NAME, progress: bool = True)
     quick: a tiny model (preset "tiny", 24 trajectories, 1 epoch) under the notebook root.
     full: the shipped ``adajepa_mini/checkpoints/<name>.pt`` if it exists, else the quick recipe
     (``python -m adajepa_mini recipe quick``, <= 10 min) under the notebook root.
-    ``name="pointmaze"``: the same on the medium maze (no decoder; full mode falls back to ``recipe
-    pointmaze``, about 12 min).
+    ``name="pointmaze"`` / ``"pointmaze_diverse"``: the same on the medium maze / the 25 training layouts
+    (no decoder; full mode falls back to ``recipe pointmaze``, about 12 min, / ``recipe pointmaze_diverse``,
+    about 40 min).
     """
     from .data import CollectConfig, collect
     from .decoder import train_decoder
-    from .recipes import run_recipe
+    from .recipes import RECIPES, run_recipe
     from .train import TrainConfig, train
 
     root = notebook_root()
-    if name == "pointmaze":
-        return _pointmaze_model(quick, root, progress)
+    if name in RECIPES and RECIPES[name].env == "pointmaze":
+        return _pointmaze_model(name, quick, root, progress)
     if quick:
         data, run = root / "data" / "nb-quick", root / "runs" / "nb-quick"
         if not (run / DECODER_FILE).exists():
@@ -108,27 +109,27 @@ def notebook_model(quick: bool, name: str = DEFAULT_NAME, progress: bool = True)
                          "recipe quick (reused)")
 
 
-def _pointmaze_model(quick: bool, root: Path, progress: bool) -> NotebookModel:
-    """:func:`notebook_model` for PointMaze: a tiny medium-maze model (24 trajectories, 10 steps of 32: seconds),
-    the shipped one or ``recipe pointmaze``."""
+def _pointmaze_model(name: str, quick: bool, root: Path, progress: bool) -> NotebookModel:
+    """:func:`notebook_model` for the PointMaze recipe ``name``: a tiny model of the recipe's mazes (24
+    trajectories, 10 steps of 32: seconds), the model it ships, or the recipe run now."""
     from .data import CollectConfig, collect
-    from .recipes import run_recipe
+    from .recipes import RECIPES, run_recipe
     from .train import TrainConfig, train
 
     if quick:
-        data, run = root / "data" / "nb-quick-pointmaze", root / "runs" / "nb-quick-pointmaze"
+        data, run = root / "data" / f"nb-quick-{name}", root / "runs" / f"nb-quick-{name}"
         if not (run / "model.pt").exists():
-            collect(CollectConfig(out=str(data), env="pointmaze", maze="medium", trajectories=24, test_fraction=0.2,
-                                  seed=0, overwrite=True), progress=progress)
+            collect(CollectConfig(out=str(data), env="pointmaze", maze=RECIPES[name].maze, trajectories=24,
+                                  test_fraction=0.2, seed=0, overwrite=True), progress=progress)
             train(TrainConfig(data=str(data), out=str(run), steps=10, batch_size=32, preset="tiny", val_windows=64,
                               probe=False, overwrite=True), progress=progress)
         return NotebookModel(str(run / "model.pt"), None, None, "quick-mode tiny model", "pointmaze")
-    shipped = ShippedBundle("pointmaze")
+    shipped = ShippedBundle(RECIPES[name].ship_as or name)
     if shipped.exists():
         return NotebookModel(str(shipped.checkpoint), None, None, f"shipped checkpoint {shipped.checkpoint.name}",
                              "pointmaze")
-    run = root / "runs" / "pointmaze"
+    run = root / "runs" / name
     how = "reused" if (run / "model.pt").exists() else "trained now"
     if how == "trained now":
-        run_recipe("pointmaze", root=str(root), progress=progress)
-    return NotebookModel(str(run / "model.pt"), None, None, f"recipe pointmaze ({how})", "pointmaze")
+        run_recipe(name, root=str(root), progress=progress)
+    return NotebookModel(str(run / "model.pt"), None, None, f"recipe {name} ({how})", "pointmaze")

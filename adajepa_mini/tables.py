@@ -202,9 +202,8 @@ def parser() -> argparse.ArgumentParser:
 
 def maze_panels(result: dict, method: str | None, n: int) -> tuple[list[dict], str]:
     """Panels for :func:`figures.plot_maze_episode_panels` from a PointMaze compare result read with its
-    episodes: the episodes only ``method`` solved first, then only frozen, then both, then neither (in
-    seed / index order within each), each with frozen's and ``method``'s paths from the common start."""
-    from .envs.layouts import MEDIUM_MAZE, diverse_layouts
+    episodes (:func:`inspection.maze_episode_panels`: the episodes only ``method`` solved first)."""
+    from .inspection import maze_episode_panels
 
     if result.get("config", {}).get("env") != "pointmaze" or "results" not in result:
         raise ValueError("result: maze-paths draws a PointMaze compare result (frozen and adapted methods)")
@@ -212,23 +211,11 @@ def maze_panels(result: dict, method: str | None, n: int) -> tuple[list[dict], s
     method = method or adapted[0]
     if method not in adapted:
         raise ValueError(f"method: {method!r} is not in the result; its adapted methods: {', '.join(adapted)}")
-    if not 1 <= n <= 24:
-        raise ValueError(f"panels must be an integer in [1, 24], got {n}")
-    pairs = list(zip(result["results"]["frozen"]["episodes"], result["results"][method]["episodes"]))
-    if any("path" not in e for pair in pairs for e in pair):
+    episodes = [result["results"][m]["episodes"] for m in ("frozen", method)]
+    if any("path" not in e for eps in episodes for e in eps):
         raise ValueError("result: its episode records keep no paths (made before paths were recorded); rerun "
                          "its command")
-    order = {(False, True): 0, (True, False): 1, (True, True): 2, (False, False): 3}
-    pairs.sort(key=lambda p: order[(p[0]["success"], p[1]["success"])])
-    held = diverse_layouts()[1]
-    panels = []
-    for f, a in pairs[:n]:
-        layout = MEDIUM_MAZE if f["shape"] == "medium" else held[int(f["shape"].removeprefix("heldout"))]
-        paths = {name: [e["start_state"]] + e["path"] for name, e in (("frozen", f), (method, a))}
-        verdict = lambda e: "solved" if e["success"] else "failed"  # noqa: E731
-        panels.append({"layout": layout, "goal": f["goal_state"], "paths": paths,
-                       "title": f"seed {f['seed']} #{f['index']}: frozen {verdict(f)}, adapted {verdict(a)}"})
-    return panels, method
+    return maze_episode_panels(*episodes, method, n), method
 
 
 def main(argv: Sequence[str] | None = None) -> int:

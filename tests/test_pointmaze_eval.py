@@ -182,3 +182,26 @@ def test_maze_path_panels_from_a_compare_result(tmp_path, tiny_maze_world):
         tables.maze_panels(full, "lora", 2)
     with pytest.raises(ValueError, match=r"panels must be an integer in \[1, 24\]"):
         tables.maze_panels(full, None, 0)
+
+
+def test_maze_path_panels_from_episode_records_put_the_solved_by_adaptation_first(tmp_path, tiny_maze_world):
+    from adajepa_mini.inspection import maze_episode_panels
+    from adajepa_mini.mpc import collect_records
+
+    _, model = tiny_maze_world(tmp_path)
+    problems = make_problems(maze_cfg(maze="heldout", episodes=5), None)
+    frozen = collect_records(model, problems, GD)
+    adapted = collect_records(model, problems, GD, make_adapter_factory(AdaptConfig())(model, len(problems)))
+    adapted[3].success = True  # the verdicts decide the order; mark one episode solved only by adaptation
+    frozen[3].success = False
+    panels = maze_episode_panels(frozen, adapted, "predlast+enclast", 5)
+    assert panels[0]["title"] == "seed 0 #3: frozen failed, adapted solved"
+    held = diverse_layouts()[1]
+    for p in panels:
+        k = int(p["title"].split("#")[1].split(":")[0])
+        assert p["layout"] == held[int(problems[k].goal.shape.removeprefix("heldout"))]
+        assert p["goal"] == list(problems[k].goal.goal_state)
+        for name, rec in (("frozen", frozen[k]), ("predlast+enclast", adapted[k])):
+            assert np.array_equal(p["paths"][name], [rec.start_state] + [s.state for s in rec.steps])
+    assert maze_episode_panels([r.to_dict() for r in frozen], [r.to_dict() for r in adapted], "predlast+enclast",
+                               5) == panels
