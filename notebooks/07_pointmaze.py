@@ -14,33 +14,38 @@
 # ---
 
 # %% [markdown]
-# # 7. PointMaze: dynamics shifts
+# # 7. PointMaze: dynamics shifts and unseen layouts
 #
-# **Time on a 2-core CPU:** full mode about 1 minute with the shipped PointMaze checkpoint (10 medium-maze
-# episodes under damping 50, frozen and adapted, GD, up to 20 MPC steps); add about 12 minutes the first
-# time if the checkpoint is missing (`recipe pointmaze` is trained). Quick mode (`ADAJEPA_QUICK=1`): about
-# 10 seconds (a tiny model trained on 24 trajectories, 2 episodes of 3 MPC steps; the numbers mean nothing).
+# **Time on a 2-core CPU:** full mode about 2 minutes with the two shipped PointMaze checkpoints (10
+# medium-maze episodes under low mass and 10 on the held-out layouts, frozen and adapted, GD, up to 20 MPC
+# steps, and one paired episode for the widget); add about 12 + 40 minutes the first time if the
+# checkpoints are missing (`recipe pointmaze` and `recipe pointmaze_diverse` are trained). Quick mode
+# (`ADAJEPA_QUICK=1`): about 10 seconds (two tiny models trained on 24 trajectories each, 2 episodes of 3
+# MPC steps; the numbers mean nothing).
 #
 # PushT and PushObj shift what the camera sees; here the *physics* changes. A force-driven ball rolls
 # through a maze (MuJoCo, `adajepa_mini/PointMaze-v0`); at test time it is lighter (`mass_scale`) or
-# more damped (`damping_scale`) than in the training data, while the pictures stay the same. The
-# reference for everything below is [docs/pointmaze.md](../docs/pointmaze.md).
+# more damped (`damping_scale`) than in the training data, while the pictures stay the same. The second
+# setting is a maze the model never saw. The reference for everything below is
+# [docs/pointmaze.md](../docs/pointmaze.md).
 
 # %%
 import os
 
 QUICK = os.environ.get("ADAJEPA_QUICK") == "1"
 EPISODES = 2 if QUICK else 10   # fewer than evaluate's EvalConfig().episodes, to stay fast
-SEED = 100                      # a tuning seed: the first episodes of docs/pointmaze.md's damping-50 row
+SEED = 100                      # the tuning seed: the first episodes of the tuning tables at the end
 
 import gymnasium as gym
+import ipywidgets as widgets
 import matplotlib.pyplot as plt
 import numpy as np
-from IPython.display import Image, Markdown, display
+from IPython.display import Markdown, display
 
 from adajepa_mini import figures, inspection, notebook, reports
 from adajepa_mini.adaptation import AdaptConfig, make_adapter_factory
 from adajepa_mini.checkpoint import load_checkpoint
+from adajepa_mini.envs import PLANNING_OBJECTIVES
 from adajepa_mini.envs.layouts import MEDIUM_MAZE, diverse_layouts
 from adajepa_mini.maze_exploration import collect_maze_rollouts
 from adajepa_mini.mpc import MPCConfig, collect_records
@@ -50,6 +55,7 @@ notebook.setup()  # torch threads: $ADAJEPA_THREADS or 1, as the CLI sets them
 
 MAX_STEPS = 3 if QUICK else MPCConfig().max_steps   # quick mode: 3, enough to run the loop
 mpc = MPCConfig(planner="gd", max_steps=MAX_STEPS, gd=GDConfig(steps=10) if QUICK else GDConfig())
+PANELS = min(3, EPISODES)                            # paired-path panels per setting
 
 # %% [markdown]
 # ## The env and its observation
@@ -66,7 +72,8 @@ plt.imshow(obs["pixels"]); plt.axis("off"); plt.title("PointMaze medium, 64 px")
 # %% [markdown]
 # ## Mazes: the medium maze and the diverse layouts
 # The dynamics shifts are measured on gymnasium-robotics' medium maze (26 open cells). The unseen-layout
-# setting trains on 25 generated 8x8 layouts and tests on 5 others (`diverse_layouts()`).
+# setting trains on 25 generated 8x8 layouts and tests on 5 others (`diverse_layouts()`): 10 goals per
+# held-out layout, the goal 3-5 cells from the start by the shortest path.
 
 # %%
 train_layouts, held_out = diverse_layouts()
@@ -80,12 +87,12 @@ figures.plot_maze_layouts({f"held-out {i}": l for i, l in enumerate(held_out)}, 
 # The same force sequence (smooth random forces, as in the data) from the same start, under the default
 # physics, low mass (0.2, the paper's level) and high damping (20, the paper's level, and 50).
 #
-# - The light ball accelerates 5 times as fast and goes farther. But each velocity component is clipped
-#   to 5 at the start of every env step, so its extra speed never builds up beyond one step's push, and
-#   at the near-full forces a planner uses the default ball runs at the clip too. In the tuning runs
-#   below this **hides low mass**: the frozen model plans as well as on clean physics.
-# - Damping is not hidden: the ball levels off far below the clip (near force / damping), so the same
-#   actions cover much less ground, and a plan made for the training physics falls short.
+# - The light ball accelerates 5 times as fast and goes farther. Each velocity component is clipped to 5
+#   at the start of every env step, so its extra speed never builds up beyond one step's push; what
+#   changes is how fast it gets there and how hard it is to stop, which a model of the default ball
+#   gets wrong.
+# - Under damping the ball levels off far below the clip (near force / damping), so the same actions
+#   cover much less ground, and a plan made for the training physics falls short.
 
 # %%
 demo = inspection.maze_shift_demo({"default": (1.0, 1.0), "mass 0.2": (0.2, 1.0), "damping 20": (1.0, 20.0),
@@ -97,8 +104,9 @@ print({k: round(float(np.abs(np.diff(s[:, :2], axis=0)).sum()), 2) for k, s in d
 # %% [markdown]
 # ## The offline data
 # `collect --env pointmaze --maze medium` rolls out smooth random forces (an AR(1) process per axis) on
-# the default physics: no goals, no rewards. The shipped model saw 1,000 such trajectories of 100 steps.
-# Here a handful, collected in a second.
+# the default physics: no goals, no rewards. The medium-maze model saw 1,000 such trajectories of 100
+# steps; the diverse model 2,000 on the 25 training layouts (`--maze diverse`, 80 per layout, the held-out
+# 5 never). Here a handful, collected in a second.
 
 # %%
 rollouts = collect_maze_rollouts([MEDIUM_MAZE], trajectories=4, steps=100, seed=0, progress=False)
@@ -107,71 +115,161 @@ figures.plot_maze_paths(MEDIUM_MAZE, {f"trajectory {i}": s for i, s in enumerate
 print(f"ball on a wall in {100 * (rollouts['contacts'] > 0).mean():.0f}% of the steps")
 
 # %% [markdown]
-# ## The model
-# The PushObj world model unchanged (64 px RGB + proprio, 10-D action chunks of 5 forces), trained by
-# `python -m adajepa_mini recipe pointmaze` (12 minutes on one thread) and shipped as
-# `adajepa_mini/checkpoints/pointmaze.pt` without decoder or goal set: the goals come from the
-# generators. Quick mode trains a tiny model instead.
+# ## The models
+# The PushObj world model unchanged (64 px RGB + proprio, 10-D action chunks of 5 forces), twice:
+# `python -m adajepa_mini recipe pointmaze` (the medium maze, 12 minutes on one thread) and `recipe
+# pointmaze_diverse` (the 25 training layouts, about 40 minutes on a loaded core), shipped as
+# `adajepa_mini/checkpoints/pointmaze.pt` and `pointmaze_diverse.pt` without decoder or goal set: the goals
+# come from the generators. Quick mode trains two tiny models instead.
+#
+# Each task plans with the paper's latent goal cost (`envs.PLANNING_OBJECTIVES`, used wherever
+# `MPCConfig.cost_mode` / `alpha` are left None): on the medium maze the distance of every predicted step
+# to the goal in the image latents only (alpha 0), on the diverse layouts with the proprio part too (alpha 1).
 
 # %%
-nm = notebook.notebook_model(QUICK, "pointmaze")
-model, payload = load_checkpoint(nm.checkpoint)
-last = payload["metrics"]["epochs"][-1]
-print("model:", nm.source, "| trained on", payload["dataset"]["path"], f"({payload['dataset']['maze']} maze)")
-print(f"val_pred {last['val_pred']:.4f} (copying the last latent: {last['val_copy_last']:.4f})")
+models = {}
+for name in ("pointmaze", "pointmaze_diverse"):
+    nm = notebook.notebook_model(QUICK, name)
+    model, payload = load_checkpoint(nm.checkpoint)
+    last = payload["metrics"]["epochs"][-1]
+    print(f"{name}: {nm.source} | trained on {payload['dataset']['path']} (maze {payload['dataset']['maze']}) | "
+          f"val_pred {last['val_pred']:.4f} (copying the last latent: {last['val_copy_last']:.4f})")
+    models[name] = (nm, model)
+print("planning objective (cost mode, alpha):", {k: v for k, v in PLANNING_OBJECTIVES.items() if k != "pushobj"})
 
 # %% [markdown]
-# ## Frozen vs adaptive under damping 50
-# The same medium-maze tasks (seed 100: start and goal more than 3 cells apart) for both runs, each in
-# an env with 50 times the joint damping; GD planner; the library's default adaptation
-# (`predlast+enclast`, an update after every MPC step as in the paper). Paired: the only difference is the
-# adapter.
+# ## Frozen vs adaptive under low mass
+# The same medium-maze tasks (seed 100: start and goal more than 3 cells apart) for both runs, each in an
+# env whose ball has 0.2 times the mass; GD planner; the library's default adaptation (`AdaptConfig()`:
+# `predlast+enclast`, a recent-5 buffer, one Adam step after every MPC step, as in the paper). Paired:
+# the only difference is the adapter.
 
 # %%
-problems = notebook.notebook_problems(nm, EPISODES, seed=SEED, maze="medium", damping_scale=50.0)
+nm, model = models["pointmaze"]
 adapt_cfg = AdaptConfig()
+problems = notebook.notebook_problems(nm, EPISODES, seed=SEED, maze="medium", mass_scale=0.2)
 results = {"frozen": collect_records(model, problems, mpc),
-           "adapted": collect_records(model, problems, mpc, make_adapter_factory(adapt_cfg)(model, len(problems)))}
+           adapt_cfg.preset: collect_records(model, problems, mpc, make_adapter_factory(adapt_cfg)(model, len(problems)))}
 display(Markdown(reports.markdown_table(reports.summary_rows(results))))
-figures.plot_cumulative(results, MAX_STEPS, f"PointMaze medium, damping 50, GD: frozen vs {adapt_cfg.preset}");
+figures.plot_cumulative(results, MAX_STEPS, f"PointMaze medium, mass 0.2, GD: frozen vs {adapt_cfg.preset}");
 
 # %% [markdown]
 # (The position error is in maze cells here.) Which episodes changed, and how many MPC steps updated the
-# weights (all of them: no gate):
+# weights (all of them: the paper's loop has no gate):
 
 # %%
-paired = [("yes" if f.success else "no", "yes" if a.success else "no") for f, a in zip(*results.values())]
-print("(frozen, adapted) success per episode:", paired)
-steps = [s for r in results["adapted"] for s in r.steps if s.adapt]
-print(f"the weights were updated in {np.mean([bool(s.adapt['updated']) for s in steps]):.0%} of {len(steps)} MPC steps")
+def paired_summary(results: dict) -> None:
+    """Per episode (frozen, adapted) success, and the share of MPC steps whose update was applied."""
+    frozen, adapted = results.values()
+    print("(frozen, adapted) success per episode:",
+          [("yes" if f.success else "no", "yes" if a.success else "no") for f, a in zip(frozen, adapted)])
+    steps = [s for r in adapted for s in r.steps if s.adapt]
+    print(f"the weights were updated in {np.mean([bool(s.adapt['updated']) for s in steps]):.0%} of "
+          f"{len(steps)} MPC steps")
 
-# %%
-i = next((k for k, (f, a) in enumerate(zip(*results.values())) if a.success and not f.success), 0)
-figures.plot_maze_paths(problems[i].env.layout, {k: inspection.episode_path(r[i]) for k, r in results.items()},
-                        goal=problems[i].goal.goal_state, title=f"Episode {i}: one point per MPC step");
+paired_summary(results)
 
 # %% [markdown]
-# ## What the tuning runs showed (20 episodes, seed 100)
-# From `results/pointmaze_tuning/` (one `compare` run per row; commands in each table, discussion in
-# [docs/pointmaze.md](../docs/pointmaze.md#frozen-vs-adapted-a-first-look-tuning-seed)):
+# The paths, as the paper's trajectory panels (`inspection.maze_episode_panels`, the figure of `tables
+# maze-paths`): the episodes only the adapted model solved first, then those only the frozen one solved.
+# The square is the common start, the star the goal with its success radius; one point per MPC step.
+
+# %%
+figures.plot_maze_episode_panels(inspection.maze_episode_panels(*results.values(), adapt_cfg.preset, PANELS),
+                                 f"PointMaze medium, mass 0.2, GD: frozen vs {adapt_cfg.preset}");
+
+# %% [markdown]
+# ## Frozen vs adaptive on unseen layouts
+# The diverse model on the 5 held-out layouts (`maze="heldout"`: the episodes go round the layouts, so 10
+# are 2 per layout), default physics. The paper's best preset here is `predfirst+enclast` (the predictor's
+# first layer and the encoder's last adapt); the rest is the default loop.
+
+# %%
+nm_div, model_div = models["pointmaze_diverse"]
+unseen_cfg = AdaptConfig(preset="predfirst+enclast")
+unseen_problems = notebook.notebook_problems(nm_div, EPISODES, seed=SEED, maze="heldout")
+unseen = {"frozen": collect_records(model_div, unseen_problems, mpc),
+          unseen_cfg.preset: collect_records(model_div, unseen_problems, mpc,
+                                             make_adapter_factory(unseen_cfg)(model_div, len(unseen_problems)))}
+display(Markdown(reports.markdown_table(reports.summary_rows(unseen))))
+paired_summary(unseen)
+figures.plot_cumulative(unseen, MAX_STEPS, f"PointMaze held-out layouts, GD: frozen vs {unseen_cfg.preset}");
+
+# %%
+figures.plot_maze_episode_panels(inspection.maze_episode_panels(*unseen.values(), unseen_cfg.preset, PANELS),
+                                 f"PointMaze held-out layouts, GD: frozen vs {unseen_cfg.preset}");
+
+# %% [markdown]
+# ## Try a shift: mass and damping scale
+# Pick the ball's mass and damping scale and one of the medium-maze episodes above, press **Run**: the
+# same actions under the default and the chosen physics (left), then that episode re-run frozen and with
+# the default adaptation under the chosen physics (right). One paired episode takes a few seconds.
+
+# %%
+out = widgets.Output()
+
+def run_paired(mass_scale: float = 0.2, damping_scale: float = 1.0, episode: int = 0) -> dict:
+    """One medium-maze problem (seed SEED, this episode) under these dynamics, frozen and adapted; draws the
+    same-actions demo and both paths. Returns {method: [its EpisodeRecord]}."""
+    one = notebook.notebook_problems(nm, episode + 1, seed=SEED, maze="medium", mass_scale=mass_scale,
+                                     damping_scale=damping_scale)[episode:]
+    pair = {"frozen": collect_records(model, one, mpc),
+            adapt_cfg.preset: collect_records(model, one, mpc, make_adapter_factory(adapt_cfg)(model, 1))}
+    shifted = f"mass {mass_scale:g}, damping {damping_scale:g}"
+    with out:
+        out.clear_output(wait=True)
+        figures.plot_maze_shift_demo(inspection.maze_shift_demo({"default": (1.0, 1.0), shifted: (mass_scale,
+                                                                 damping_scale)}, steps=40, seed=3))
+        figures.plot_maze_episode_panels(inspection.maze_episode_panels(*pair.values(), adapt_cfg.preset, 1),
+                                         f"PointMaze medium, {shifted}, GD", cols=1)
+        plt.show()
+    return pair
+
+mass_w = widgets.FloatLogSlider(value=0.2, base=10, min=-1, max=1, step=0.1, description="mass scale")
+damping_w = widgets.FloatSlider(value=1.0, min=0.0, max=100.0, step=1.0, description="damping scale")
+episode_w = widgets.IntSlider(value=0, min=0, max=EPISODES - 1, description="episode")
+button = widgets.Button(description="Run", button_style="primary")
+button.on_click(lambda _: run_paired(mass_w.value, damping_w.value, episode_w.value))
+display(widgets.VBox([widgets.HBox([mass_w, damping_w]), widgets.HBox([episode_w, button]), out]))
+
+# %% [markdown]
+# Headless (and as a starting point): the callback called directly, on the first episode where frozen and
+# adapted disagree above, under the paper's high damping.
+
+# %%
+differs = next((k for k, (f, a) in enumerate(zip(*results.values())) if f.success != a.success), 0)
+pair = run_paired(1.0, 20.0, differs)
+assert all(len(r) == 1 and r[0].index == differs for r in pair.values())
+
+# %% [markdown]
+# ## What the tuning runs showed (seed 100, 20 episodes)
+# From `results/pointmaze_tuning2/` (one `compare` run per setting; GD; the paper's objective and loop as
+# above; commands in each table). These are **tuning-seed numbers, 20 episodes each**: a 95% interval is
+# about +-20 points wide, so a difference of one or two episodes means nothing. Success %, frozen /
+# `predlast+enclast` / `predfirst+enclast`:
 #
-# - **Low mass is hidden by the velocity clip.** At mass 0.2 the frozen model's first-step prediction
-#   error is 16 times the clean one and the adapter updates in 81% of the steps, yet success does not
-#   drop (frozen 80%, clean 65%), so there is nothing to recover.
-# - **Damping 50 is where adaptation helps here**: frozen 25%, adapted 50% (5 episodes only adapted
-#   solves, none the other way; McNemar p 0.06). The oracle on the true simulator solves 60%, so part of
-#   the drop is the slower ball, not the model. At the paper's damping 20 the gain is one episode.
-# - **The gate barely opens under damping**: the slow ball's velocity is in the proprio, so its states
-#   look valid and the prediction error hardly rises (0.037 vs 0.015 clean); the gate (tuned on PushObj's
-#   visual shifts) passes only 6% (damping 20) and 18% (damping 50) of the updates.
+# | medium maze | frozen | predlast+enclast | predfirst+enclast |
+# |---|---|---|---|
+# | clean | 80 | 85 | 80 |
+# | low mass 0.2 (paper) | 70 | 90 | 90 |
+# | high damping 20 (paper) | 70 | 65 | 60 |
+# | damping 50 (stronger) | 25 | 45 | 50 |
+#
+# - **Low mass** costs the frozen model 10 points here and both presets recover it and more (+20).
+# - **Damping 20** barely hurts the frozen model and adaptation does not help; at **damping 50** the frozen
+#   model drops to 25% and adaptation adds 20-25 points (discordant pairs 4 / 0 and 6 / 1 its way). Part of
+#   that drop is the slow ball, not the model: the oracle on the true simulator solves 60% at damping 50
+#   (`results/pointmaze_tuning/`).
+# - The evaluation (Table 1: 3 seeds x 50 episodes, CEM and GD, the held-out layouts too) is in
+#   `results/pointmaze/` once it has run; its tables are shown below when they are there.
 
 # %%
-for md in notebook.result_tables("pointmaze_tuning/*_gd_seed100.md"):
-    display(Markdown(f"**{md.stem}**\n\n" + md.read_text()))
-png = notebook.REPO / "results" / "pointmaze_tuning" / "medium_damping50_gd_seed100.png"
-if png.exists():
-    display(Image(filename=str(png)))
+for md in notebook.result_tables("pointmaze_tuning2/*.md") + notebook.result_tables("pointmaze/*_gd.md"):
+    display(Markdown(f"**{md.parent.name}/{md.stem}**\n\n" + md.read_text()))
 
 # %%
-assert nm.env == "pointmaze" and all(len(r) == EPISODES for r in results.values())
+assert all(nm.env == "pointmaze" for nm, _ in models.values())
+assert all(len(r) == EPISODES for r in (*results.values(), *unseen.values()))
+assert {p.goal.shape for p in unseen_problems} <= {f"heldout{k}" for k in range(len(held_out))}
+assert all(p.env.mass_scale == 0.2 for p in problems)
 assert set(demo["states"]) == {"default", "mass 0.2", "damping 20", "damping 50"}
