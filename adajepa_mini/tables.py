@@ -92,9 +92,18 @@ def evaluations_table(specs: Sequence[str]) -> list[str]:
 
 # --------------------------------------------------------------------------------- adaptation
 def target(cfg: dict, frozen: float, adapted: float) -> str:
-    """The adaptation issue's target for this row and whether it is met."""
+    """The adaptation issue's target for this row and whether it is met (PointMaze: the PointMaze issue's:
+    the medium maze's frozen model >= 70%, adapted >= frozen under a dynamics shift, unseen layouts +10)."""
     shift, shape, delta = cfg.get("shift"), cfg["shape"], adapted - frozen
-    if shift in STRONG_SHIFTS:
+    if cfg.get("env") == "pointmaze":
+        shifted = cfg.get("mass_scale", 1.0) != 1 or cfg.get("damping_scale", 1.0) != 1
+        if cfg.get("maze") == "heldout":
+            goal, ok = ">= +10", delta >= 0.10 - 1e-9
+        elif shifted:
+            goal, ok = ">= frozen", delta >= -1e-9
+        else:
+            goal, ok = "frozen >= 70%", frozen >= 0.70 - 1e-9
+    elif shift in STRONG_SHIFTS:
         goal, ok = ">= +10", delta >= 0.10 - 1e-9
     elif shift is None and shape in UNSEEN_SHAPES:
         goal, ok = ">= 1.3x", adapted >= 1.3 * frozen and delta >= 0

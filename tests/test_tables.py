@@ -127,3 +127,13 @@ def test_evaluation_rows_and_commands(small_compare, tmp_path, capsys):
         tables.main(["evaluations", str(out), f"{path}:lora"])
     assert tables.main(["command", str(path)]) == 0
     assert capsys.readouterr().out.strip().endswith("python -m adajepa_mini compare (test)")
+
+
+def test_pointmaze_rows_carry_the_pointmaze_issues_targets():
+    maze = {"env": "pointmaze", "shape": "T", "shift": None, "maze": "medium", "mass_scale": 1.0, "damping_scale": 1.0}
+    assert tables.target(maze, 0.76, 0.70) == "frozen >= 70%: met"
+    assert tables.target(maze, 0.65, 0.90) == "frozen >= 70%: **MISSED**"
+    assert tables.target({**maze, "damping_scale": 20.0}, 0.70, 0.69) == ">= frozen: **MISSED**"
+    assert tables.target({**maze, "mass_scale": 0.2}, 0.70, 0.70) == ">= frozen: met"
+    assert tables.target({**maze, "maze": "heldout"}, 0.40, 0.50) == ">= +10: met"
+    assert tables.target({**maze, "maze": "heldout"}, 0.40, 0.49) == ">= +10: **MISSED**"
