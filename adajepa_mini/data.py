@@ -7,7 +7,8 @@ split, summary, and per file its shape, dtype and CRC-32). The directory is writ
 ``meta.json`` marks it as a dataset, so ``overwrite`` replaces a dataset and nothing else. Every
 option is checked before any work (see ``docs/validation.md``). PointMaze datasets (``env="pointmaze"``)
 share the layout with 4-D states; their exploration policy is :mod:`adajepa_mini.maze_exploration`.
-(A little over 400 lines: the exploration, collection, windows and goals all follow the one array layout.)
+(490 lines: the exploration, collection, windows and goals all follow the one array layout; the goal
+sampling and its filters, from `Goal` down, are the part to move into a module of their own next.)
 """
 from __future__ import annotations
 
