@@ -242,29 +242,30 @@ pair = run_paired(1.0, 20.0, differs)
 assert all(len(r) == 1 and r[0].index == differs for r in pair.values())
 
 # %% [markdown]
-# ## What the tuning runs showed (seed 100, 20 episodes)
-# From `results/pointmaze_tuning2/` (one `compare` run per setting; GD; the paper's objective and loop as
-# above; commands in each table). These are **tuning-seed numbers, 20 episodes each**: a 95% interval is
-# about +-20 points wide, so a difference of one or two episodes means nothing. Success %, frozen /
-# `predlast+enclast` / `predfirst+enclast`:
+# ## Table 1 at this scale (seeds 0-2 x 50 episodes)
+# From `results/pointmaze/` (one `compare` run per row, GD unless marked, the paper's objective and loop as
+# above; commands in each table; discussion in `docs/pointmaze.md`). Success %, only adapted / only frozen
+# solved in brackets:
 #
-# | medium maze | frozen | predlast+enclast | predfirst+enclast |
+# | setting | frozen | predlast+enclast | predfirst+enclast |
 # |---|---|---|---|
-# | clean | 80 | 85 | 80 |
-# | low mass 0.2 (paper) | 70 | 90 | 90 |
-# | high damping 20 (paper) | 70 | 65 | 60 |
-# | damping 50 (stronger) | 25 | 45 | 50 |
+# | medium maze | 76.0 | 73.3 (6 / 10) | 78.7 (9 / 5) |
+# | low mass 0.2 | 77.3 | 76.0 (7 / 9) | 76.0 (10 / 12) |
+# | high damping 20 | 59.3 | 69.3 (18 / 3) | 73.3 (25 / 4) |
+# | damping 50 | 34.0 | 54.0 (31 / 1) | 52.0 (30 / 3) |
+# | unseen layouts | 55.3 | 88.0 (51 / 2) | 88.0 (51 / 2) |
+# | medium maze, CEM | 76.0 | 78.0 (6 / 3) | 82.7 (12 / 2) |
 #
-# - **Low mass** costs the frozen model 10 points here and both presets recover it and more (+20).
-# - **Damping 20** barely hurts the frozen model and adaptation does not help; at **damping 50** the frozen
-#   model drops to 25% and adaptation adds 20-25 points (discordant pairs 4 / 0 and 6 / 1 its way). Part of
-#   that drop is the slow ball, not the model: the oracle on the true simulator solves 60% at damping 50
-#   (`results/pointmaze_tuning/`).
-# - The evaluation (Table 1: 3 seeds x 50 episodes, CEM and GD, the held-out layouts too) is in
-#   `results/pointmaze/` once it has run; its tables are shown below when they are there.
+# - **Where the frozen model is hurt, adaptation wins much of it back**: all of damping 20's 17 points, 20
+#   of damping 50's 42, and on the unseen layouts 33 points (51 episodes only the adapted agent solves, 2
+#   the other way).
+# - **Where it is not hurt, adaptation ties**: the medium maze, and low mass, which the velocity clip hides
+#   (a light ball soon moves at the clipped speed the model expects).
+# - The tuning seed (100, 20 episodes each, `results/pointmaze_tuning2/`, shown below too) read low mass as
+#   +20 and damping 20 as -5 / -10: at 20 episodes a 95% interval is about +-20 points wide.
 
 # %%
-for md in notebook.result_tables("pointmaze_tuning2/*.md") + notebook.result_tables("pointmaze/*_gd.md"):
+for md in notebook.result_tables("pointmaze/*_gd.md") + notebook.result_tables("pointmaze_tuning2/*.md"):
     display(Markdown(f"**{md.parent.name}/{md.stem}**\n\n" + md.read_text()))
 
 # %%
