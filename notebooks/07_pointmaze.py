@@ -255,6 +255,7 @@ assert all(len(r) == 1 and r[0].index == differs for r in pair.values())
 # | damping 50 | 34.0 | 54.0 (31 / 1) | 52.0 (30 / 3) |
 # | unseen layouts | 55.3 | 88.0 (51 / 2) | 88.0 (51 / 2) |
 # | medium maze, CEM | 76.0 | 78.0 (6 / 3) | 82.7 (12 / 2) |
+# | damping 50, CEM | 50.0 | 63.3 (22 / 2) | 62.0 (21 / 3) |
 # | unseen layouts, CEM | 50.7 | 90.7 (61 / 1) | 88.0 (58 / 2) |
 #
 # - **Where the frozen model is hurt, adaptation wins much of it back**: all of damping 20's 17 points, 20
