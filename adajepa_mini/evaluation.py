@@ -22,7 +22,7 @@ from .envs import PLANNING_OBJECTIVES, SHAPES, PushObjEnv, wrap_angle
 from .envs.layouts import EVAL_MAZES, evaluation_tasks
 from .envs.shifts import check_shift
 from .mpc import EpisodeRecord, MPCConfig, Problem, StepEvent, run_episodes
-from .oracle import OracleConfig, run_oracle
+from .oracle import MAZE_COSTS, OracleConfig, run_oracle
 from .reports import save_cumulative_plot
 from .result_files import check_result_output, write_result
 from .shipped import default_goal_source, episode_physics
@@ -90,6 +90,9 @@ class EvalConfig:
     """pointmaze dynamics shift: ball mass scale (0.2 = the paper's low mass)"""
     damping_scale: float = 1.0
     """pointmaze dynamics shift: joint damping scale (20 = the paper's high damping)"""
+    oracle_maze_cost: str = "geodesic"
+    """pointmaze oracle's distance to the goal: geodesic (the shortest path around the walls) or straight
+    (walls ignored, as before 2026-12: 79.3% on the medium maze)"""
     mpc: MPCConfig = field(default_factory=MPCConfig)
     """receding-horizon control: planner, MPC iterations, latent cost and the planners' sizes"""
     episodes: int = 50
@@ -118,9 +121,13 @@ class EvalConfig:
         planner = check_choice("mpc.planner", self.mpc.planner, PLANNERS, kind="planner")
         if planner == "oracle":  # knobs the planner ignores first: their own checks would mislead
             check_unused(self, ["batch"], "with planner 'oracle' (it plans one episode at a time)")
+            if self.env != "pointmaze":
+                check_unused(self, ["oracle_maze_cost"], f"with env {self.env!r} (it is pointmaze's)")
+            check_choice("oracle_maze_cost", self.oracle_maze_cost, MAZE_COSTS, kind="maze cost")
             check_unused(self.mpc, ["cost_mode", "alpha", "cem", "gd"],
                          "with planner 'oracle' (it plans with the simulator, not the latent cost)", "mpc.")
         else:
+            check_unused(self, ["oracle_maze_cost"], f"with planner {planner!r} (it is the oracle's)")
             check_unused(self.mpc, ["gd" if planner == "cem" else "cem"], f"with planner {planner!r}", "mpc.")
         self.mpc.validate("mpc.", planners=PLANNERS)
         if planner != "oracle" and not self.checkpoint:
@@ -325,7 +332,7 @@ def evaluate(cfg: EvalConfig, model: Any = None, adapter_factory: Any = None, la
     if planner == "oracle":
         records = []
         for p in problems:
-            records += run_oracle([p], OracleConfig(max_steps=cfg.mpc.max_steps))
+            records += run_oracle([p], OracleConfig(max_steps=cfg.mpc.max_steps, maze_cost=cfg.oracle_maze_cost))
             bar.update(1)
             bar.set_postfix(success=f"{np.mean([r.success for r in records]):.2f}")
     else:

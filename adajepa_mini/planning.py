@@ -3,7 +3,8 @@
 Planners work in *normalised* action space (the zero action is the data mean) and plan E episodes
 in one batch. The model is duck-typed: it needs ``obs_dim``, ``visual_dim`` and
 ``rollout(z_hist, a_hist, actions) -> (B, H+1, obs_dim)`` (current latent first, then the H predicted
-latents), and ``action_dim`` when a plan starts with neither an action history nor an initial plan.
+latents; CEM passes one history row per episode for its E x N candidate rows, episode-major), and
+``action_dim`` when a plan starts with neither an action history nor an initial plan.
 Planners never build gradients for model parameters and never change the model (put it in eval mode
 yourself if it has dropout or BatchNorm).
 """
@@ -239,12 +240,12 @@ class CEMPlanner:
                                                 generators, model)
         n_ep, n = mean.shape[0], cfg.samples
         std = torch.full_like(mean, cfg.init_std)
-        zh, ah, zg = (x.repeat_interleave(n, dim=0) for x in (z_hist, a_hist, z_goal))
+        zg = z_goal.repeat_interleave(n, dim=0)  # the history stays one row per episode: rollout shares it
         history = mean.new_empty(n_ep, cfg.iterations)
         for it in range(cfg.iterations):
             noise = self._noise(n_ep, mean, generators)
             cand = _clamp(mean.unsqueeze(1) + std.unsqueeze(1) * noise, cfg.action_clamp)
-            cost = cost_fn(model.rollout(zh, ah, cand.flatten(0, 1)), zg).view(n_ep, n)
+            cost = cost_fn(model.rollout(z_hist, a_hist, cand.flatten(0, 1)), zg).view(n_ep, n)
             idx = cost.topk(cfg.topk, dim=1, largest=False).indices
             elite = cand.gather(1, idx[:, :, None, None].expand(-1, -1, *cand.shape[2:]))
             mean = elite.mean(dim=1)

@@ -31,7 +31,7 @@ class Recipe:
     trajectories: int
     """trajectories to collect (100 steps each)"""
     train_steps: int
-    """world-model optimisation steps (batch 64; fixes the run, so the same seed gives the same model)"""
+    """world-model optimisation steps of batch_size windows (fixes the run: the same seed gives the same model)"""
     train_minutes: float
     """wall-clock cap on training (reached only on a machine slower than the recipe assumes)"""
     decoder_minutes: float
@@ -58,6 +58,10 @@ class Recipe:
     """pointmaze: which mazes the data explores (see CollectConfig)"""
     ship_decoder: bool = True
     """ship the decoder beside the checkpoint (pointmaze: no, its 1-minute decoder draws the maze, not the ball)"""
+    preset: str = "default"
+    """model size and predictor positions (see MODEL_PRESETS; ``rope``: cached rollouts, faster planning)"""
+    batch_size: int = 64
+    """training windows per step (rope trains on 8-frame windows: 32 of them encode as many frames as 64 of 4)"""
 
     def collect_config(self, out: str | Path, seed: int) -> CollectConfig:
         """The dataset this recipe collects."""
@@ -68,7 +72,8 @@ class Recipe:
     def train_config(self, data: str | Path, run: str | Path, seed: int) -> TrainConfig:
         """The world-model training this recipe runs (it replaces an earlier run of the recipe)."""
         return TrainConfig(data=str(data), out=str(run), steps=self.train_steps, minutes=self.train_minutes,
-                           seed=seed, covariance_weight=self.covariance_weight,
+                           seed=seed, preset=self.preset, batch_size=self.batch_size,
+                           covariance_weight=self.covariance_weight,
                            reconstruction_weight=self.reconstruction_weight, shape_weight=self.shape_weight,
                            shape_order=self.shape_order, overwrite=True)
 
@@ -109,6 +114,11 @@ RECIPES: dict[str, Recipe] = {
                                       "random-force steps, 80 per layout) in <= 30 minutes on one idle CPU thread"),
 }
 RECIPES["pointmaze_medium"] = RECIPES["pointmaze"]  # the issue's name; "pointmaze" stays (public API)
+# the same data and training frames with the rope predictor (a cached rollout: ~2x faster CEM replans)
+RECIPES["pointmaze_rope"] = replace(RECIPES["pointmaze"], preset="rope", batch_size=32, train_minutes=30.0,
+                                    ship_as="pointmaze_rope",
+                                    about="pointmaze with the rope predictor (cached rollouts: about 2x faster "
+                                          "CEM) in <= 15 minutes on one CPU thread")
 # the same with the shape-moment read-out: latents that carry the block angle (probe R^2 >= 0.8)
 RECIPES["pusht_shape"] = replace(RECIPES["pusht"], shape_weight=0.3, ship_as="pusht_shape",
                                  about="pusht + the shape-moment read-out (latents that carry the block angle)")

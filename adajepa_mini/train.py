@@ -22,7 +22,7 @@ from .checkpoint import (CheckpointError, config_mismatch, load_checkpoint, read
                          torch_file_format)
 from .data import OfflineDataset, WindowDataset, load_dataset
 from .decoder import init_decoder_bias
-from .model import Decoder, WorldModel, model_preset, parameter_groups
+from .model import Decoder, ModelConfig, WorldModel, model_preset, parameter_groups
 from .objectives import LOSS_WEIGHTS, MOMENT_ORDERS, ShapeHead, curvature, jepa_loss, latent_std
 from .probe import linear_probe, shape_probe
 from .reports import save_loss_plot
@@ -49,6 +49,9 @@ class TrainConfig:
     """model size (see MODEL_PRESETS)"""
     batch_size: int = 64
     """windows per step"""
+    window: int | None = None
+    """input frames per training window (None: the model's history; a rope model: history + 4, a 3-frame
+    history and the planner's 5-step rollout, so it trains on the context its cached rollouts see)"""
     lr_encoder: float = 5e-4
     """Adam lr of the image encoder (paper: 1e-5 at 224 px / GPU scale)"""
     lr_predictor: float = 1e-3
@@ -124,16 +127,27 @@ class TrainConfig:
         return {name: getattr(self, name) for name in LOSS_WEIGHTS}
 
 
+ROPE_EXTRA_FRAMES = 4
+"""a rope model's default training window is history + this (the planner's 5-step rollout past the history)"""
+
+
+def training_window(cfg: TrainConfig, mcfg: ModelConfig) -> int:
+    """Input frames per training window: ``cfg.window``, or the model's history (+ ROPE_EXTRA_FRAMES for rope)."""
+    if cfg.window is not None:
+        return cfg.window
+    return mcfg.history + (ROPE_EXTRA_FRAMES if mcfg.positions == "rope" else 0)
+
+
 LR_SCHEDULES = ("cosine", "constant")
 TRAIN_RANGES: dict[str, tuple[float, float, bool]] = {
     "minutes": (0.0, 7 * 24 * 60.0, True), "epochs": (1, 100_000, False), "steps": (1, 10_000_000, False),
-    "batch_size": (2, 2048, False), "lr_encoder": (0.0, 1.0, True), "lr_predictor": (0.0, 1.0, True),
+    "batch_size": (2, 2048, False), "window": (1, 64, False), "lr_encoder": (0.0, 1.0, True), "lr_predictor": (0.0, 1.0, True),
     "lr_action_proprio": (0.0, 1.0, True), "warmup_steps": (0, 1_000_000, False), "min_lr_ratio": (0.0, 1.0, False),
     "weight_decay": (0.0, 1.0, False), **{name: (0.0, 1000.0, False) for name in LOSS_WEIGHTS},
     "seed": (*SEED_RANGE, False), "val_windows": (1, 100_000, False), "log_every": (1, 1_000_000, False)}
 """(low, high, low end excluded) of each numeric training option (``batch_size`` >= 2: the variance hinge
 needs a batch; at most a week of ``minutes``)"""
-OPTIONAL_FIELDS = ("minutes", "epochs", "steps")
+OPTIONAL_FIELDS = ("minutes", "epochs", "steps", "window")
 """options where None means: not set"""
 
 
@@ -301,7 +315,7 @@ def _train(cfg: TrainConfig, out: Path, progress: bool) -> dict:
         step, epoch, metrics = payload["step"], payload["epoch"], payload["metrics"]
         if (out / "model.pt").is_file():  # resuming in place: beat the best epoch so far to replace it
             best = min((selection_score(r) for r in metrics["epochs"]), default=math.inf)
-    train_w = WindowDataset(ds["train"])
+    train_w = WindowDataset(ds["train"], history=training_window(cfg, mcfg))
     val_w, roll_w = WindowDataset(ds["test"]), WindowDataset(ds["test"], history=5)
     steps_per_epoch = math.ceil(len(train_w) / cfg.batch_size)
     if cfg.steps is not None:

@@ -1,24 +1,34 @@
-"""Median ms per replan for CEM (200 x 10) and GD (100 steps), batch 1 and batched over 50 episodes, and
-the median adaptation ms per MPC step of every preset with its ratio to the CEM replan.
+"""Median ms per replan for CEM (200 x 10) and GD (100 steps), at batch 1 and batched over 50 episodes, for the
+absolute-position predictor and the rope predictor (cached rollout), on 1 and 2 torch threads; where the time
+goes (a profile of one CEM replan by op kind); the FLOP-limit ratio (matmul GFLOP/s achieved over a measured
+matmul peak); and the median adaptation ms per MPC step of every preset with its ratio to the CEM replan.
 
-Usage: python benchmarks/planning_speed.py [--checkpoint CKPT] [--repeats 5] [--episodes 50]
-Targets (2-core CPU): CEM <= 150 ms per replan; GD batched <= 40 ms per episode; one predlast+enclast
-adaptation step <= 5% of a CEM replan (both per episode in a batch of --episodes).
-Uses the default model config (weights do not change the cost; a checkpoint may be given).
+Usage: python benchmarks/planning_speed.py [--repeats 5] [--episodes 50] [--threads 1,2]
+Targets (issue 19, 2-core CPU): CEM 200 x 10 <= 100 ms per replan at batch 1 and per episode batched over 50;
+GD 100 steps batched over 50 <= 25 ms per episode; one predlast+enclast adaptation step <= 5% of a CEM replan.
+Weights do not change the cost, so the models are freshly initialised default-size ones.
 """
 from __future__ import annotations
 
 import argparse
+from collections import defaultdict
 
 import numpy as np
 import torch
+from torch.profiler import ProfilerActivity, profile
+from torch.utils.flop_counter import FlopCounterMode
 
 from adajepa_mini.adaptation import PRESETS, AdaptConfig, Adapter
-from adajepa_mini.checkpoint import load_checkpoint
-from adajepa_mini.model import ModelConfig, WorldModel
+from adajepa_mini.model import MODEL_PRESETS, WorldModel
 from adajepa_mini.planning import CEMPlanner, GDPlanner, LatentCost
-from adajepa_mini.settings import set_threads
 from common import median_time, report
+
+MODELS = ("default", "rope")
+OP_KINDS = {"matmul": ("addmm", "mm", "bmm", "linear", "matmul"),
+            "attention": ("scaled_dot_product", "softmax"),
+            "normalisation": ("layer_norm",),
+            "activation": ("gelu",),
+            "copies and concatenation": ("cat", "copy_", "stack", "clone", "repeat_interleave", "index_select")}
 
 
 def problem(model: WorldModel, episodes: int):
@@ -29,6 +39,53 @@ def problem(model: WorldModel, episodes: int):
     return z_hist, a_hist, z_goal, torch.zeros(episodes, 5, model.action_dim)
 
 
+def plan_fn(model: WorldModel, planner, episodes: int):
+    zh, ah, zg, init = problem(model, episodes)
+    gens = [torch.Generator().manual_seed(i) for i in range(episodes)]
+    cost = LatentCost(model.visual_dim, mode="all", alpha=1.0)
+    return lambda: planner.plan(model, zh, ah, zg, init, generators=gens, cost_fn=cost)
+
+
+def op_kind(name: str) -> str:
+    for kind, keys in OP_KINDS.items():
+        if any(k in name for k in keys):
+            return kind
+    return "other tensor ops"
+
+
+def breakdown(fn, wall_ms: float) -> dict[str, float]:
+    """ms per call by op kind (profiler self time), and the rest of the wall time: Python and dispatch."""
+    fn()
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        fn()
+    ms: dict[str, float] = defaultdict(float)
+    for e in prof.key_averages():
+        ms[op_kind(e.key)] += e.self_cpu_time_total / 1000
+    total = sum(ms.values())
+    # the profiler's own overhead inflates its total: scale the kinds to the un-profiled wall time
+    out = {k: round(v * wall_ms / total, 1) for k, v in sorted(ms.items(), key=lambda kv: -kv[1])}
+    out["profiled_total_ms"] = round(total, 1)
+    return out
+
+
+def matmul_gflop(fn) -> float:
+    """GFLOP of one call (matrix products only: FlopCounterMode counts those)."""
+    with FlopCounterMode(display=False) as counter:
+        fn()
+    return counter.get_total_flops() / 1e9
+
+
+def matmul_peak(repeats: int) -> float:
+    """GFLOP/s of the predictor's largest product at CEM's batch (200 x 128 @ 128 x 384, with bias) and of a
+    large square one; the larger is the peak the FLOP-limit ratio divides by."""
+    best = 0.0
+    for m, k, n in ((200, 128, 384), (2000, 128, 384), (1024, 1024, 1024)):
+        x, w, b = torch.randn(m, k), torch.randn(n, k), torch.randn(n)
+        t = median_time(lambda: [torch.nn.functional.linear(x, w, b) for _ in range(20)], repeats) / 20
+        best = max(best, 2 * m * k * n / t / 1e9)
+    return best
+
+
 def adaptation_ms(model: WorldModel, preset: str, episodes: int, repeats: int, plan_ms: float) -> dict:
     """Median ms per episode of one MPC step's adaptation (buffer recent5 already full), batched over episodes."""
     rng = np.random.default_rng(0)
@@ -37,7 +94,8 @@ def adaptation_ms(model: WorldModel, preset: str, episodes: int, repeats: int, p
     def transitions() -> list[dict]:
         return [{"pixels": tuple(rng.integers(0, 256, (2, size, size, 3), dtype=np.uint8)),
                  "proprio": tuple(rng.normal(size=(2, 4)).astype(np.float32)),
-                 "action": torch.from_numpy(rng.normal(size=model.action_dim).astype(np.float32))} for _ in range(episodes)]
+                 "action": torch.from_numpy(rng.normal(size=model.action_dim).astype(np.float32))}
+                for _ in range(episodes)]
 
     adapter = Adapter(model, episodes, AdaptConfig(preset=preset))
     ids = list(range(episodes))
@@ -50,35 +108,51 @@ def adaptation_ms(model: WorldModel, preset: str, episodes: int, repeats: int, p
 
 
 def main() -> None:
-    set_threads()  # $ADAJEPA_THREADS or 1, as the CLI sets it
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--checkpoint", default=None)
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--threads", default="1,2", help="torch thread counts to time, comma-separated")
     args = p.parse_args()
-    model = load_checkpoint(args.checkpoint)[0] if args.checkpoint else WorldModel(ModelConfig()).eval()
-    cost = LatentCost(model.visual_dim, mode="all", alpha=1.0)
-    res = {}
-    for name, planner in (("cem", CEMPlanner()), ("gd", GDPlanner())):
-        for e in (1, args.episodes):
-            if name == "cem" and e > 1:
-                reps = max(1, args.repeats // 2)
-            else:
-                reps = args.repeats
-            zh, ah, zg, init = problem(model, e)
-            gens = [torch.Generator().manual_seed(i) for i in range(e)]
-            t = median_time(lambda: planner.plan(model, zh, ah, zg, init, generators=gens, cost_fn=cost), reps)
-            res[f"{name}_batch{e}_ms_per_replan"] = round(1000 * t, 1)
-            res[f"{name}_batch{e}_ms_per_episode"] = round(1000 * t / e, 1)
-    plan_ms = res[f"cem_batch{args.episodes}_ms_per_episode"]
-    res["adaptation"] = {p: adaptation_ms(model, p, args.episodes, args.repeats, plan_ms)
-                         for p in PRESETS if p not in ("frozen", "custom")}
-    res["targets"] = {"cem_batch1_ms_per_replan": 150, f"gd_batch{args.episodes}_ms_per_episode": 40,
-                      "predlast+enclast adapt / cem replan": 0.05}
-    res["meets_targets"] = (res["cem_batch1_ms_per_replan"] <= 150
-                            and res[f"gd_batch{args.episodes}_ms_per_episode"] <= 40
-                            and res["adaptation"]["predlast+enclast"]["ratio_to_cem_replan"] <= 0.05)
-    report("planning_speed", {"model_config": model.cfg.to_dict(), **res})
+    E = args.episodes
+    res: dict = {"models": {}}
+    for threads in (int(t) for t in args.threads.split(",")):
+        torch.set_num_threads(threads)
+        peak = matmul_peak(args.repeats)
+        res.setdefault("matmul_peak_gflop_s", {})[f"threads{threads}"] = round(peak, 1)
+        for name in MODELS:
+            torch.manual_seed(0)
+            model = WorldModel(MODEL_PRESETS[name]).eval()
+            row = res["models"].setdefault(name, {"positions": model.cfg.positions})
+            timing = row.setdefault(f"threads{threads}", {})
+            for planner_name, planner in (("cem", CEMPlanner()), ("gd", GDPlanner())):
+                for e in (1, E):
+                    fn = plan_fn(model, planner, e)
+                    reps = max(1, args.repeats // 2) if planner_name == "cem" and e > 1 else args.repeats
+                    ms = 1000 * median_time(fn, reps)
+                    timing[f"{planner_name}_batch{e}_ms_per_episode"] = round(ms / e, 1)
+                    if planner_name == "cem" and e == 1:
+                        gflop = matmul_gflop(fn)
+                        timing["cem_batch1_matmul_gflop"] = round(gflop, 2)
+                        timing["cem_batch1_gflop_s"] = round(gflop / ms * 1000, 1)
+                        timing["cem_batch1_flop_limit_ratio"] = round(gflop / ms * 1000 / peak, 3)
+                        if threads == 1:
+                            timing["cem_batch1_breakdown_ms"] = breakdown(fn, ms)
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    model = WorldModel(MODEL_PRESETS["rope"]).eval()
+    plan_ms = res["models"]["rope"]["threads1"]["cem_batch1_ms_per_episode"]
+    res["adaptation_rope_threads1"] = {p: adaptation_ms(model, p, E, args.repeats, plan_ms)
+                                       for p in PRESETS if p not in ("frozen", "custom")}
+    rope = res["models"]["rope"]
+    best = {k: min(t[k] for t in rope.values() if isinstance(t, dict))
+            for k in ("cem_batch1_ms_per_episode", f"cem_batch{E}_ms_per_episode", f"gd_batch{E}_ms_per_episode")}
+    res["targets"] = {"cem_batch1_ms_per_episode": 100, f"cem_batch{E}_ms_per_episode": 100,
+                      f"gd_batch{E}_ms_per_episode": 25, "predlast+enclast adapt / cem replan": 0.05}
+    res["rope_best_over_threads"] = best
+    res["meets_targets"] = {k: (best[k] if k in best else
+                                res["adaptation_rope_threads1"]["predlast+enclast"]["ratio_to_cem_replan"]) <= v
+                            for k, v in res["targets"].items()}
+    report("planning_speed", res)
 
 
 if __name__ == "__main__":

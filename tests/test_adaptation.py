@@ -397,3 +397,23 @@ def test_gated_rows_match_whether_masked_or_split_off(setup):
                 assert r["updated"]
                 for k, v in alone.episode_parameters(0).items():
                     torch.testing.assert_close(ad.episode_parameters(e)[k], v, rtol=0, atol=STEP_ATOL)
+
+
+@pytest.mark.parametrize("planner", ["cem", "gd"])
+def test_a_rope_model_adapts_only_its_selected_layers_through_the_cached_rollout(setup, planner):
+    from adajepa_mini.model import MODEL_PRESETS, WorldModel
+    _, ds, base = setup
+    torch.manual_seed(0)
+    model = WorldModel(MODEL_PRESETS["tiny_rope"]).eval()
+    model.load_state_dict({k: v for k, v in base.state_dict().items() if not k.startswith("predictor.")}, strict=False)
+    ref = state(model)
+    acfg = AdaptConfig(preset="predlast+enclast", **FAST)
+    ad = Adapter(model, 3, acfg)
+    batched = collect_records(model, problems(ds), replace(SMALL, planner=planner), ad)
+    assert ad.fallback is None and all(s.adapt["param_change"] > 0 for r in batched for s in r.steps)
+    assert all(k.startswith(EXPECTED["predlast+enclast"]) for k in changed(ad, model))
+    single = [collect_records(model, [p], replace(SMALL, planner=planner), Adapter(model, 1, acfg))[0]
+              for p in problems(ds)]
+    for rb, rs in zip(batched, single):      # episodes batched through the vmapped cache = one by one
+        np.testing.assert_allclose([s.state for s in rb.steps], [s.state for s in rs.steps], atol=1e-3)
+    assert same_state(model, ref)

@@ -4,7 +4,7 @@ import pytest
 
 from adajepa_mini.envs.layouts import (EPISODES_PER_HELDOUT_LAYOUT, LAYOUT_JITTER, LAYOUT_PATH_RANGE, MEDIUM_JITTER,
                                        MEDIUM_MAZE, MEDIUM_MIN_DISTANCE, OPEN_CELLS_RANGE, bfs_distances, cell_to_xy,
-                                       check_layout, diverse_layouts, generate_layouts, heldout_tasks, is_connected,
+                                       PathDistance, check_layout, diverse_layouts, generate_layouts, heldout_tasks, is_connected,
                                        layout_tasks, medium_tasks, open_cells, xy_to_cell)
 from adajepa_mini.envs.pointmaze import PointMazeEnv
 
@@ -40,6 +40,19 @@ def test_bfs_distances_on_a_hand_made_maze():
     assert bfs_distances(HAND, (3, 3))[(3, 1)] == 10       # all the way round: (3, 1) is 2 cells away in x
     cut = tuple(tuple(1 if (r, c) == (1, 3) else v for c, v in enumerate(row)) for r, row in enumerate(HAND))
     assert not is_connected(cut) and is_connected(HAND)
+
+
+def test_path_distance_goes_around_the_walls():
+    goal = cell_to_xy(HAND, 3, 3)                       # the dead end, 2 cells right of (3, 1) behind a wall
+    d = PathDistance(HAND, goal)
+    # the shortest polygon from (3, 1)'s centre hugs the wall block's corners (-1.5, .5), (1.5, .5), (1.5, -.5):
+    exact = 2 * np.hypot(0.5, 1.5) + 3 + 1
+    # nodes keep 0.125 off the walls (the ball's centre keeps its radius 0.1) and 8-connected moves overestimate
+    # a straight run by <= 8.2%; the path through the cell centres would be 10, the straight line 2
+    assert exact <= d(cell_to_xy(HAND, 3, 1)) <= 1.15 * exact
+    assert d(goal) == 0 and d(goal + [0.3, 0.2]) == pytest.approx(np.hypot(0.3, 0.2))  # same cell: straight
+    points = np.stack([cell_to_xy(HAND, r, c) for r, c in [(3, 1), (1, 1), (1, 5), (3, 5), (3, 4)]])
+    assert np.all(np.diff(d(points)) < 0)               # shrinks along the corridor, batched over points
 
 
 def test_diverse_layouts_are_30_distinct_connected_bordered_and_deterministic():

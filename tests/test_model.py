@@ -309,3 +309,62 @@ def test_bad_configs_raise():
         WorldModel(ModelConfig(pool="max"))
     with pytest.raises(ValueError):
         WorldModel(ModelConfig(heads=5))
+
+
+# --- the rope predictor: sliding-window attention with rotary positions and a cached rollout
+
+ROPE = ModelConfig(**{**TINY.to_dict(), "positions": "rope"})
+
+
+def sliding_rollout(model: WorldModel, z_hist, a_hist, actions):
+    """Reference rope rollout: the whole sequence so far through one predict call per step (no cache)."""
+    zs, acts = z_hist, torch.cat([a_hist, actions[:, :1]], 1)
+    out = [z_hist[:, -1]]
+    for k in range(actions.shape[1]):
+        nxt = model.predict(zs, acts)[:, -1]
+        out.append(nxt)
+        zs, acts = torch.cat([zs, nxt[:, None]], 1), torch.cat([acts, actions[:, k + 1:k + 2]], 1)
+    return torch.stack(out, 1)
+
+
+def test_rope_attention_slides_a_window_of_history_frames_per_block():
+    model = make(ROPE)
+    z, a = rand_z(model, 2, 7), rand_a(2, 7)
+    out = model.predict(z, a)                      # any length: the window slides
+    reach = ROPE.depth * (ROPE.history - 1)        # frames back a prediction sees: 2 per block
+    for t in range(7):
+        z2 = z.clone()
+        z2[:, t] += 1.0
+        changed = (model.predict(z2, a) - out).abs().amax(dim=(0, 2)) > 0
+        assert changed.tolist() == [t <= s <= t + reach for s in range(7)]
+    # positions are relative: the same frames later in a sequence predict the same
+    shifted = model.predict(torch.cat([rand_z(model, 2, 3, seed=7), z], 1), torch.cat([rand_a(2, 3, seed=8), a], 1))
+    assert_same_up_to_rounding(shifted[:, 3 + reach:], out[:, reach:])
+    assert_same_up_to_rounding(model.predict(z, a, last_only=True), out[:, -1:])
+
+
+@pytest.mark.parametrize("h", [1, 2, 3])
+def test_rope_cached_rollout_matches_the_uncached_sequence(h):
+    model = make(ROPE)
+    E, N, H = 2, 3, 5
+    z_hist, a_hist, actions = rand_z(model, E, h), rand_a(E, h - 1), rand_a(E * N, H, seed=3)
+    out = model.rollout(z_hist, a_hist, actions)       # one history row per episode, episode-major samples
+    ref = sliding_rollout(model, z_hist.repeat_interleave(N, 0), a_hist.repeat_interleave(N, 0), actions)
+    assert out.shape == (E * N, H + 1, model.obs_dim)
+    assert_same_up_to_rounding(out, ref)
+    assert not torch.allclose(out[0, 1:], out[1, 1:])
+    actions.requires_grad_(True)
+    model.rollout(z_hist, a_hist, actions)[:, -1].sum().backward()
+    assert (actions.grad.abs().sum(dim=(0, 2)) > 0).all()   # GD plans through the cache
+
+
+def test_rope_sequence_loss_is_one_pass_and_the_config_is_checked():
+    model = make(ROPE)
+    z6, a6 = rand_z(model, 2, 6), rand_a(2, 5)
+    torch.testing.assert_close(model.sequence_loss(z6, a6), F.mse_loss(model.predict(z6[:, :5], a6), z6[:, 1:]))
+    assert "predictor.pos_embed" not in model.state_dict() and "predictor.pos_embed" in make().state_dict()
+    assert not any("rotary" in k for k in model.state_dict())     # derived from the config, not saved
+    with pytest.raises(ValueError, match="positions"):
+        WorldModel(ModelConfig(positions="alibi"))
+    with pytest.raises(ValueError, match="cache"):
+        make().predictor.blocks[0].attn.extend(torch.zeros(1, 1, TINY.token_dim), None)

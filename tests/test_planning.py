@@ -26,7 +26,7 @@ class LinearLatentModel(nn.Module):
 
     def rollout(self, z_hist: torch.Tensor, a_hist: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         self.calls += 1
-        z0 = z_hist[:, -1].expand(actions.shape[0], -1)
+        z0 = z_hist[:, -1].repeat_interleave(actions.shape[0] // z_hist.shape[0], 0)  # episode-major rows
         return torch.cat([z0[:, None], z0[:, None] + (actions @ self.B).cumsum(1)], dim=1)
 
 

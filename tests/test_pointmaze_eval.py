@@ -121,6 +121,22 @@ def test_oracle_plans_on_the_true_maze_simulator():
         evaluate(cfg, adapter_factory=make_adapter_factory(AdaptConfig(preset="predlast+enclast")), progress=False)
 
 
+def test_oracle_maze_cost_follows_the_walls_and_is_the_oracles_own_knob():
+    from adajepa_mini.envs.layouts import MEDIUM_MAZE, cell_to_xy
+    from adajepa_mini.oracle import goal_cost
+    cfg = EvalConfig(env="pointmaze", episodes=1, seeds=(0,), mpc=MPCConfig(planner="oracle", max_steps=1))
+    p = make_problems(cfg, None, None)[0]
+    p.goal.goal_state[:2] = cell_to_xy(MEDIUM_MAZE, 1, 1)         # behind the wall of cell (1, 3) from (1, 5)
+    point = np.array([*cell_to_xy(MEDIUM_MAZE, 1, 5), 0.0, 0.0])
+    straight, geodesic = goal_cost(p, "straight")(point), goal_cost(p, "geodesic")(point)
+    assert straight == pytest.approx(4 / 0.5) and geodesic > 1.3 * straight   # around the walls, not through
+    assert EvalConfig.oracle_maze_cost == "geodesic"
+    with pytest.raises(ValueError, match="oracle_maze_cost: unknown maze cost 'bfs'"):
+        replace(cfg, oracle_maze_cost="bfs").validate()
+    with pytest.raises(ValueError, match="oracle_maze_cost='straight' has no effect with planner 'gd'"):
+        maze_cfg(oracle_maze_cost="straight").validate()
+
+
 def test_cli_evaluates_pointmaze_and_names_the_flag_it_refuses(tmp_path, capsys):
     from adajepa_mini.cli import main
 

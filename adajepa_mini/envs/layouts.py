@@ -15,6 +15,8 @@ held-out layouts (start uniform over open cells, goal at BFS shortest-path dista
 """
 from __future__ import annotations
 
+import heapq
+import math
 from collections import deque
 from dataclasses import dataclass
 from functools import lru_cache
@@ -117,6 +119,74 @@ def bfs_distances(layout: Layout, start: tuple[int, int]) -> dict[tuple[int, int
                 dist[(nr, nc)] = dist[(r, c)] + 1
                 queue.append((nr, nc))
     return dist
+
+
+class PathDistance:
+    """Shortest path length through the open cells from any world point to one goal point.
+
+    Nodes are the centres of a ``per_cell`` x ``per_cell`` grid in every open cell (4 per cell: 0.125 from a
+    cell's edge, more than the ball's radius 0.1). Moves go to the 8 neighbours, a diagonal only when both
+    cells it passes beside are open (no cutting a wall's corner). The nodes of the goal's cell start at their
+    straight-line distance to the goal; Dijkstra gives the rest. A point's distance is the best over the 2 x 2
+    open nodes around it of (straight line to the node + the node's distance), or the straight line when the
+    point shares the goal's cell, so it is exact up to the grid's resolution (a few hundredths of a cell).
+    """
+
+    def __init__(self, layout: Layout, goal_xy: np.ndarray, per_cell: int = 4):
+        h, w = len(layout), len(layout[0])
+        self.layout, self.k, self.goal = layout, per_cell, np.asarray(goal_xy, dtype=float)[:2]
+        rows, cols = h * per_cell, w * per_cell
+        free = np.kron(np.asarray(layout) == 0, np.ones((per_cell, per_cell), dtype=bool))
+        self.free = free
+        self.goal_cell = xy_to_cell(layout, *self.goal)
+        dist = np.full((rows, cols), np.inf)
+        heap: list[tuple[float, int, int]] = []
+        gr, gc = self.goal_cell
+        for i in range(gr * per_cell, (gr + 1) * per_cell):
+            for j in range(gc * per_cell, (gc + 1) * per_cell):
+                dist[i, j] = float(np.linalg.norm(self.node_xy(i, j) - self.goal))
+                heap.append((dist[i, j], i, j))
+        heapq.heapify(heap)
+        step = 1.0 / per_cell
+        while heap:
+            d, i, j = heapq.heappop(heap)
+            if d > dist[i, j]:
+                continue
+            for di in (-1, 0, 1):
+                for dj in (-1, 0, 1):
+                    ni, nj = i + di, j + dj
+                    if (di == dj == 0) or not (0 <= ni < rows and 0 <= nj < cols) or not free[ni, nj]:
+                        continue
+                    if di and dj and not (free[i + di, j] and free[i, j + dj]):
+                        continue
+                    nd = d + step * (math.sqrt(2.0) if di and dj else 1.0)
+                    if nd < dist[ni, nj]:
+                        dist[ni, nj] = nd
+                        heapq.heappush(heap, (nd, ni, nj))
+        self.node_distance = dist
+
+    def node_xy(self, i: float, j: float) -> np.ndarray:
+        """World (x, y) of node (i, j) (fractional indices allowed)."""
+        return cell_to_xy(self.layout, (i + 0.5) / self.k - 0.5, (j + 0.5) / self.k - 0.5)
+
+    def __call__(self, xy: np.ndarray) -> np.ndarray:
+        """Path length from each (..., 2) point (extra trailing fields are ignored) to the goal."""
+        xy = np.asarray(xy, dtype=float)[..., :2]
+        h, w = len(self.layout), len(self.layout[0])
+        fi = (h / 2 - xy[..., 1]) * self.k - 0.5       # fractional node indices
+        fj = (xy[..., 0] + w / 2) * self.k - 0.5
+        i0, j0 = np.floor(fi).astype(int), np.floor(fj).astype(int)
+        best = np.full(xy.shape[:-1], np.inf)
+        rows, cols = self.node_distance.shape
+        for di in (0, 1):
+            for dj in (0, 1):
+                i, j = np.clip(i0 + di, 0, rows - 1), np.clip(j0 + dj, 0, cols - 1)
+                node = np.stack([(j + 0.5) / self.k - w / 2, h / 2 - (i + 0.5) / self.k], axis=-1)
+                best = np.minimum(best, np.linalg.norm(xy - node, axis=-1) + self.node_distance[i, j])
+        cr = np.floor(h / 2 - xy[..., 1]).astype(int)
+        cc = np.floor(xy[..., 0] + w / 2).astype(int)
+        same = (cr == self.goal_cell[0]) & (cc == self.goal_cell[1])
+        return np.where(same, np.linalg.norm(xy - self.goal, axis=-1), best)
 
 
 def is_connected(layout: Layout) -> bool:
