@@ -145,7 +145,7 @@ def compare(cfg: EvalConfig, presets: list[str], adapt_overrides: dict | None = 
                          "adapt")
     if out:
         check_result_output(out, companions=(".md", ".png"))
-    model, payload = load_checkpoint(cfg.checkpoint)
+    model, payload = load_checkpoint(cfg.checkpoint, device=cfg.device)
     data = goal_source(cfg, payload)
     base = replace(cfg, out=None, data=data)
     results = {"frozen": evaluate(base, model=model, label="frozen", progress=progress)}

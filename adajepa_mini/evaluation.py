@@ -26,6 +26,7 @@ from .oracle import MAZE_COSTS, OracleConfig, run_oracle
 from .reports import save_cumulative_plot
 from .result_files import check_result_output, write_result
 from .shipped import default_goal_source, episode_physics
+from .settings import resolve_device
 from .validation import SEED_RANGE, check_choice, check_number, check_unused
 
 PLANNERS = ("cem", "gd", "oracle")
@@ -110,6 +111,8 @@ class EvalConfig:
     success allows 0.35 rad of angle error)"""
     out: str | None = None
     """output JSON path (a summary; the episode records and a PNG of cumulative success go beside it)"""
+    device: str = "cpu"
+    """torch device of the world model and the planning (cpu, cuda or cuda:N); the simulators stay on the CPU"""
 
     def validate(self) -> "EvalConfig":
         """Check every option before any work (one ValueError naming the option, the value and what is
@@ -130,6 +133,9 @@ class EvalConfig:
             check_unused(self, ["oracle_maze_cost"], f"with planner {planner!r} (it is the oracle's)")
             check_unused(self.mpc, ["gd" if planner == "cem" else "cem"], f"with planner {planner!r}", "mpc.")
         self.mpc.validate("mpc.", planners=PLANNERS)
+        if planner == "oracle":
+            check_unused(self, ["device"], "with planner 'oracle' (it plans with the simulator, on the CPU)")
+        resolve_device(self.device)
         if planner != "oracle" and not self.checkpoint:
             raise ValueError(f"checkpoint: a world-model checkpoint is needed for the {planner} planner (only "
                              "the oracle plans without one)")
@@ -324,7 +330,7 @@ def evaluate(cfg: EvalConfig, model: Any = None, adapter_factory: Any = None, la
     t0 = time.perf_counter()
     payload = None
     if planner != "oracle" and model is None:
-        model, payload = load_checkpoint(cfg.checkpoint)
+        model, payload = load_checkpoint(cfg.checkpoint, device=cfg.device)
     data = goal_source(cfg, payload)
     physics = episode_physics(cfg.checkpoint, payload, data) if cfg.env == "pushobj" else None
     problems = make_problems(cfg, data, physics)

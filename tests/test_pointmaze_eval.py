@@ -221,3 +221,18 @@ def test_maze_path_panels_from_episode_records_put_the_solved_by_adaptation_firs
             assert np.array_equal(p["paths"][name], [rec.start_state] + [s.state for s in rec.steps])
     assert maze_episode_panels([r.to_dict() for r in frozen], [r.to_dict() for r in adapted], "predlast+enclast",
                                5) == panels
+
+
+def test_device_is_checked_before_any_work(capsys):
+    import torch
+    from adajepa_mini.cli import main
+    from viewer.__main__ import main as viewer_main
+    with pytest.raises(ValueError, match="unknown device 'tpu'; valid choices: 'cpu', 'cuda'"):
+        maze_cfg(device="tpu").validate()
+    with pytest.raises(ValueError, match="device='cuda' has no effect with planner 'oracle'"):
+        EvalConfig(env="pointmaze", device="cuda", mpc=MPCConfig(planner="oracle")).validate()
+    assert viewer_main(["--device", "tpu", "--port", "0"]) == 2 and "unknown device 'tpu'" in capsys.readouterr().err
+    if not torch.cuda.is_available():   # a CPU-only machine names what is missing
+        assert main(["compare", "--checkpoint", "adajepa_mini/checkpoints/pointmaze.pt", "--env", "pointmaze",
+                     "--device", "cuda", "--quiet"]) == 2
+        assert "CUDA is not available" in capsys.readouterr().err

@@ -39,11 +39,13 @@ def main(argv: list[str] | None = None) -> int:
                                                  "(default: the checkpoint's dataset or the split shipped beside it)")
     ap.add_argument("--decoder", default=None, help="decoder for the imagination panel (default: one beside the checkpoint)")
     ap.add_argument("--export-dir", default=DEFAULT_EXPORT_DIR, help="where Export writes GIF + JSON")
+    ap.add_argument("--device", default="cpu", help="torch device the world models plan on: cpu, cuda or cuda:N")
     args = ap.parse_args(argv)
     set_threads()  # $ADAJEPA_THREADS or 1, as the CLI
     try:
         app = launch(checkpoint=args.checkpoint, port=args.port, host=args.host, data=args.data,
-                     decoder=args.decoder, export_dir=args.export_dir, verbose=False, env=args.env)
+                     decoder=args.decoder, export_dir=args.export_dir, verbose=False, env=args.env,
+                     device=args.device)
     except (OSError, ValueError) as e:  # every check raises one of these, naming the bad argument
         print(f"error: {e}", file=sys.stderr)
         return 2

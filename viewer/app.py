@@ -282,17 +282,19 @@ class ViewerApp:
 
 def launch(checkpoint: str | Path | None = None, port: int = DEFAULT_PORT, host: str = DEFAULT_HOST,
            data: str | None = None, decoder: str | Path | None = None,
-           export_dir: str | Path = DEFAULT_EXPORT_DIR, verbose: bool = True, env: str | None = None) -> ViewerApp:
+           export_dir: str | Path = DEFAULT_EXPORT_DIR, verbose: bool = True, env: str | None = None,
+           device: str = "cpu") -> ViewerApp:
     """Start the viewer (returns at once; the server and worker run in background threads).
 
     Arguments are checked before anything loads (ValueError / FileNotFoundError naming the bad one):
     ``host`` must resolve to an address of this machine (default 127.0.0.1: this machine only);
     ``port`` 0..65535 (a busy one moves to the next free port); ``env`` (``pushobj`` or ``pointmaze``) the
-    environment selected first; see :func:`viewer.bundle.load_bundles` for the rest.
+    environment selected first; ``device`` where the world models plan (cpu, cuda or cuda:N); see
+    :func:`viewer.bundle.load_bundles` for the rest.
     """
     port = bindable_port(host, port)
     check_export_dir(export_dir)
     if not isinstance(verbose, bool):
         raise ValueError(f"verbose must be True or False, got {shown(verbose)}")
-    bundles, start = load_bundles(checkpoint, data, decoder, env)
+    bundles, start = load_bundles(checkpoint, data, decoder, env, device)
     return ViewerApp(bundles, start, host=host, port=port, export_dir=export_dir, verbose=verbose)

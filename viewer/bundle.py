@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from adajepa_mini.checkpoint import load_checkpoint, trained_env
+from adajepa_mini.settings import resolve_device
 from adajepa_mini.data import load_goal_split
 from adajepa_mini.decoder import load_decoder
 from adajepa_mini.envs.layouts import EVAL_MAZES
@@ -50,14 +51,16 @@ class Bundle:
     """PointMaze: the evaluation mazes this model plays (:data:`viewer.spec.PLAYABLE_MAZES`)"""
 
 
-def load_bundle(checkpoint: str | Path, data: str | None = None, decoder: str | Path | None = None) -> Bundle:
+def load_bundle(checkpoint: str | Path, data: str | None = None, decoder: str | Path | None = None,
+                device: str = "cpu") -> Bundle:
     """A checkpoint of either family with its goals and decoder, loaded (and so checked) here.
 
     ``data``: where PushObj goals come from (default: the checkpoint's dataset or the split shipped beside
     it; refused for PointMaze, whose goals come from the maze's goal generators); ``decoder``: for the
-    imagination panel (default: one found beside the checkpoint, if any; a broken default is skipped).
+    imagination panel (default: one found beside the checkpoint, if any; a broken default is skipped);
+    ``device``: where the world model plans (the decoder and the simulators stay on the CPU).
     """
-    model, payload = load_checkpoint(checkpoint)
+    model, payload = load_checkpoint(checkpoint, device=resolve_device(device))
     env = trained_env(payload)
     if env == "pointmaze":
         if data:
@@ -81,14 +84,16 @@ def load_bundle(checkpoint: str | Path, data: str | None = None, decoder: str | 
 
 
 def load_bundles(checkpoint: str | Path | None = None, data: str | None = None,
-                 decoder: str | Path | None = None, env: str | None = None) -> tuple[dict[str, Bundle], str]:
+                 decoder: str | Path | None = None, env: str | None = None,
+                 device: str = "cpu") -> tuple[dict[str, Bundle], str]:
     """({env family: bundle}, the family to start on) for the viewer.
 
     ``checkpoint`` (with ``data`` and ``decoder``) is the model of the family it was trained on; without
     one they go with the shipped model of ``env`` (default ``pushobj``: the shipped ``pusht``). Every other
     family plays its shipped model if it ships (one that fails to load is skipped with a warning). The
-    viewer starts on ``env``, else the checkpoint's family, else PushObj.
+    viewer starts on ``env``, else the checkpoint's family, else PushObj. Every model goes to ``device``.
     """
+    resolve_device(device)
     if env is not None:
         check_choice("env", env, tuple(DEFAULT_CHECKPOINTS), kind="env")
     bundles: dict[str, Bundle] = {}
@@ -98,15 +103,15 @@ def load_bundles(checkpoint: str | Path | None = None, data: str | None = None,
         if not default.is_file():
             raise FileNotFoundError(f"no checkpoint given and the default {default} does not exist; "
                                     "pass --checkpoint PATH (e.g. runs/quick/model.pt)")
-        bundles[first] = load_bundle(default, data, decoder)
+        bundles[first] = load_bundle(default, data, decoder, device)
     else:
-        given = load_bundle(checkpoint, data, decoder)
+        given = load_bundle(checkpoint, data, decoder, device)
         bundles[given.env] = given
     for key, path in DEFAULT_CHECKPOINTS.items():
         if key in bundles or not path.is_file():
             continue
         try:
-            bundles[key] = load_bundle(path)
+            bundles[key] = load_bundle(path, device=device)
         except Exception as e:  # noqa: BLE001 - the viewer still plays the other family
             log.warning("ignoring the shipped %s model %s: %s", key, path, e)
     start = env or next(iter(bundles))
