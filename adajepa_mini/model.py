@@ -310,8 +310,9 @@ class Block(nn.Module):
     def extend(self, x: Tensor, cache: KVCache | None) -> tuple[Tensor, KVCache]:
         """:meth:`forward` of new frames after cached ones (see CausalSelfAttention.extend)."""
         a, cache = self.attn.extend(self.norm1(x), cache)
-        x = x + self.drop(a)
-        return x + self.drop(self.mlp(self.norm2(x))), cache
+        x = x + (self.drop(a) if self.training else a)      # (no Dropout call when it does nothing: the
+        h = self.mlp(self.norm2(x))                          # per-call overhead shows at a rollout's sizes)
+        return x + (self.drop(h) if self.training else h), cache
 
 
 class Predictor(nn.Module):
