@@ -111,6 +111,15 @@ def cmd_recipe(args: argparse.Namespace) -> None:
     print(json.dumps(run_recipe(config_from_args(RecipeRun, args), progress=not args.quiet), indent=2))
 
 
+def cmd_experiment(args: argparse.Namespace) -> None:
+    from .experiments import run_experiment
+    from .sweep import sweep_options
+
+    r = run_experiment(args.name, quick=args.quick, out=args.out, progress=not args.quiet,
+                       command=_command_line(args), **sweep_options(args))
+    print(json.dumps({k: r[k] for k in ("experiment", "cells", "failed")} | {"out": r["out"]}, indent=2))
+
+
 def _command(sub: Any, name: str, func: Any, quiet: bool = True, **kw: Any) -> argparse.ArgumentParser:
     p = sub.add_parser(name, **kw)
     if quiet:
@@ -172,6 +181,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="one of: " + ", ".join(RECIPES) + " (see the description above)")
     _config_args(r, RecipeRun, skip=("name",))
     r.get_default("flags")["name"] = "name"
+
+    from .experiments import EXPERIMENTS
+    from .sweep import add_sweep_arguments
+    x = _command(sub, "experiment", cmd_experiment, help="a paper experiment as a resumable grid on the sweep runner",
+                 description="Run (or resume) a named experiment grid and write results/NAME/: "
+                             + "; ".join(f"{k}: {v.about}" for k, v in EXPERIMENTS.items()) + ".")
+    x.add_argument("name", choices=list(EXPERIMENTS), metavar="name", help="one of: " + ", ".join(EXPERIMENTS))
+    x.add_argument("--quick", action="store_true", help="4 episodes of one seed, 5 MPC steps: a smoke test")
+    x.add_argument("--out", default=None, help="output folder (default: results/NAME, or results/NAME-quick)")
+    add_sweep_arguments(x)
+    x.get_default("flags").update({"name": "name", "workers": "--workers", "ray_address": "--ray-address"})
 
     tb = _command(sub, "tables", None, quiet=False, add_help=False,
                   help="markdown tables from result files (python -m adajepa_mini tables --help)")

@@ -119,6 +119,12 @@ RECIPES["pointmaze_rope"] = replace(RECIPES["pointmaze"], preset="rope", batch_s
                                     ship_as="pointmaze_rope",
                                     about="pointmaze with the rope predictor (cached rollouts: about 2x faster "
                                           "CEM) in <= 15 minutes on one CPU thread")
+# the next PushT / PushObj models (issues 17 and 19): today's frictionless pusher-block contact (the shipped ones
+# were trained with friction 1) and the rope predictor, whose cached rollouts plan CEM about 2x faster
+RECIPES["pusht_rope"] = replace(RECIPES["pusht"], preset="rope", batch_size=32, ship_as="pusht_rope",
+                                about="pusht with frictionless contact and the rope predictor (the next default)")
+RECIPES["pushobj_rope"] = replace(RECIPES["pushobj"], preset="rope", batch_size=32, ship_as="pushobj_rope",
+                                  about="pushobj with frictionless contact and the rope predictor (the next default)")
 # the same with the shape-moment read-out: latents that carry the block angle (probe R^2 >= 0.8)
 RECIPES["pusht_shape"] = replace(RECIPES["pusht"], shape_weight=0.3, ship_as="pusht_shape",
                                  about="pusht + the shape-moment read-out (latents that carry the block angle)")
