@@ -42,6 +42,22 @@ QUICK = {"seeds": (0,), "episodes": 4, "mpc": {"max_steps": 5, "cem": {"samples"
 PAPER_PRESETS = ("predlast+enclast", "predfirst+enclast")
 ALL_PRESETS = ("predlast+enclast", "predfirst+enclast", "predfirstlast+enclast", "predlast+encfirst",
                "predlast+encfrozen", "lora")
+Method = tuple[str, dict]
+"""a table row's method: its label and the AdaptConfig fields it sets (the paper's loop, gate 0, under them)"""
+
+
+def presets(*names: str) -> tuple[Method, ...]:
+    """Methods that are adaptation presets at their defaults (``frozen`` included)."""
+    return tuple((n, {"preset": n}) for n in names)
+
+
+def lr_steps_buffer(preset: str = "predlast+enclast") -> tuple[Method, ...]:
+    """The paper's Figure-5 style ablation: lr scale x gradient steps U x buffer, and stop-gradient off."""
+    buffers = {"none": {"buffer": "none"}, "recent5": {"buffer": "recent", "buffer_size": 5},
+               "recent10": {"buffer": "recent", "buffer_size": 10}, "hard5": {"buffer": "hard", "buffer_size": 5}}
+    grid = tuple((f"lr{lr:g}-U{u}-{b}", {"preset": preset, "lr_scale": lr, "steps": u, **kw})
+                 for b, kw in buffers.items() for u in (1, 2, 3) for lr in (0.3, 1.0, 3.0))
+    return presets("frozen") + grid + (("no stop-grad", {"preset": preset, "stop_grad": False}),)
 
 
 @dataclass(frozen=True)
@@ -64,8 +80,8 @@ class Experiment:
     """one line for ``experiment --help``"""
     settings: tuple[Setting, ...]
     """table rows"""
-    methods: tuple[str, ...] = ("frozen", *PAPER_PRESETS)
-    """frozen and the adaptation presets compared with it"""
+    methods: tuple[Method, ...] = presets("frozen", *PAPER_PRESETS)
+    """frozen (first) and the adaptation methods compared with it"""
     planners: tuple[str, ...] = ("cem", "gd")
     """latent planners"""
 
@@ -92,7 +108,12 @@ EXPERIMENTS: dict[str, Experiment] = {
         (Setting("damping 50", "pointmaze", {**MAZE, "damping_scale": 50.0}),
          Setting("unseen layouts", "pointmaze_diverse", {"env": "pointmaze", "maze": "heldout"}),
          Setting("shape I", "pushobj", {"shape": "I"}), Setting("dark", "pusht", {"shift": "dark"})),
-        methods=("frozen", *ALL_PRESETS), planners=("gd",)),
+        methods=presets("frozen", *ALL_PRESETS), planners=("gd",)),
+    "ablation-lr-steps-buffer": Experiment(
+        "predlast+enclast: lr scale x gradient steps x buffer, and stop-gradient off, on a seen and an unseen "
+        "shape (GD)",
+        (Setting("shape T", "pushobj", {"shape": "T"}), Setting("shape I", "pushobj", {"shape": "I"})),
+        methods=lr_steps_buffer(), planners=("gd",)),
 }
 """the experiments by name"""
 
@@ -101,22 +122,28 @@ def slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9.+-]+", "_", text).strip("_")
 
 
-def cells(exp: Experiment, quick: bool = False, checkpoints: Path | None = None) -> list[Cell]:
-    """The experiment's grid, one cell per (setting, planner, method, seed)."""
+def grid(exp: Experiment, quick: bool = False,
+         checkpoints: Path | None = None) -> list[tuple[tuple[str, str, str], Cell]]:
+    """((setting, planner, method) row, cell) per (setting, planner, method, seed) of the experiment."""
     folder = checkpoints or shipped_dir()
     size = QUICK if quick else {"seeds": SEEDS, "episodes": EPISODES, "mpc": {"max_steps": MAX_STEPS}}
     out = []
     for s in exp.settings:
         for planner in exp.planners:
-            for method in exp.methods:
-                mpc = {k: v for k, v in size["mpc"].items() if k not in {"cem", "gd"} - {planner}}
+            mpc = {k: v for k, v in size["mpc"].items() if k not in {"cem", "gd"} - {planner}}
+            for label, adapt in exp.methods:
                 for seed in size["seeds"]:
                     ev = {"checkpoint": str(folder / f"{s.model}.pt"), **s.eval, "episodes": size["episodes"],
                           "batch": size["episodes"], "seeds": [seed], "mpc": {**mpc, "planner": planner}}
-                    spec = {"eval": ev, "adapt": {"preset": method, "gate": 0.0}}
-                    out.append(Cell(f"{slug(s.label)}-{planner}-{slug(method)}-s{seed}",
-                                    "adajepa_mini.cells:evaluate_cell", spec))
+                    spec = {"eval": ev, "adapt": {"gate": 0.0, **adapt}}
+                    cid = f"{slug(s.label)}-{planner}-{slug(label)}-s{seed}"
+                    out.append(((s.label, planner, label), Cell(cid, "adajepa_mini.cells:evaluate_cell", spec)))
     return out
+
+
+def cells(exp: Experiment, quick: bool = False, checkpoints: Path | None = None) -> list[Cell]:
+    """The experiment's grid, one cell per (setting, planner, method, seed)."""
+    return [c for _, c in grid(exp, quick, checkpoints)]
 
 
 def success_within(episodes: list[dict], steps: int) -> list[bool]:
@@ -129,22 +156,23 @@ def rate(hits: list[bool]) -> dict[str, Any]:
     return {"success": k / n if n else 0.0, "ci95": [round(lo, 4), round(hi, 4)], "solved": k, "episodes": n}
 
 
-def summarise(exp: Experiment, grid: list[Cell], results: dict[str, Any], max_steps: int) -> list[dict]:
+def summarise(exp: Experiment, rows_cells: list[tuple[tuple[str, str, str], Cell]], results: dict[str, Any],
+              max_steps: int) -> list[dict]:
     """One row per (setting, planner, method): success at 20 and max_steps steps, paired counts vs frozen."""
     by_row: dict[tuple[str, str, str], list[dict]] = {}
-    for c in grid:
+    adapt = dict(exp.methods)
+    for key, c in rows_cells:
         if c.id in results:
-            s = next(s for s in exp.settings if c.id.startswith(slug(s.label) + "-"))
-            key = (s.label, c.spec["eval"]["mpc"]["planner"], c.spec["adapt"]["preset"])
             by_row.setdefault(key, []).extend(results[c.id]["episodes"])
+    frozen_label = exp.methods[0][0]
     rows = []
     for (label, planner, method), eps in by_row.items():
         report = min(REPORT_STEPS, max_steps)
-        row = {"setting": label, "planner": planner, "method": method,
+        row = {"setting": label, "planner": planner, "method": method, "adapt": adapt[method],
                f"at{report}": rate(success_within(eps, report)), f"at{max_steps}": rate(success_within(eps, max_steps)),
                "cumulative": cumulative_success_of(eps, max_steps)}
-        frozen = by_row.get((label, planner, "frozen"))
-        if method != "frozen" and frozen:
+        frozen = by_row.get((label, planner, frozen_label))
+        if method != frozen_label and frozen:
             row["paired"] = paired({"episodes": frozen}, {"episodes": eps})
         rows.append(row)
     return rows
@@ -197,6 +225,48 @@ def plot(rows: list[dict], path: Path) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+def gain_grids(rows: list[dict]) -> tuple[list[float], list[int], dict[tuple[str, str], np.ndarray]]:
+    """(lr scales, gradient steps, {(setting, buffer): success gain over frozen in points, steps x lr scales})
+    from the rows of methods named ``lr<scale>-U<steps>-<buffer>`` (at 20 steps, or the run's length)."""
+    named = [(r, re.fullmatch(r"lr([0-9.]+)-U(\d+)-(\w+)", r["method"])) for r in rows]
+    named = [(r, m) for r, m in named if m]
+    lrs = sorted({float(m[1]) for _, m in named})
+    us = sorted({int(m[2]) for _, m in named})
+    key = next((k for k in rows[0] if k.startswith("at")), "at20") if rows else "at20"
+    frozen = {(r["setting"], r["planner"]): r[key]["success"] for r in rows if "paired" not in r}
+    grids: dict[tuple[str, str], np.ndarray] = {}
+    for r, m in named:
+        g = grids.setdefault((r["setting"], m[3]), np.full((len(us), len(lrs)), np.nan))
+        g[us.index(int(m[2])), lrs.index(float(m[1]))] = 100 * (r[key]["success"] - frozen[(r["setting"], r["planner"])])
+    return lrs, us, grids
+
+
+def heatmaps(rows: list[dict], path: Path) -> dict[tuple[str, str], np.ndarray]:
+    """Plot :func:`gain_grids` as one heatmap per setting (rows) and buffer (columns); returns the grids."""
+    from matplotlib.figure import Figure
+
+    lrs, us, grids = gain_grids(rows)
+    if not grids:
+        return grids
+    settings = list(dict.fromkeys(s for s, _ in grids))
+    buffers = list(dict.fromkeys(b for _, b in grids))
+    fig = Figure(figsize=(2.6 * len(buffers), 2.4 * len(settings)))
+    axes = fig.subplots(len(settings), len(buffers), squeeze=False)
+    for (setting, buf), g in grids.items():
+        ax = axes[settings.index(setting), buffers.index(buf)]
+        im = ax.imshow(g, cmap="RdBu", vmin=-30, vmax=30, origin="lower")
+        for (y, x), v in np.ndenumerate(g):
+            if np.isfinite(v):
+                ax.text(x, y, f"{v:+.0f}", ha="center", va="center", fontsize=7)
+        ax.set(xticks=range(len(lrs)), xticklabels=[f"{v:g}" for v in lrs], yticks=range(len(us)),
+               yticklabels=us, title=f"{setting}, {buf}", xlabel="lr scale", ylabel="gradient steps U")
+    fig.colorbar(im, ax=axes.ravel().tolist(), label="success - frozen (points)")
+    out = io.BytesIO()
+    fig.savefig(out, format="png", dpi=110)
+    atomic_write_bytes(path, out.getvalue())
+    return grids
+
+
 def run_experiment(name: str, quick: bool = False, out: str | Path | None = None, progress: bool = True,
                    command: str = "", experiment: Experiment | None = None, checkpoints: Path | None = None,
                    **sweep: Any) -> dict[str, Any]:
@@ -205,12 +275,12 @@ def run_experiment(name: str, quick: bool = False, out: str | Path | None = None
     grid and the shipped checkpoint folder (tests)."""
     exp = experiment or EXPERIMENTS[check_choice("name", name, tuple(EXPERIMENTS), kind="experiment")]
     out = Path(out or f"results/{name}{'-quick' if quick else ''}")
-    grid = cells(exp, quick, checkpoints)
-    summary = run_sweep(grid, out, progress=progress, **sweep)
+    rows_cells = grid(exp, quick, checkpoints)
+    summary = run_sweep([c for _, c in rows_cells], out, progress=progress, **sweep)
     max_steps = (QUICK if quick else {"mpc": {"max_steps": MAX_STEPS}})["mpc"]["max_steps"]
-    rows = summarise(exp, grid, summary["results"], max_steps)
+    rows = summarise(exp, rows_cells, summary["results"], max_steps)
     result = {"experiment": name, "about": exp.about, "quick": quick, "command": command, "max_steps": max_steps,
-              "cells": len(grid), "failed": summary["failed"], "rows": rows, "out": str(out)}
+              "cells": len(rows_cells), "failed": summary["failed"], "rows": rows, "out": str(out)}
     atomic_write_json(out / "experiment.json", result)
     lines = [f"# {name}{' (quick: the numbers mean nothing)' if quick else ''}", "", exp.about, "",
              *table(rows, max_steps), ""]
@@ -220,4 +290,6 @@ def run_experiment(name: str, quick: bool = False, out: str | Path | None = None
     atomic_write_bytes(out / "table.md", "\n".join(lines).encode())
     if rows:
         plot(rows, out / "curves.png")
+        if len(exp.methods) > 8:
+            heatmaps(rows, out / "heatmaps.png")
     return result

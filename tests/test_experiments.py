@@ -3,10 +3,12 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from adajepa_mini.checkpoint import save_checkpoint
-from adajepa_mini.experiments import EXPERIMENTS, QUICK, Experiment, Setting, cells, run_experiment
+from adajepa_mini.experiments import (EXPERIMENTS, QUICK, Experiment, Setting, cells, heatmaps, lr_steps_buffer,
+                                      presets, run_experiment)
 
 
 def test_named_grids_are_settings_x_planners_x_methods_x_seeds():
@@ -22,6 +24,26 @@ def test_named_grids_are_settings_x_planners_x_methods_x_seeds():
     gd = next(c for c in quick if "-gd-" in c.id).spec["eval"]["mpc"]
     assert "cem" not in gd and gd["gd"] == QUICK["mpc"]["gd"]             # a planner's sizes only for it
     assert len(cells(EXPERIMENTS["ablation-layers"])) == 4 * 1 * 7 * 3
+    methods = dict(lr_steps_buffer())
+    assert len(methods) == 1 + 3 * 3 * 4 + 1 and methods["frozen"] == {"preset": "frozen"}
+    assert methods["lr3-U2-hard5"] == {"preset": "predlast+enclast", "lr_scale": 3.0, "steps": 2, "buffer": "hard",
+                                       "buffer_size": 5}
+    assert methods["no stop-grad"]["stop_grad"] is False
+    ablation = cells(EXPERIMENTS["ablation-lr-steps-buffer"], quick=True)
+    for c in ablation:    # every variant is a valid AdaptConfig (checked as a cell would)
+        from adajepa_mini.cells import config_from_dict
+        from adajepa_mini.adaptation import AdaptConfig
+        config_from_dict(AdaptConfig, c.spec["adapt"]).validate()
+
+
+def test_heatmaps_place_each_variant_at_its_lr_and_steps(tmp_path):
+    rows = [{"setting": "T", "planner": "gd", "method": "frozen", "at20": {"success": 0.5}}]
+    rows += [{"setting": "T", "planner": "gd", "method": m, "at20": {"success": 0.5 + 0.1 * i}, "paired": {}}
+             for i, m in enumerate(["lr1-U1-none", "lr3-U2-none", "lr1-U1-hard5"])]
+    grids = heatmaps(rows, tmp_path / "h.png")
+    assert (tmp_path / "h.png").read_bytes()[:4] == b"\x89PNG" and set(grids) == {("T", "none"), ("T", "hard5")}
+    np.testing.assert_allclose(grids[("T", "none")], [[0.0, np.nan], [np.nan, 10.0]])   # U x lr, gain in points
+    np.testing.assert_allclose(grids[("T", "hard5")], [[20.0, np.nan], [np.nan, np.nan]])
 
 
 def test_a_tiny_experiment_writes_paired_tables_and_resumes(tmp_path, tiny_maze_world, capsys):
@@ -29,7 +51,7 @@ def test_a_tiny_experiment_writes_paired_tables_and_resumes(tmp_path, tiny_maze_
     save_checkpoint(tmp_path / "tiny.pt", model, dataset={"path": str(tmp_path / "data"), **ds.meta["env_config"]})
     exp = Experiment("tiny", (Setting("damping 50", "tiny", {"env": "pointmaze", "maze": "medium",
                                                                "damping_scale": 50.0}),),
-                     methods=("frozen", "predlast+enclast"), planners=("gd",))
+                     methods=presets("frozen", "predlast+enclast"), planners=("gd",))
     out = tmp_path / "x"
     r = run_experiment("tiny", quick=True, out=out, progress=False, experiment=exp, checkpoints=tmp_path, workers=1)
     assert r["cells"] == 2 and not r["failed"]
