@@ -16,6 +16,9 @@ episode sidecar (:mod:`adajepa_mini.result_files`). ``python -m adajepa_mini.tab
 print the command that regenerates a result with its per-step traces.
 ``python -m adajepa_mini.tables maze-paths OUT.png COMPARE.json [--method M] [--panels N]``: PointMaze
 trajectory panels (the maze, start, goal, frozen's and M's executed paths on the same episodes).
+``python -m adajepa_mini.tables models OUT.md BASE.json NEW.json [BASE.json NEW.json ...]``: two models on
+the same episodes: for each pair of compare results that differ only in the checkpoint, one row per method
+with both success rates and the episodes only the new / only the base model solved (McNemar's p).
 
 Tables read only the summaries; each ends with the command that made it.
 """
@@ -201,12 +204,46 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("results", nargs="+")
     c = sub.add_parser("command", help="print the command that regenerates a result with its per-step traces")
     c.add_argument("result")
+    n = sub.add_parser("models", help="two checkpoints on the same episodes, method by method (paired counts)")
+    n.add_argument("out", help="markdown file to write")
+    n.add_argument("results", nargs="+", help="compare JSONs in pairs: BASE NEW [BASE NEW ...]")
     m = sub.add_parser("maze-paths", help="PointMaze trajectory panels: frozen vs one adapted method, same episodes")
     m.add_argument("out", help="PNG file to write")
     m.add_argument("result", help="a PointMaze compare JSON")
     m.add_argument("--method", default=None, help="the adapted method (default: the compare's first)")
     m.add_argument("--panels", type=int, default=6, help="episodes to draw, in [1, 24]")
     return p
+
+
+def models_table(paths: Sequence[str]) -> list[str]:
+    """Rows of ``tables models``: per (base, new) pair of compare results and method, success of each model
+    and the paired counts on the episodes both ran (the configs must agree but for the checkpoint)."""
+    from .compare import paired
+
+    if len(paths) % 2:
+        raise ValueError(f"results: give compare JSONs in (base, new) pairs, got {len(paths)} files")
+    lines = ["| setting | planner | method | base % | new % | delta | only new / only base (McNemar p) |",
+             "|---|---|---|---|---|---|---|"]
+    for base_path, new_path in zip(paths[::2], paths[1::2]):
+        base, new = (read_result(p, episodes=True) for p in (base_path, new_path))
+        differ = sorted(k for k in set(base["config"]) & set(new["config"])   # (fields newer than a file: skipped)
+                        if k not in ("checkpoint", "data", "out", "device") and base["config"][k] != new["config"][k])
+        if differ:
+            raise ValueError(f"results: {base_path} and {new_path} differ in {', '.join(differ)}, not only the "
+                             "checkpoint: their episodes are not the same problems")
+        for method in base["results"]:
+            if method not in new["results"]:
+                continue
+            a, b = base["results"][method], new["results"][method]
+            pr = paired(a, b)   # "frozen" = base, "adapted" = new
+            lines.append(f"| {setting_of(base['config'])} | {base['config']['planner']} | {method} | "
+                         f"{100 * a['success_rate']:.1f} | {100 * b['success_rate']:.1f} | "
+                         f"{100 * (b['success_rate'] - a['success_rate']):+.1f} | {pr['only_adapted']} / "
+                         f"{pr['only_frozen']} (p={pr['mcnemar_p']:.2f}) |")
+    lines += ["", "Base and new checkpoints: " + "; ".join(
+        f"{read_result(b)['config']['checkpoint']} vs {read_result(n)['config']['checkpoint']}"
+        for b, n in list(zip(paths[::2], paths[1::2]))[:1])]
+    return lines
 
 
 def maze_panels(result: dict, method: str | None, n: int) -> tuple[list[dict], str]:
@@ -250,6 +287,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     if args.what == "evaluations":
         lines = evaluations_table(args.results)
+    elif args.what == "models":
+        lines = models_table(args.results)
     else:
         summaries = [read_result(f) for f in args.results]
         lines = adaptation_table(summaries, read_result(args.clean) if args.clean else None)

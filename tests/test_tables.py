@@ -137,3 +137,15 @@ def test_pointmaze_rows_carry_the_pointmaze_issues_targets():
     assert tables.target({**maze, "mass_scale": 0.2}, 0.70, 0.70) == ">= frozen: met"
     assert tables.target({**maze, "maze": "heldout"}, 0.40, 0.50) == ">= +10: met"
     assert tables.target({**maze, "maze": "heldout"}, 0.40, 0.49) == ">= +10: **MISSED**"
+
+
+def test_models_table_pairs_two_checkpoints_on_the_same_episodes(tmp_path):
+    from adajepa_mini.tables import models_table
+    base = "results/pointmaze/medium_clean_gd.json"
+    lines = models_table([base, base])
+    rows = [line for line in lines if line.startswith("| PointMaze")]
+    assert len(rows) == 3 and all("| +0.0 | 0 / 0 (p=1.00) |" in r for r in rows)
+    with pytest.raises(ValueError, match="differ in damping_scale"):
+        models_table([base, "results/pointmaze/medium_damping20_gd.json"])
+    with pytest.raises(ValueError, match="pairs"):
+        models_table([base])
