@@ -114,6 +114,11 @@ EXPERIMENTS: dict[str, Experiment] = {
         "shape (GD)",
         (Setting("shape T", "pushobj", {"shape": "T"}), Setting("shape I", "pushobj", {"shape": "I"})),
         methods=lr_steps_buffer(), planners=("gd",)),
+    "latency": Experiment(
+        "ms per replan (planning vs adaptation) and replans to success of every preset, CEM and GD, on one "
+        "setting of each environment family",
+        (Setting("damping 50", "pointmaze", {**MAZE, "damping_scale": 50.0}), Setting("dark", "pusht", {"shift": "dark"})),
+        methods=presets("frozen", *ALL_PRESETS)),
 }
 """the experiments by name"""
 
@@ -170,12 +175,22 @@ def summarise(exp: Experiment, rows_cells: list[tuple[tuple[str, str, str], Cell
         report = min(REPORT_STEPS, max_steps)
         row = {"setting": label, "planner": planner, "method": method, "adapt": adapt[method],
                f"at{report}": rate(success_within(eps, report)), f"at{max_steps}": rate(success_within(eps, max_steps)),
-               "cumulative": cumulative_success_of(eps, max_steps)}
+               "cumulative": cumulative_success_of(eps, max_steps), **latency(eps)}
         frozen = by_row.get((label, planner, frozen_label))
         if method != frozen_label and frozen:
             row["paired"] = paired({"episodes": frozen}, {"episodes": eps})
         rows.append(row)
     return rows
+
+
+def latency(episodes: list[dict]) -> dict[str, float | None]:
+    """Median ms per MPC step spent planning and adapting (per episode of a batch), and the median MPC steps
+    (replans) the solved episodes took."""
+    plan = [s["plan_ms"] for e in episodes for s in e["steps"]]
+    adapt = [s["adapt"]["adapt_ms"] for e in episodes for s in e["steps"] if s.get("adapt")]
+    solved = [e["mpc_steps"] for e in episodes if e["success"]]
+    med = lambda xs: round(float(np.median(xs)), 2) if xs else None  # noqa: E731
+    return {"plan_ms": med(plan), "adapt_ms": med(adapt), "replans_to_success": med(solved)}
 
 
 def cumulative_success_of(episodes: list[dict], max_steps: int) -> list[float]:
@@ -187,13 +202,15 @@ def cumulative_success_of(episodes: list[dict], max_steps: int) -> list[float]:
 def table(rows: list[dict], max_steps: int) -> list[str]:
     report = min(REPORT_STEPS, max_steps)
     lines = [f"| setting | planner | method | success % at {report} steps (95% CI) | at {max_steps} steps | "
-             "only adapted / only frozen (McNemar p) |", "|---|---|---|---|---|---|"]
+             "only adapted / only frozen (McNemar p) | plan ms | adapt ms | replans to success |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         a, b = r[f"at{report}"], r[f"at{max_steps}"]
         p = r.get("paired")
         pair = f"{p['only_adapted']} / {p['only_frozen']} (p={p['mcnemar_p']:.2f})" if p else ""
+        ms = " | ".join("" if r.get(k) is None else f"{r[k]:g}" for k in ("plan_ms", "adapt_ms", "replans_to_success"))
         lines.append(f"| {r['setting']} | {r['planner']} | {r['method']} | {100 * a['success']:.1f} "
-                     f"({100 * a['ci95'][0]:.0f}-{100 * a['ci95'][1]:.0f}) | {100 * b['success']:.1f} | {pair} |")
+                     f"({100 * a['ci95'][0]:.0f}-{100 * a['ci95'][1]:.0f}) | {100 * b['success']:.1f} | {pair} | {ms} |")
     return lines
 
 

@@ -60,6 +60,8 @@ def test_a_tiny_experiment_writes_paired_tables_and_resumes(tmp_path, tiny_maze_
     p = rows["predlast+enclast"]["paired"]
     assert p["pairs"] == QUICK["episodes"] and p["both"] + p["neither"] + p["only_frozen"] + p["only_adapted"] == 4
     assert len(rows["frozen"]["cumulative"]) == QUICK["mpc"]["max_steps"]
+    assert rows["frozen"]["plan_ms"] > 0 and rows["frozen"]["adapt_ms"] is None      # latency columns
+    assert rows["predlast+enclast"]["adapt_ms"] > 0
     assert json.loads((out / "experiment.json").read_text())["rows"] == r["rows"]
     assert "| damping 50 | gd | predlast+enclast |" in (out / "table.md").read_text()
     assert (out / "curves.png").read_bytes()[:4] == b"\x89PNG"
