@@ -11,6 +11,8 @@ import types
 import typing
 from typing import Any
 
+from pathlib import Path
+
 from .adaptation import AdaptConfig, make_adapter_factory
 from .evaluation import DEFAULT_ADAPT, EvalConfig, evaluate
 
@@ -56,3 +58,35 @@ def evaluate_cell(spec: dict) -> dict[str, Any]:
     label = None if adapt.preset == "frozen" or cfg.mpc.planner == "oracle" else adapt.preset
     return evaluate(cfg, adapter_factory=make_adapter_factory(adapt), label=label, progress=False,
                     extra_config={"adapt": adapt.to_dict()})
+
+
+DATA_SCALE_KEYS = ("root", "collect", "train", "eval", "shapes", "methods")
+
+
+def data_scale_cell(spec: dict) -> dict[str, Any]:
+    """One model of a data-scale study: collect a slice of data, train on it, then evaluate it on every shape.
+
+    ``spec``: ``root`` (where its dataset and run go: ``root/data``, ``root/run``), ``collect`` (CollectConfig
+    fields: shapes, trajectories, seed), ``train`` (TrainConfig fields: steps, preset, batch_size, ...),
+    ``eval`` (EvalConfig fields every evaluation shares: ``data`` the goal split, episodes, seeds, mpc),
+    ``shapes`` (evaluation shapes) and ``methods`` (adaptation presets, frozen first). Returns the run's last
+    validation record and {shape: {method: evaluate result}}. An existing run of the same spec is replaced.
+    """
+    from .data import CollectConfig, collect
+    from .train import TrainConfig, train
+
+    for k in spec:
+        if k not in DATA_SCALE_KEYS:
+            raise ValueError(f"data-scale cell: unknown spec key {k!r}; valid keys: {', '.join(DATA_SCALE_KEYS)}")
+    root = Path(spec["root"])
+    data, run = root / "data", root / "run"
+    collect(config_from_dict(CollectConfig, {**spec["collect"], "out": str(data), "overwrite": True}, "collect."),
+            progress=False)
+    metrics = train(config_from_dict(TrainConfig, {**spec["train"], "data": str(data), "out": str(run),
+                                                   "overwrite": True}, "train."), progress=False)
+    results: dict[str, dict] = {}
+    for shape in spec["shapes"]:
+        for method in spec["methods"]:
+            ev = {**spec["eval"], "checkpoint": str(run / "model.pt"), "shape": shape}
+            results.setdefault(shape, {})[method] = evaluate_cell({"eval": ev, "adapt": {"preset": method, "gate": 0.0}})
+    return {"validation": metrics["epochs"][-1], "results": results}

@@ -186,8 +186,11 @@ def build_parser() -> argparse.ArgumentParser:
     from .sweep import add_sweep_arguments
     x = _command(sub, "experiment", cmd_experiment, help="a paper experiment as a resumable grid on the sweep runner",
                  description="Run (or resume) a named experiment grid and write results/NAME/: "
-                             + "; ".join(f"{k}: {v.about}" for k, v in EXPERIMENTS.items()) + ".")
-    x.add_argument("name", choices=list(EXPERIMENTS), metavar="name", help="one of: " + ", ".join(EXPERIMENTS))
+                             + "; ".join(f"{k}: {v.about}" for k, v in EXPERIMENTS.items())
+                             + "; data-scale: PushObj models on K in {1, 2, 4} shapes x 125-500 trajectories per shape, "
+                               "frozen vs adapted on seen and unseen shapes.")
+    names = [*EXPERIMENTS, "data-scale"]
+    x.add_argument("name", choices=names, metavar="name", help="one of: " + ", ".join(names))
     x.add_argument("--quick", action="store_true", help="4 episodes of one seed, 5 MPC steps: a smoke test")
     x.add_argument("--out", default=None, help="output folder (default: results/NAME, or results/NAME-quick)")
     add_sweep_arguments(x)

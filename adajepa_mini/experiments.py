@@ -284,13 +284,122 @@ def heatmaps(rows: list[dict], path: Path) -> dict[tuple[str, str], np.ndarray]:
     return grids
 
 
+# --- data scale: one model per (shapes K, trajectories per shape), each evaluated on seen and unseen shapes
+
+DATA_SCALE = {"K": (1, 2, 4), "per_shape": (125, 250, 500), "train_steps": 2500, "preset": "rope", "batch_size": 32,
+              "shapes": ("T", "L", "Z", "+"), "unseen": ("I", "smallT", "square"), "planner": "gd",
+              "methods": ("frozen", "predlast+enclast")}
+"""the CPU-sized ladder: K of the 4 training shapes (T first) x trajectories per shape, a fixed step count (so
+the larger sets are seen fewer times, as a fixed compute budget would), GD, frozen vs the default preset"""
+DATA_SCALE_QUICK = {"K": (1, 2), "per_shape": (8,), "train_steps": 4, "preset": "tiny_rope", "batch_size": 8,
+                    "shapes": ("T", "L"), "unseen": ("I",)}
+
+
+def data_scale_cells(quick: bool, root: Path, goals: Path | None = None) -> list[Cell]:
+    """One cell per (K, trajectories per shape): its data and run go under ``root/work/<id>``."""
+    c = {**DATA_SCALE, **(DATA_SCALE_QUICK if quick else {})}
+    size = QUICK if quick else {"seeds": SEEDS, "episodes": EPISODES, "mpc": {"max_steps": MAX_STEPS}}
+    mpc = {k: v for k, v in size["mpc"].items() if k != "cem"} | {"planner": c["planner"]}
+    goals = goals or shipped_dir() / "pushobj_test.npz"
+    out = []
+    for k in c["K"]:
+        for n in c["per_shape"]:
+            cid = f"K{k}-n{n}"
+            spec = {"root": str(root / "work" / cid),
+                    "collect": {"shapes": list(c["shapes"][:k]), "trajectories": k * n, "seed": 0},
+                    "train": {"steps": c["train_steps"], "preset": c["preset"], "batch_size": c["batch_size"],
+                              "reconstruction_weight": 1.0, "probe": False},
+                    "eval": {"data": str(goals), "episodes": size["episodes"], "batch": size["episodes"],
+                             "seeds": list(size["seeds"]), "mpc": mpc},
+                    "shapes": list(c["shapes"] + c["unseen"]), "methods": list(c["methods"])}
+            out.append(Cell(cid, "adajepa_mini.cells:data_scale_cell", spec))
+    return out
+
+
+def data_scale_rows(cells_: list[Cell], results: dict[str, Any], max_steps: int) -> list[dict]:
+    """Per model and method: mean success over its seen shapes and over the unseen ones (at 20 steps)."""
+    report = min(REPORT_STEPS, max_steps)
+    rows = []
+    for c in cells_:
+        if c.id not in results:
+            continue
+        seen = set(c.spec["collect"]["shapes"])
+        for method in c.spec["methods"]:
+            by = {shape: rate(success_within(r[method]["episodes"], report))["success"]
+                  for shape, r in results[c.id]["results"].items()}
+            rows.append({"model": c.id, "K": len(seen), "trajectories": c.spec["collect"]["trajectories"],
+                         "method": method, "seen": float(np.mean([v for s, v in by.items() if s in seen])),
+                         "unseen": float(np.mean([v for s, v in by.items() if s not in seen])), "by_shape": by,
+                         "val_pred": results[c.id]["validation"].get("val_pred")})
+    return rows
+
+
+def run_data_scale(quick: bool = False, out: str | Path | None = None, progress: bool = True, command: str = "",
+                   goals: Path | None = None, **sweep: Any) -> dict[str, Any]:
+    """The data-scale study (``experiment data-scale``): the paper's claim to test is that a small-data adapted
+    model beats the largest frozen one."""
+    out = Path(out or f"results/data-scale{'-quick' if quick else ''}")
+    grid_ = data_scale_cells(quick, out, goals)
+    summary = run_sweep(grid_, out, progress=progress, **sweep)
+    max_steps = (QUICK if quick else {"mpc": {"max_steps": MAX_STEPS}})["mpc"]["max_steps"]
+    rows = data_scale_rows(grid_, summary["results"], max_steps)
+    frozen = [r for r in rows if r["method"] == "frozen"]
+    largest = max(frozen, key=lambda r: r["trajectories"], default=None)
+    beats = [r["model"] for r in rows if largest and r["method"] != "frozen"
+             and r["trajectories"] < largest["trajectories"] and r["seen"] > largest["seen"]]
+    result = {"experiment": "data-scale", "quick": quick, "command": command, "max_steps": max_steps,
+              "cells": len(grid_), "failed": summary["failed"], "rows": rows, "out": str(out),
+              "largest_frozen": largest and {k: largest[k] for k in ("model", "seen", "unseen")},
+              "smaller_adapted_beating_it": beats}
+    atomic_write_json(out / "experiment.json", result)
+    report = min(REPORT_STEPS, max_steps)
+    lines = [f"# data-scale{' (quick: the numbers mean nothing)' if quick else ''}", "",
+             f"Mean success % at {report} steps over the model's training shapes (seen) and the rest (unseen).", "",
+             "| K shapes | trajectories | method | seen % | unseen % | val_pred |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        val = "" if r["val_pred"] is None else f"{r['val_pred']:.4f}"
+        lines.append(f"| {r['K']} | {r['trajectories']} | {r['method']} | {100 * r['seen']:.1f} | "
+                     f"{100 * r['unseen']:.1f} | {val} |")
+    if largest:
+        lines += ["", f"The paper's claim (a small-data adapted model beats the largest frozen one, "
+                      f"{largest['model']}: {100 * largest['seen']:.1f}% on its seen shapes): "
+                      + (f"met by {', '.join(beats)}." if beats else "not met by any smaller adapted model.")]
+    lines += ["", f"Made by: `{command}`" if command else "", ""]
+    atomic_write_bytes(out / "table.md", "\n".join(lines).encode())
+    if rows:
+        plot_data_scale(rows, out / "data_scale.png")
+    return result
+
+
+def plot_data_scale(rows: list[dict], path: Path) -> None:
+    """Success against trajectories per shape, one line per (K, method); seen and unseen shapes side by side."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8, 3.2))
+    axes = fig.subplots(1, 2, sharey=True)
+    for ax, part in zip(axes, ("seen", "unseen")):
+        for (k, method) in dict.fromkeys((r["K"], r["method"]) for r in rows):
+            sel = sorted((r for r in rows if (r["K"], r["method"]) == (k, method)), key=lambda r: r["trajectories"])
+            ax.plot([r["trajectories"] / k for r in sel], [100 * r[part] for r in sel], "o-" if method != "frozen"
+                    else "o--", color=method_colour(method), alpha=0.4 + 0.6 * k / 4, label=f"K={k} {method}")
+        ax.set(xscale="log", xlabel="trajectories per shape", title=f"{part} shapes", ylim=(0, 100))
+    axes[0].set_ylabel("success %")
+    axes[1].legend(fontsize=6)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    atomic_write_bytes(path, buf.getvalue())
+
+
 def run_experiment(name: str, quick: bool = False, out: str | Path | None = None, progress: bool = True,
                    command: str = "", experiment: Experiment | None = None, checkpoints: Path | None = None,
                    **sweep: Any) -> dict[str, Any]:
     """Run (or resume) experiment ``name`` and write its results; returns the experiment summary (with ``out``).
     ``command``: the command line, recorded beside the table; ``experiment`` / ``checkpoints`` replace the named
     grid and the shipped checkpoint folder (tests)."""
-    exp = experiment or EXPERIMENTS[check_choice("name", name, tuple(EXPERIMENTS), kind="experiment")]
+    if name == "data-scale" and experiment is None:
+        return run_data_scale(quick, out, progress, command, **sweep)
+    exp = experiment or EXPERIMENTS[check_choice("name", name, (*EXPERIMENTS, "data-scale"), kind="experiment")]
     out = Path(out or f"results/{name}{'-quick' if quick else ''}")
     rows_cells = grid(exp, quick, checkpoints)
     summary = run_sweep([c for _, c in rows_cells], out, progress=progress, **sweep)

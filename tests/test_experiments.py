@@ -76,3 +76,21 @@ def test_cli_names_the_valid_experiments(capsys):
     assert main(["experiment", "table-9"]) == 2
     err = capsys.readouterr().err
     assert "dynamics-shift" in err and "layout-shift" in err
+
+
+def test_data_scale_trains_a_model_per_cell_and_scores_seen_and_unseen_shapes(tmp_path):
+    from adajepa_mini.experiments import data_scale_cells, run_data_scale
+    grid = data_scale_cells(True, tmp_path / "x")
+    assert [c.id for c in grid] == ["K1-n8", "K2-n8"]
+    assert grid[1].spec["collect"] == {"shapes": ["T", "L"], "trajectories": 16, "seed": 0}
+    full = data_scale_cells(False, tmp_path / "y")
+    assert len(full) == 9 and full[-1].spec["collect"]["shapes"] == ["T", "L", "Z", "+"]
+    r = run_data_scale(quick=True, out=tmp_path / "x", progress=False, workers=1)   # goals: the shipped split
+    assert not r["failed"] and len(r["rows"]) == 2 * 2
+    k1 = next(row for row in r["rows"] if row["model"] == "K1-n8" and row["method"] == "frozen")
+    assert set(k1["by_shape"]) == {"T", "L", "I"}
+    assert k1["seen"] == k1["by_shape"]["T"]                       # K=1 trains on T only
+    assert k1["unseen"] == (k1["by_shape"]["L"] + k1["by_shape"]["I"]) / 2
+    assert (tmp_path / "x" / "work" / "K2-n8" / "run" / "model.pt").is_file()
+    assert "| 2 | 16 | predlast+enclast |" in (tmp_path / "x" / "table.md").read_text()
+    assert r["largest_frozen"]["model"] == "K2-n8"
