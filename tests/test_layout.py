@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from adajepa_mini.model import ModelConfig
+
 from adajepa_mini.shipped import (ShippedBundle, decoder_beside, default_goal_source, load_shipped, shipped_dir,
                                   shipped_names)
 
@@ -59,7 +61,8 @@ def test_the_shipped_bundle_is_found_through_the_package():
     assert b.exists() and b.decoder.is_file() and b.goals.is_file()
     assert decoder_beside(b.checkpoint) == b.decoder
     model, payload, decoder, goals = load_shipped("pusht")
-    assert decoder is not None and goals == str(b.goals) and payload["model_config"] == model.cfg.to_dict()
+    # the recorded config is the model's (fields newer than the file, e.g. positions, take their defaults)
+    assert decoder is not None and goals == str(b.goals) and ModelConfig.from_dict(payload["model_config"]) == model.cfg
     with pytest.raises(FileNotFoundError, match="pusht"):  # the message lists what ships
         load_shipped("no_such_model")
 
