@@ -18,8 +18,8 @@
 #
 # **Time on a 2-core CPU:** full mode about 2-4 minutes per setting you run (10 problems, up to 20 CEM
 # MPC steps, shipped PushT checkpoint; the cells below run the frozen baseline and 2 settings, about
-# 3.5 minutes measured); add about 10 minutes the first time if no checkpoint is shipped. Quick mode
-# (`ADAJEPA_QUICK=1`): about 20 seconds.
+# 3.5 minutes measured; the experiment-grid cell at the end adds about 3, not measured); add about 10
+# minutes the first time if no checkpoint is shipped. Quick mode (`ADAJEPA_QUICK=1`): about 20 seconds.
 #
 # Pick which layers adapt (every preset, LoRA included), scale the learning rates, set the number of
 # gradient steps per MPC step, the buffer and the surprise gate (0 = update on every step, as in the paper),
@@ -105,3 +105,41 @@ figures.plot_cumulative(results, MAX_STEPS, "Ablation settings: success vs MPC s
 for md in notebook.result_tables("ablation*.md") + notebook.result_tables("tune_*.md"):
     display(Markdown(f"**{md.stem}**\n\n" + md.read_text()))
 print(len(notebook.result_tables("ablation*.md")) + len(notebook.result_tables("tune_*.md")), "precomputed ablation tables")
+
+# %% [markdown]
+# ## The paper's experiments as grids
+# `python -m adajepa_mini experiment NAME` runs a whole grid (settings x planners x methods x seeds) on the
+# sweep runner and writes `results/NAME/` (table, curves). Below: the table of any experiment run so far,
+# and any single cell of a grid re-run here from the widgets (in quick mode at the `--quick` size).
+
+# %%
+from adajepa_mini import experiments
+from adajepa_mini.sweep import run_cell
+
+for name in [*experiments.EXPERIMENTS, "data-scale"]:
+    table = notebook.result_tables(f"{name}/table.md")
+    print(f"{name}: " + (f"see results/{name}/table.md" if table else f"not run yet (python -m adajepa_mini experiment {name})"))
+
+grid = {name: experiments.grid(exp, quick=QUICK) for name, exp in experiments.EXPERIMENTS.items()}
+exp_w = widgets.Dropdown(options=list(grid), value="dynamics-shift", description="experiment")
+cell_w = widgets.Dropdown(description="cell")
+exp_w.observe(lambda ch: setattr(cell_w, "options", [c.id for _, c in grid[ch["new"]]]), names="value")
+cell_w.options = [c.id for _, c in grid[exp_w.value]]
+cell_out = widgets.Output()
+
+def run_grid_cell(experiment, cell_id):
+    """Run one cell of an experiment's grid in this kernel; returns its evaluate result."""
+    cell = next(c for _, c in grid[experiment] if c.id == cell_id)
+    result = run_cell(cell)
+    with cell_out:
+        cell_out.clear_output(wait=True)
+        print(f"{cell_id}: {result['success_rate']:.0%} of {result['n_episodes']} episodes solved")
+    return result
+
+run_w = widgets.Button(description="Run cell", button_style="primary")
+run_w.on_click(lambda _: run_grid_cell(exp_w.value, cell_w.value))
+display(widgets.VBox([widgets.HBox([exp_w, cell_w, run_w]), cell_out]))
+
+# %%
+one = run_grid_cell("dynamics-shift", "damping_50-gd-predlast+enclast-s0")   # headless: one cell
+assert one["n_episodes"] == (experiments.QUICK["episodes"] if QUICK else experiments.EPISODES)
