@@ -88,5 +88,6 @@ def data_scale_cell(spec: dict) -> dict[str, Any]:
     for shape in spec["shapes"]:
         for method in spec["methods"]:
             ev = {**spec["eval"], "checkpoint": str(run / "model.pt"), "shape": shape}
-            results.setdefault(shape, {})[method] = evaluate_cell({"eval": ev, "adapt": {"preset": method, "gate": 0.0}})
+            adapt = {"preset": method, "gate": 0.0}
+            results.setdefault(shape, {})[method] = evaluate_cell({"eval": ev, "adapt": adapt})
     return {"validation": metrics["epochs"][-1], "results": results}

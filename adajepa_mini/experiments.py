@@ -117,7 +117,8 @@ EXPERIMENTS: dict[str, Experiment] = {
     "latency": Experiment(
         "ms per replan (planning vs adaptation) and replans to success of every preset, CEM and GD, on one "
         "setting of each environment family",
-        (Setting("damping 50", "pointmaze", {**MAZE, "damping_scale": 50.0}), Setting("dark", "pusht", {"shift": "dark"})),
+        (Setting("damping 50", "pointmaze", {**MAZE, "damping_scale": 50.0}),
+         Setting("dark", "pusht", {"shift": "dark"})),
         methods=presets("frozen", *ALL_PRESETS)),
 }
 """the experiments by name"""
@@ -210,7 +211,8 @@ def table(rows: list[dict], max_steps: int) -> list[str]:
         pair = f"{p['only_adapted']} / {p['only_frozen']} (p={p['mcnemar_p']:.2f})" if p else ""
         ms = " | ".join("" if r.get(k) is None else f"{r[k]:g}" for k in ("plan_ms", "adapt_ms", "replans_to_success"))
         lines.append(f"| {r['setting']} | {r['planner']} | {r['method']} | {100 * a['success']:.1f} "
-                     f"({100 * a['ci95'][0]:.0f}-{100 * a['ci95'][1]:.0f}) | {100 * b['success']:.1f} | {pair} | {ms} |")
+                     f"({100 * a['ci95'][0]:.0f}-{100 * a['ci95'][1]:.0f}) | {100 * b['success']:.1f} | {pair} | "
+                     f"{ms} |")
     return lines
 
 
@@ -254,7 +256,8 @@ def gain_grids(rows: list[dict]) -> tuple[list[float], list[int], dict[tuple[str
     grids: dict[tuple[str, str], np.ndarray] = {}
     for r, m in named:
         g = grids.setdefault((r["setting"], m[3]), np.full((len(us), len(lrs)), np.nan))
-        g[us.index(int(m[2])), lrs.index(float(m[1]))] = 100 * (r[key]["success"] - frozen[(r["setting"], r["planner"])])
+        gain = r[key]["success"] - frozen[(r["setting"], r["planner"])]
+        g[us.index(int(m[2])), lrs.index(float(m[1]))] = 100 * gain
     return lrs, us, grids
 
 

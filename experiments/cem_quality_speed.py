@@ -58,7 +58,8 @@ def replan_ms(checkpoint: str, cem: dict, episodes: int, repeats: int = 3) -> fl
     torch.set_num_threads(1)
     model = load_checkpoint(checkpoint)[0]
     g = torch.Generator().manual_seed(0)
-    zh, ah = torch.randn(episodes, 3, model.obs_dim, generator=g), torch.randn(episodes, 2, model.action_dim, generator=g)
+    zh = torch.randn(episodes, 3, model.obs_dim, generator=g)
+    ah = torch.randn(episodes, 2, model.action_dim, generator=g)
     zg = torch.randn(episodes, model.obs_dim, generator=g)
     planner, cost = CEMPlanner(CEMConfig(**cem)), LatentCost(model.visual_dim, mode="all", alpha=0.0)
     gens = [torch.Generator().manual_seed(i) for i in range(episodes)]
