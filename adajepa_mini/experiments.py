@@ -30,7 +30,7 @@ from .compare import paired
 from .evaluation import wilson_interval
 from .reports import method_colour
 from .shipped import shipped_dir
-from .storage import atomic_write_bytes, atomic_write_json
+from .storage import atomic_write_bytes, atomic_write_figure, atomic_write_json
 from .sweep import Cell, run_sweep
 from .validation import check_choice
 
@@ -238,10 +238,7 @@ def plot(rows: list[dict], path: Path) -> None:
         ax.axis("off")
     axes[0, 0].set_ylabel("cumulative success %")
     axes[0, 0].legend(fontsize=7)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_write_figure(fig, path)
 
 
 def gain_grids(rows: list[dict]) -> tuple[list[float], list[int], dict[tuple[str, str], np.ndarray]]:
@@ -281,7 +278,7 @@ def heatmaps(rows: list[dict], path: Path) -> dict[tuple[str, str], np.ndarray]:
         ax.set(xticks=range(len(lrs)), xticklabels=[f"{v:g}" for v in lrs], yticks=range(len(us)),
                yticklabels=us, title=f"{setting}, {buf}", xlabel="lr scale", ylabel="gradient steps U")
     fig.colorbar(im, ax=axes.ravel().tolist(), label="success - frozen (points)")
-    out = io.BytesIO()
+    out = io.BytesIO()  # not atomic_write_figure: its tight layout does not fit a shared colour bar
     fig.savefig(out, format="png", dpi=110)
     atomic_write_bytes(path, out.getvalue())
     return grids
@@ -388,10 +385,7 @@ def plot_data_scale(rows: list[dict], path: Path) -> None:
         ax.set(xscale="log", xlabel="trajectories per shape", title=f"{part} shapes", ylim=(0, 100))
     axes[0].set_ylabel("success %")
     axes[1].legend(fontsize=6)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_write_figure(fig, path)
 
 
 def run_experiment(name: str, quick: bool = False, out: str | Path | None = None, progress: bool = True,

@@ -240,10 +240,8 @@ def models_table(paths: Sequence[str]) -> list[str]:
                          f"{100 * a['success_rate']:.1f} | {100 * b['success_rate']:.1f} | "
                          f"{100 * (b['success_rate'] - a['success_rate']):+.1f} | {pr['only_adapted']} / "
                          f"{pr['only_frozen']} (p={pr['mcnemar_p']:.2f}) |")
-    lines += ["", "Base and new checkpoints: " + "; ".join(
-        f"{read_result(b)['config']['checkpoint']} vs {read_result(n)['config']['checkpoint']}"
-        for b, n in list(zip(paths[::2], paths[1::2]))[:1])]
-    return lines
+        checkpoints = f"{base['config']['checkpoint']} vs {new['config']['checkpoint']}"
+    return lines + ["", f"Base and new checkpoints: {checkpoints}"]
 
 
 def maze_panels(result: dict, method: str | None, n: int) -> tuple[list[dict], str]:
