@@ -96,12 +96,13 @@ RECIPES: dict[str, Recipe] = {
     "quick": Recipe(shapes=("T",), trajectories=1000, train_steps=1800, train_minutes=8.0, decoder_minutes=1.0,
                     reconstruction_weight=1.0, about="a PushT (T, 64 px) model in <= 10 minutes on 2 CPU cores"),
     "pusht": Recipe(shapes=("T",), trajectories=1000, train_steps=5000, train_minutes=85.0, decoder_minutes=5.0,
-                    reconstruction_weight=1.0, ship_as="pusht",
-                    about="the shipped default PushT checkpoint (<= 90 minutes)"),
+                    reconstruction_weight=1.0, preset="rope", batch_size=32, ship_as="pusht",
+                    about="the shipped default PushT checkpoint, rope predictor (about 40 minutes)"),
     "pushobj": Recipe(shapes=("T", "L", "Z", "+"), trajectories=2000, train_steps=5000, train_minutes=85.0,
-                      decoder_minutes=5.0, reconstruction_weight=1.0, ship_as="pushobj",
+                      decoder_minutes=5.0, reconstruction_weight=1.0, preset="rope", batch_size=32, ship_as="pushobj",
                       unseen_shapes=("I", "smallT", "square"),
-                      about="the shipped PushObj (T, L, Z, +) checkpoint, with goals of unseen shapes (<= 90 minutes)"),
+                      about="the shipped PushObj (T, L, Z, +) checkpoint, rope predictor, with goals of unseen shapes "
+                            "(about 45 minutes)"),
     "pointmaze": Recipe(shapes=(), env="pointmaze", maze="medium", trajectories=1000, train_steps=1200,
                         train_minutes=12.0, decoder_minutes=1.0, reconstruction_weight=1.0, ship_as="pointmaze",
                         ship_decoder=False,
@@ -119,12 +120,13 @@ RECIPES["pointmaze_rope"] = replace(RECIPES["pointmaze"], preset="rope", batch_s
                                     ship_as="pointmaze_rope",
                                     about="pointmaze with the rope predictor (cached rollouts: about 2x faster "
                                           "CEM) in <= 15 minutes on one CPU thread")
-# the next PushT / PushObj models (issues 17 and 19): today's frictionless pusher-block contact (the shipped ones
-# were trained with friction 1) and the rope predictor, whose cached rollouts plan CEM about 2x faster
-RECIPES["pusht_rope"] = replace(RECIPES["pusht"], preset="rope", batch_size=32, ship_as="pusht_rope",
-                                about="pusht with frictionless contact and the rope predictor (the next default)")
-RECIPES["pushobj_rope"] = replace(RECIPES["pushobj"], preset="rope", batch_size=32, ship_as="pushobj_rope",
-                                  about="pushobj with frictionless contact and the rope predictor (the next default)")
+RECIPES["pusht_rope"], RECIPES["pushobj_rope"] = RECIPES["pusht"], RECIPES["pushobj"]  # their names before promotion
+# the paper's predictor (learned absolute positions, batch 64 windows of 4 frames) on the same data: the
+# predictor of the previous shipped checkpoints (results/v1/, which were also trained with pusher-block friction 1)
+RECIPES["pusht_absolute"] = replace(RECIPES["pusht"], preset="default", batch_size=64, ship_as=None,
+                                    about="pusht with the paper's predictor (absolute positions; not shipped)")
+RECIPES["pushobj_absolute"] = replace(RECIPES["pushobj"], preset="default", batch_size=64, ship_as=None,
+                                      about="pushobj with the paper's predictor (absolute positions; not shipped)")
 # the same with the shape-moment read-out: latents that carry the block angle (probe R^2 >= 0.8)
 RECIPES["pusht_shape"] = replace(RECIPES["pusht"], shape_weight=0.3, ship_as="pusht_shape",
                                  about="pusht + the shape-moment read-out (latents that carry the block angle)")

@@ -39,6 +39,9 @@ from .result_files import read_result, rerun_command, slim
 from .storage import atomic_write_bytes, atomic_write_figure
 
 STRONG_SHIFTS = ("blur", "snp1", "snp5", "dark")
+MULTI_SHAPE_MODELS = ("pushobj",)
+"""checkpoint stems of the multi-shape model, on whose seen shapes the paper finds adaptation specialising it
+(the adaptation issue's target: >= +5 points; a single-shape model's clean rows: >= frozen - 2)"""
 """shifts where the adaptation issue asks for +10 points"""
 MADE_BY = "Table made by: "
 
@@ -95,7 +98,8 @@ def evaluations_table(specs: Sequence[str]) -> list[str]:
 
 # --------------------------------------------------------------------------------- adaptation
 def target(cfg: dict, frozen: float, adapted: float) -> str:
-    """The adaptation issue's target for this row and whether it is met (PointMaze: the PointMaze issue's:
+    """The adaptation issue's target for this row and whether it is met (clean PushT: >= frozen - 2 points; the
+    multi-shape model's seen shapes: >= +5; unseen shapes: >= 1.3x; strong visual shifts: >= +10; PointMaze: the PointMaze issue's:
     the medium maze's frozen model >= 70%, adapted >= frozen under a dynamics shift, unseen layouts +10)."""
     shift, shape, delta = cfg.get("shift"), cfg["shape"], adapted - frozen
     if cfg.get("env") == "pointmaze":
@@ -110,6 +114,10 @@ def target(cfg: dict, frozen: float, adapted: float) -> str:
         goal, ok = ">= +10", delta >= 0.10 - 1e-9
     elif shift is None and shape in UNSEEN_SHAPES:
         goal, ok = ">= 1.3x", adapted >= 1.3 * frozen and delta >= 0
+    elif shift is None and Path(cfg.get("checkpoint") or "").stem in MULTI_SHAPE_MODELS:
+        goal, ok = ">= +5", delta >= 0.05 - 1e-9
+    elif shift is None:
+        goal, ok = ">= frozen - 2", delta >= -0.02 - 1e-9
     else:
         goal, ok = ">= frozen", delta >= -1e-9
     return f"{goal}: {'met' if ok else '**MISSED**'}"

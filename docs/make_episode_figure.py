@@ -4,7 +4,7 @@
 ``adajepa_mini/checkpoints/pusht.pt`` twice on the same start and goal through ``mpc.run_episodes``, once
 frozen and once with the default test-time adaptation (``AdaptConfig()``: predlast+enclast, recent5,
 U=1, surprise gate 0.05), and writes ``docs/episode.png``. The default episode (shift ``dark``, GD
-planner, evaluation seed 1, episode 33) is one of the 13 of 150 in ``results/shift_dark_gd.json`` that
+planner, evaluation seed 1, episode 33) is one of the 13 of 150 in ``results/v1/shift_dark_gd.json`` that
 the adapted model solves and the frozen one does not (7 went the other way). Run alone it follows the
 recorded trajectories to within 0.2 px (``compare`` planned 50 episodes in one batch, and batched and
 single planning agree only up to float rounding).

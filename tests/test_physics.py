@@ -175,12 +175,12 @@ def test_every_env_built_for_a_checkpoint_gets_the_physics_of_its_training_data(
 
 
 @pytest.mark.parametrize("name", ["pusht", "pushobj"])
-def test_the_shipped_checkpoints_keep_the_friction_they_were_trained_with(name):
+def test_the_shipped_checkpoints_plan_in_the_frictionless_physics_they_were_trained_in(name):
     bundle = ShippedBundle(name)
     if not bundle.exists():
         pytest.skip(f"{name} is not shipped")
-    assert episode_physics(bundle.checkpoint) == {"contact_friction": 1.0, "inertia": "true"}
-    assert recorded_physics(recorded_env_settings(bundle.goals)) == {"contact_friction": 1.0, "inertia": "true"}
+    assert episode_physics(bundle.checkpoint) == {"contact_friction": 0.0, "inertia": "true"}
+    assert recorded_physics(recorded_env_settings(bundle.goals)) == {"contact_friction": 0.0, "inertia": "true"}
 
 
 def test_fresh_exploration_for_the_diagnostic_uses_the_given_physics():

@@ -25,8 +25,10 @@ from adajepa_mini.storage import atomic_write_json, round_floats
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "results"
 SHIPPED_PUSHT = REPO / "adajepa_mini" / "checkpoints" / "pusht.pt"
-MADE_TABLES = sorted(p for p in RESULTS.glob("*.md") if tables.MADE_BY in p.read_text())
-SUMMARIES = sorted(RESULTS.glob("*.json"))
+TABLE_DIRS = (RESULTS, RESULTS / "v1", RESULTS / "pusht", RESULTS / "pushobj")
+"""folders of compare summaries and the tables made from them (v1: the previous shipped checkpoints)"""
+MADE_TABLES = sorted(p for d in TABLE_DIRS for p in d.glob("*.md") if tables.MADE_BY in p.read_text())
+SUMMARIES = sorted(p for d in TABLE_DIRS for p in d.glob("*.json"))
 
 
 @pytest.fixture(scope="module")
@@ -43,26 +45,26 @@ def test_committed_results_are_summaries_with_their_episode_records():
         assert "results" not in s and not isinstance(s.get("episodes"), list), f"{path.name} holds episode traces"
         assert path.stat().st_size < 100_000, f"{path.name} is {path.stat().st_size} bytes: not a summary"
         assert s["episodes_file"] == path.stem + EPISODES_SUFFIX and episodes_path(path).is_file()
-    sidecars = {p.name for p in RESULTS.glob("*" + EPISODES_SUFFIX)}
-    assert sidecars == {episodes_path(p).name for p in SUMMARIES}, "a sidecar without its summary"
+    sidecars = {p for d in TABLE_DIRS for p in d.glob("*" + EPISODES_SUFFIX)}
+    assert sidecars == {episodes_path(p) for p in SUMMARIES}, "a sidecar without its summary"
 
 
-@pytest.mark.parametrize("path", MADE_TABLES, ids=lambda p: p.name)
+@pytest.mark.parametrize("path", MADE_TABLES, ids=lambda p: str(p.relative_to(RESULTS)))
 def test_committed_tables_regenerate_byte_for_byte(path, tmp_path, monkeypatch):
     text = path.read_text()
     argv = shlex.split(text.rsplit(tables.MADE_BY, 1)[1].strip().strip("`"))[3:]  # after python -m adajepa_mini.tables
-    out = tmp_path / path.name
-    assert argv[1] == f"results/{path.name}"
+    out, name = tmp_path / path.name, str(path.relative_to(REPO))
+    assert argv[1] == name
     argv[1] = str(out)
     monkeypatch.chdir(REPO)  # the tables name their inputs relative to the repository
     assert tables.main(argv) == 0
-    assert out.read_text().replace(str(out), f"results/{path.name}") == text
+    assert out.read_text().replace(str(out), name) == text
     if argv[0] == "adaptation":  # the bar chart beside it: a PNG of the committed chart's size
         png, committed = out.with_suffix(".png").read_bytes(), path.with_suffix(".png").read_bytes()
         assert png[:8] == b"\x89PNG\r\n\x1a\n" and png[16:24] == committed[16:24]
 
 
-@pytest.mark.parametrize("path", [p for p in SUMMARIES if p.with_suffix(".md").exists()], ids=lambda p: p.name)
+@pytest.mark.parametrize("path", [p for p in SUMMARIES if p.with_suffix(".md").exists()], ids=lambda p: str(p.relative_to(RESULTS)))
 def test_compare_tables_regenerate_from_summaries(path):
     """Every compare's own table (rows above its command line) comes back from the summary alone."""
     s = read_result(path)

@@ -449,7 +449,7 @@ def test_default_checkpoint_missing_is_a_clear_error(monkeypatch, tmp_path):
     import viewer
     import viewer.bundle
 
-    monkeypatch.setitem(viewer.bundle.DEFAULT_CHECKPOINTS, "pushobj", tmp_path / "missing.pt")
+    monkeypatch.setitem(viewer.bundle.DEFAULT_CHECKPOINTS, viewer.bundle.DEFAULT_ENV, tmp_path / "missing.pt")
     with pytest.raises(FileNotFoundError, match="--checkpoint"):
         viewer.launch(port=free_port())
 

@@ -28,8 +28,11 @@ DEFAULT_CHECKPOINTS = {"pushobj": ShippedBundle(DEFAULT_NAME).checkpoint,
                        "pointmaze": ShippedBundle("pointmaze").checkpoint}
 """the model each environment family plays unless ``--checkpoint`` names one of its own"""
 DEFAULT_CHECKPOINT = DEFAULT_CHECKPOINTS["pushobj"]
-DEFAULT_ENV = "pushobj"
-"""the environment the viewer starts on unless ``--env`` or ``--checkpoint`` says otherwise"""
+DEFAULT_ENV = "pointmaze"
+"""the environment the viewer starts on unless ``--env`` or ``--checkpoint`` says otherwise: PointMaze, whose
+start (``spec.MAZE_SHOWCASE``, damping 50) is a setting where adaptation changes the outcome on average
+(+20 points with GD on seeds 0-2); on PushT / PushObj the paper's loop costs a few points in distribution and
+gains nothing measurable under the visual shifts (results/README.md)"""
 
 
 @dataclass
@@ -89,9 +92,9 @@ def load_bundles(checkpoint: str | Path | None = None, data: str | None = None,
     """({env family: bundle}, the family to start on) for the viewer.
 
     ``checkpoint`` (with ``data`` and ``decoder``) is the model of the family it was trained on; without
-    one they go with the shipped model of ``env`` (default ``pushobj``: the shipped ``pusht``). Every other
-    family plays its shipped model if it ships (one that fails to load is skipped with a warning). The
-    viewer starts on ``env``, else the checkpoint's family, else PushObj. Every model goes to ``device``.
+    one they go with the shipped model of ``env`` (default :data:`DEFAULT_ENV`; ``pushobj``: the shipped
+    ``pusht``). Every other family plays its shipped model if it ships (one that fails to load is skipped with
+    a warning). The viewer starts on ``env``, else the checkpoint's family, else :data:`DEFAULT_ENV`. Every model goes to ``device``.
     """
     resolve_device(device)
     if env is not None:

@@ -39,7 +39,7 @@ class AdaptConfig:
     """U: gradient steps per adaptation (0: record losses only)"""
     pred_lr: float = 5e-4
     """lr of everything outside the image encoder (the paper's 5e-4; best of x1/x3/x10 of 5e-5 on the
-    dark-shift tuning seed, results/ablation_T_dark_gd_seed100.md)"""
+    dark-shift tuning seed, results/v1/ablation_T_dark_gd_seed100.md)"""
     enc_lr: float = 1e-4
     """lr of image-encoder parameters (10x the paper's 1e-5, chosen with pred_lr on the tuning seed)"""
     lr_scale: float = 1.0
@@ -61,7 +61,7 @@ class AdaptConfig:
     """surprise gate: update only when the loss named by ``gate_on`` before the update exceeds this
     (latent MSE; 0 = always, the paper's loop and the default). An option, shown as its own row: on the
     shipped PushT model (validation loss 0.006; clean MPC transitions 0.005 median / 0.065 at the 99th
-    percentile, dark 0.2, snp 0.3-0.6) 0.05, chosen on tuning seed 100 (results/tune_gate*_seed100.md),
+    percentile, dark 0.2, snp 0.3-0.6) 0.05, chosen on tuning seed 100 (results/v1/tune_gate*_seed100.md),
     leaves clean episodes frozen"""
     gate_on: str = "buffer"
     """what the gate looks at: "buffer" (the adaptation loss on the whole buffer: a lone contact spike
