@@ -32,6 +32,7 @@ from typing import Sequence
 
 import numpy as np
 
+from .adaptation import AdaptConfig
 from .envs import UNSEEN_SHAPES
 from .evaluation import GOAL_FILTERS, EvalConfig, goal_statistics, make_problems, maze_setting
 from .reports import ADAPTED_COLOUR, FROZEN_COLOUR
@@ -137,6 +138,22 @@ def setting_of(cfg: dict) -> str:
     return cfg["shape"] + (f" / {cfg['shift']}{level}" if cfg.get("shift") else " (clean)")
 
 
+LABEL_SKIP = ("preset", "custom", "buffer_size", "batched", "chunk_rows")
+"""adaptation fields a row label never names (the preset is the name; the rest do not change what is learned)"""
+
+
+def method_label(name: str, method: dict) -> str:
+    """The method's name plus the adaptation settings its run changed from the defaults, e.g.
+    ``predlast+enclast (enc_lr 1e-05)``: rows of one preset with other settings stay apart."""
+    ran = method.get("config", {}).get("adapt")
+    if not ran:
+        return name
+    default = AdaptConfig(preset=ran["preset"]).to_dict()
+    changed = [f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}" for k, v in ran.items()
+               if k not in LABEL_SKIP and k in default and v != default[k]]
+    return f"{name} ({', '.join(changed)})" if changed else name
+
+
 def adaptation_rows(s: dict, clean: dict | None) -> list[str]:
     """Table rows of one compare summary."""
     cfg, methods, curves = s["config"], s["methods"], s["pred_error_curves"]
@@ -150,7 +167,7 @@ def adaptation_rows(s: dict, clean: dict | None) -> list[str]:
         if name == "frozen":
             continue
         pr = s["paired"][name]
-        out.append(f"| {setting_of(cfg)} | {cfg['planner']} | {name} | {pct(f)} | {pct(a)} | "
+        out.append(f"| {setting_of(cfg)} | {cfg['planner']} | {method_label(name, a)} | {pct(f)} | {pct(a)} | "
                    f"{100 * (a['success_rate'] - f['success_rate']):+.1f} | {pr['only_adapted']} / {pr['only_frozen']} "
                    f"(p={pr['mcnemar_p']:.2f}) | {err_span(curves['frozen'])} | {err_span(curves[name])} | {drop} | "
                    f"{100 * a.get('adapt_update_fraction', 1.0):.1f}% | {target(cfg, f['success_rate'], a['success_rate'])} |")
@@ -167,7 +184,7 @@ def adaptation_table(summaries: Sequence[dict], clean: dict | None) -> list[str]
     for s in summaries:
         lines += adaptation_rows(s, clean)
         for name, m in s["methods"].items():
-            means.setdefault(name, []).append(m["success_rate"])
+            means.setdefault(method_label(name, m), []).append(m["success_rate"])
     lines += ["", "Mean over these rows: " + ", ".join(f"{k} {100 * np.mean(v):.1f}%" for k, v in means.items()),
               "", "Commands:", ""]
     return lines + [f"- `{s['command']}`" for s in summaries]

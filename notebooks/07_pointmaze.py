@@ -17,7 +17,7 @@
 # # 7. PointMaze: dynamics shifts and unseen layouts
 #
 # **Time on a 2-core CPU:** full mode about 2 minutes with the two shipped PointMaze checkpoints (10
-# medium-maze episodes under low mass and 10 on the held-out layouts, frozen and adapted, GD, up to 20 MPC
+# medium-maze episodes under damping 50 and 10 on the held-out layouts, frozen and adapted, GD, up to 20 MPC
 # steps, and one paired episode for the widget); add about 12 + 40 minutes the first time if the
 # checkpoints are missing (`recipe pointmaze` and `recipe pointmaze_diverse` are trained). Quick mode
 # (`ADAJEPA_QUICK=1`): about 10 seconds (two tiny models trained on 24 trajectories each, 2 episodes of 3
@@ -138,20 +138,22 @@ for name in ("pointmaze", "pointmaze_diverse"):
 print("planning objective (cost mode, alpha):", {k: v for k, v in PLANNING_OBJECTIVES.items() if k != "pushobj"})
 
 # %% [markdown]
-# ## Frozen vs adaptive under low mass
+# ## Frozen vs adaptive under high damping
 # The same medium-maze tasks (seed 100: start and goal more than 3 cells apart) for both runs, each in an
-# env whose ball has 0.2 times the mass; GD planner; the library's default adaptation (`AdaptConfig()`:
+# env whose joint damping is 50 times the training data's (the setting where adaptation wins most back on
+# seeds 0-2: 34 -> 54%; low mass, the paper's other shift, does not hurt the frozen model here); GD
+# planner; the library's default adaptation (`AdaptConfig()`:
 # `predlast+enclast`, a recent-5 buffer, one Adam step after every MPC step, as in the paper). Paired:
 # the only difference is the adapter.
 
 # %%
 nm, model = models["pointmaze"]
 adapt_cfg = AdaptConfig()
-problems = notebook.notebook_problems(nm, EPISODES, seed=SEED, maze="medium", mass_scale=0.2)
+problems = notebook.notebook_problems(nm, EPISODES, seed=SEED, maze="medium", damping_scale=50.0)
 results = {"frozen": collect_records(model, problems, mpc),
            adapt_cfg.preset: collect_records(model, problems, mpc, make_adapter_factory(adapt_cfg)(model, len(problems)))}
 display(Markdown(reports.markdown_table(reports.summary_rows(results))))
-figures.plot_cumulative(results, MAX_STEPS, f"PointMaze medium, mass 0.2, GD: frozen vs {adapt_cfg.preset}");
+figures.plot_cumulative(results, MAX_STEPS, f"PointMaze medium, damping 50, GD: frozen vs {adapt_cfg.preset}");
 
 # %% [markdown]
 # (The position error is in maze cells here.) Which episodes changed, and how many MPC steps updated the
@@ -176,7 +178,7 @@ paired_summary(results)
 
 # %%
 figures.plot_maze_episode_panels(inspection.maze_episode_panels(*results.values(), adapt_cfg.preset, PANELS),
-                                 f"PointMaze medium, mass 0.2, GD: frozen vs {adapt_cfg.preset}");
+                                 f"PointMaze medium, damping 50, GD: frozen vs {adapt_cfg.preset}");
 
 # %% [markdown]
 # ## Frozen vs adaptive on unseen layouts
@@ -208,7 +210,7 @@ figures.plot_maze_episode_panels(inspection.maze_episode_panels(*unseen.values()
 # %%
 out = widgets.Output()
 
-def run_paired(mass_scale: float = 0.2, damping_scale: float = 1.0, episode: int = 0) -> dict:
+def run_paired(mass_scale: float = 1.0, damping_scale: float = 50.0, episode: int = 0) -> dict:
     """One medium-maze problem (seed SEED, this episode) under these dynamics, frozen and adapted; draws the
     same-actions demo and both paths. Returns {method: [its EpisodeRecord]}."""
     one = notebook.notebook_problems(nm, episode + 1, seed=SEED, maze="medium", mass_scale=mass_scale,
@@ -225,8 +227,8 @@ def run_paired(mass_scale: float = 0.2, damping_scale: float = 1.0, episode: int
         plt.show()
     return pair
 
-mass_w = widgets.FloatLogSlider(value=0.2, base=10, min=-1, max=1, step=0.1, description="mass scale")
-damping_w = widgets.FloatSlider(value=1.0, min=0.0, max=100.0, step=1.0, description="damping scale")
+mass_w = widgets.FloatLogSlider(value=1.0, base=10, min=-1, max=1, step=0.1, description="mass scale")
+damping_w = widgets.FloatSlider(value=50.0, min=0.0, max=100.0, step=1.0, description="damping scale")
 episode_w = widgets.IntSlider(value=0, min=0, max=EPISODES - 1, description="episode")
 button = widgets.Button(description="Run", button_style="primary")
 button.on_click(lambda _: run_paired(mass_w.value, damping_w.value, episode_w.value))
@@ -234,11 +236,11 @@ display(widgets.VBox([widgets.HBox([mass_w, damping_w]), widgets.HBox([episode_w
 
 # %% [markdown]
 # Headless (and as a starting point): the callback called directly, on the first episode where frozen and
-# adapted disagree above, under the paper's high damping.
+# adapted disagree above, under damping 50.
 
 # %%
 differs = next((k for k, (f, a) in enumerate(zip(*results.values())) if f.success != a.success), 0)
-pair = run_paired(1.0, 20.0, differs)
+pair = run_paired(1.0, 50.0, differs)
 assert all(len(r) == 1 and r[0].index == differs for r in pair.values())
 
 # %% [markdown]
@@ -274,5 +276,5 @@ for md in notebook.result_tables("pointmaze/*_gd.md") + notebook.result_tables("
 assert all(nm.env == "pointmaze" for nm, _ in models.values())
 assert all(len(r) == EPISODES for r in (*results.values(), *unseen.values()))
 assert {p.goal.shape for p in unseen_problems} <= {f"heldout{k}" for k in range(len(held_out))}
-assert all(p.env.mass_scale == 0.2 for p in problems)
+assert all(p.env.damping_scale == 50.0 for p in problems)
 assert set(demo["states"]) == {"default", "mass 0.2", "damping 20", "damping 50"}

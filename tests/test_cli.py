@@ -291,21 +291,27 @@ def _code_commands(block: str) -> list[str]:
     return found
 
 
+RESULT_DIRS = ("", "v1", "pusht", "pushobj", "pushobj_small")
+"""the folders under results/ whose tables and summaries record their commands"""
+
+
 def _documented_commands(records: bool = False) -> list[str]:
     """``python -m adajepa_mini ...`` commands in the README, docs/ and results/README.md (instructions), or
     with ``records`` those the result files record (each result's markdown and summary: how it was typed
     then, under the defaults of then), without placeholders (CKPT, DIR, <command>, ...)."""
+    folders = [REPO / "results" / d for d in RESULT_DIRS]
     if records:
-        pages = [p for p in sorted((REPO / "results").glob("*.md")) if p.name != "README.md"]
+        pages = [p for d in folders for p in sorted(d.glob("*.md")) if p.name != "README.md"]
     else:
-        pages = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md")), REPO / "results" / "README.md"]
+        pages = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md")),
+                 *(d / "README.md" for d in folders)]
     found = []
     for text in (p.read_text() for p in pages if p.is_file()):
         for block in re.findall(r"```[a-z]*\n(.*?)```", text, flags=re.S):
             found += _code_commands(block)
         prose = re.sub(r"```.*?```", "", text, flags=re.S).replace("\n", " ")
         found += re.findall(r"`python -m adajepa_mini ([^`]*)`", prose)  # inline code, possibly wrapped
-    for p in sorted((REPO / "results").glob("*.json")) if records else ():
+    for p in (p for d in folders for p in sorted(d.glob("*.json"))) if records else ():
         command = json.loads(p.read_text()).get("command", "")
         if command.startswith("python -m adajepa_mini "):
             found.append(command[len("python -m adajepa_mini "):])
@@ -364,8 +370,8 @@ def test_documented_commands_still_parse_and_validate(command):
 
 
 def test_tables_is_a_command(capsys):
-    assert cli.main(["tables", "command", str(REPO / "results" / "shape_T_gd.json")]) == 0
-    assert capsys.readouterr().out.startswith("python -m adajepa_mini compare --checkpoint")
+    assert cli.main(["tables", "command", str(REPO / "results" / "pusht" / "clean_gd.json")]) == 0
+    assert capsys.readouterr().out.startswith("python -m adajepa_mini --threads 1 compare --checkpoint")
     assert cli.main(["tables", "--help"]) == 0 and "evaluations" in capsys.readouterr().out
 
 

@@ -25,7 +25,7 @@ from adajepa_mini.storage import atomic_write_json, round_floats
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "results"
 SHIPPED_PUSHT = REPO / "adajepa_mini" / "checkpoints" / "pusht.pt"
-TABLE_DIRS = (RESULTS, RESULTS / "v1", RESULTS / "pusht", RESULTS / "pushobj")
+TABLE_DIRS = (RESULTS, RESULTS / "v1", RESULTS / "pusht", RESULTS / "pushobj", RESULTS / "pushobj_small")
 """folders of compare summaries and the tables made from them (v1: the previous shipped checkpoints)"""
 MADE_TABLES = sorted(p for d in TABLE_DIRS for p in d.glob("*.md") if tables.MADE_BY in p.read_text())
 SUMMARIES = sorted(p for d in TABLE_DIRS for p in d.glob("*.json"))
