@@ -25,6 +25,7 @@ from adajepa_mini.planning import CEMConfig, GDConfig
 from adajepa_mini.recipes import RECIPES, RecipeRun
 from adajepa_mini.result_files import read_result
 from adajepa_mini.train import TrainConfig, is_run_dir
+from test_tables import TABLE_DIRS  # the result folders (tests/ is on sys.path: no __init__.py)
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = REPO / "adajepa_mini" / "checkpoints" / "pusht.pt"
@@ -291,15 +292,11 @@ def _code_commands(block: str) -> list[str]:
     return found
 
 
-RESULT_DIRS = ("", "v1", "pusht", "pushobj", "pushobj_small")
-"""the folders under results/ whose tables and summaries record their commands"""
-
-
 def _documented_commands(records: bool = False) -> list[str]:
     """``python -m adajepa_mini ...`` commands in the README, docs/ and results/README.md (instructions), or
     with ``records`` those the result files record (each result's markdown and summary: how it was typed
     then, under the defaults of then), without placeholders (CKPT, DIR, <command>, ...)."""
-    folders = [REPO / "results" / d for d in RESULT_DIRS]
+    folders = TABLE_DIRS  # the folders of result tables and summaries (test_tables owns the list)
     if records:
         pages = [p for d in folders for p in sorted(d.glob("*.md")) if p.name != "README.md"]
     else:
