@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, fields
+from typing import Callable
 
 import torch
 import torch.nn as nn
@@ -274,16 +275,38 @@ class WorldModel(nn.Module):
         planned normalised actions. B0 must be 1 (broadcast) or divide B: history row e serves rows
         e*N .. e*N+N-1 with N = B // B0 (episode-major stacking, B = E*N).
         """
-        B, H, _ = actions.shape
+        return self.rollout_from(z_hist, a_hist)(actions)
+
+    def rollout_from(self, z_hist: Tensor, a_hist: Tensor | None) -> Callable[[Tensor], Tensor]:
+        """``actions -> rollout(z_hist, a_hist, actions)``, with the work that does not depend on the actions
+        done once: a planner rolls out many action sequences from one state. A rope predictor passes the
+        executed history frames here, once per history row, and folds its rotations into position weights
+        on the first call of each horizon; a sliding absolute window re-runs the whole window every step."""
         B0, h, _ = z_hist.shape
         if a_hist is None:
-            a_hist = actions.new_zeros(B0, 0, actions.shape[-1])
-        if not 1 <= h <= self.cfg.history or a_hist.shape[:2] != (B0, h - 1) or B % B0:
-            raise ValueError(f"bad rollout shapes: z_hist {tuple(z_hist.shape)} (h <= "
-                             f"{self.cfg.history}), a_hist {tuple(a_hist.shape)}, actions {tuple(actions.shape)}")
-        if self.predictor.rope:
-            return self._cached_rollout(z_hist, a_hist, actions)
-        z_hist, a_hist = _rows(z_hist, B), _rows(a_hist, B)
+            a_hist = z_hist.new_zeros(B0, 0, self.cfg.action_dim_in)
+        if not 1 <= h <= self.cfg.history or a_hist.shape[:2] != (B0, h - 1):
+            raise ValueError(f"bad rollout shapes: z_hist {tuple(z_hist.shape)} (h <= {self.cfg.history}), "
+                             f"a_hist {tuple(a_hist.shape)} (need ({B0}, {h - 1}, ...))")
+        caches, qkv_at = None, {}
+        if self.predictor.rope and h > 1:
+            _, caches = self.predictor.extend(torch.cat([z_hist[:, :-1], self.action_encoder(a_hist)], -1), None)
+
+        def roll(actions: Tensor) -> Tensor:
+            B, H, _ = actions.shape
+            if B % B0:
+                raise ValueError(f"bad rollout shapes: {B} action rows for {B0} history rows (need a multiple)")
+            if not self.predictor.rope:
+                return self._window_rollout(_rows(z_hist, B), _rows(a_hist, B), actions)
+            if H not in qkv_at:
+                qkv_at[H] = self.predictor.position_weights(h + H - 1)
+            rows = None if caches is None else [(_rows(kv, B), pos) for kv, pos in caches]
+            return self._cached_rollout(_rows(z_hist[:, -1:], B), rows, qkv_at[H], actions)
+        return roll
+
+    def _window_rollout(self, z_hist: Tensor, a_hist: Tensor, actions: Tensor) -> Tensor:
+        """Rollout of an absolute-position predictor: every step re-runs the last <= history frames."""
+        H = actions.shape[1]
         zw, aw = z_hist, torch.cat([a_hist, actions[:, :1]], dim=1)
         out = [z_hist[:, -1]]
         for k in range(H):
@@ -294,18 +317,13 @@ class WorldModel(nn.Module):
                 aw = torch.cat([aw, actions[:, k + 1: k + 2]], dim=1)[:, -self.cfg.history:]
         return torch.stack(out, dim=1)
 
-    def _cached_rollout(self, z_hist: Tensor, a_hist: Tensor, actions: Tensor) -> Tensor:
-        """:meth:`rollout` of a rope predictor: the executed history frames pass once for every history row
-        (they are the same for all of its planned sequences), then each planned step passes one frame."""
-        B, H, _ = actions.shape
-        caches = None
-        if z_hist.shape[1] > 1:
-            _, caches = self.predictor.extend(torch.cat([z_hist[:, :-1], self.action_encoder(a_hist)], -1), None)
-            caches = [(_rows(k, B), _rows(v, B), pos) for k, v, pos in caches]
-        z, emb = _rows(z_hist[:, -1:], B), self.action_encoder(actions)
+    def _cached_rollout(self, z: Tensor, caches: list | None, qkv_at: list, actions: Tensor) -> Tensor:
+        """Rollout of a rope predictor from the current latents z (B, 1, obs_dim) after the cached history
+        frames: each planned step passes one frame."""
+        emb = self.action_encoder(actions)
         out = [z[:, 0]]
-        for k in range(H):
-            pred, caches = self.predictor.extend(torch.cat([z, emb[:, k:k + 1]], -1), caches)
+        for k in range(actions.shape[1]):
+            pred, caches = self.predictor.extend(torch.cat([z, emb[:, k:k + 1]], -1), caches, qkv_at)
             z = pred + z if self.cfg.predict_delta else pred
             out.append(z[:, 0])
         return torch.stack(out, dim=1)

@@ -3,7 +3,8 @@
 Planners work in *normalised* action space (the zero action is the data mean) and plan E episodes
 in one batch. The model is duck-typed: it needs ``obs_dim``, ``visual_dim`` and
 ``rollout(z_hist, a_hist, actions) -> (B, H+1, obs_dim)`` (current latent first, then the H predicted
-latents; CEM passes one history row per episode for its E x N candidate rows, episode-major), and
+latents; CEM passes one history row per episode for its E x N candidate rows, episode-major), optionally
+``rollout_from(z_hist, a_hist) -> (actions -> rollout)`` to do the action-independent work once, and
 ``action_dim`` when a plan starts with neither an action history nor an initial plan.
 Planners never build gradients for model parameters and never change the model (put it in eval mode
 yourself if it has dropout or BatchNorm).
@@ -157,6 +158,15 @@ def _prepare(horizon: int, z_hist: Tensor, a_hist: Tensor | None, z_goal: Tensor
     return _batch(z_hist, n_ep), _batch(a_hist, n_ep), _batch(z_goal, n_ep), init
 
 
+def rollout_fn(model: Any, z_hist: Tensor, a_hist: Tensor | None) -> Callable[[Tensor], Tensor]:
+    """``actions -> model.rollout(z_hist, a_hist, actions)``: the model's ``rollout_from`` where it has one
+    (it does the work that does not depend on the actions once per planning call)."""
+    prepare = getattr(model, "rollout_from", None)
+    if prepare is not None:
+        return prepare(z_hist, a_hist)
+    return lambda actions: model.rollout(z_hist, a_hist, actions)
+
+
 def _clamp(actions: Tensor, bound: float | None) -> Tensor:
     return actions if bound is None else actions.clamp(-bound, bound)
 
@@ -248,17 +258,18 @@ class CEMPlanner:
         n_ep, n = mean.shape[0], cfg.samples
         std = torch.full_like(mean, cfg.init_std)
         zg = z_goal.repeat_interleave(n, dim=0)  # the history stays one row per episode: rollout shares it
+        roll = rollout_fn(model, z_hist, a_hist)
         history = mean.new_empty(n_ep, cfg.iterations)
         for it in range(cfg.iterations):
             noise = self._noise(n_ep, mean, generators)
             cand = _clamp(mean.unsqueeze(1) + std.unsqueeze(1) * noise, cfg.action_clamp)
-            cost = cost_fn(model.rollout(z_hist, a_hist, cand.flatten(0, 1)), zg).view(n_ep, n)
+            cost = cost_fn(roll(cand.flatten(0, 1)), zg).view(n_ep, n)
             idx = cost.topk(cfg.topk, dim=1, largest=False).indices
             elite = cand.gather(1, idx[:, :, None, None].expand(-1, -1, *cand.shape[2:]))
             mean = elite.mean(dim=1)
             std = (elite.std(dim=1) if cfg.topk > 1 else torch.zeros_like(mean)).clamp_min(cfg.min_std)
             history[:, it] = cost.min(dim=1).values
-        final = cost_fn(model.rollout(z_hist, a_hist, mean), z_goal)
+        final = cost_fn(roll(mean), z_goal)
         return PlanResult(actions=mean, cost=final, history=history)
 
 
@@ -313,8 +324,9 @@ class GDPlanner:
         opt = torch.optim.Adam([actions], lr=cfg.lr)
         history = init.new_empty(init.shape[0], cfg.steps)
         with frozen_parameters(model), torch.enable_grad():
+            roll = rollout_fn(model, z_hist, a_hist)
             for k in range(cfg.steps):
-                cost = cost_fn(model.rollout(z_hist, a_hist, actions), z_goal)
+                cost = cost_fn(roll(actions), z_goal)
                 history[:, k] = cost.detach()
                 (grad,) = torch.autograd.grad(cost.sum(), actions)
                 for group in opt.param_groups:
@@ -326,7 +338,7 @@ class GDPlanner:
                         actions.clamp_(-cfg.action_clamp, cfg.action_clamp)
             actions = actions.detach()
             with torch.no_grad():
-                final = cost_fn(model.rollout(z_hist, a_hist, actions), z_goal)
+                final = cost_fn(roll(actions), z_goal)
         return PlanResult(actions=actions, cost=final, history=history)
 
 

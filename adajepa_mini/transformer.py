@@ -22,9 +22,9 @@ POSITIONS = ("absolute", "rope")
 ROPE_BASE = 10000.0
 
 
-KVCache = tuple[Tensor, Tensor, int]
-"""one attention layer's cached keys and values (B, S, heads, head_dim), S <= window - 1, and the position of
-the next frame"""
+KVCache = tuple[Tensor, int]
+"""one attention layer's cached keys and values (B, S, 2, heads, head_dim) (index 0 keys, 1 values),
+S <= window - 1, and the position of the next frame"""
 
 
 def rotary_table(positions: int, dim: int) -> Tensor:
@@ -106,15 +106,46 @@ class CausalSelfAttention(nn.Module):
             q = q[:, :, -1:]
         return self.out(self._attend(q, k, v))
 
-    def extend(self, x: Tensor, cache: KVCache | None) -> tuple[Tensor, KVCache]:
-        """Append frames (B, T, C) after the cached ones (rotary only): their outputs and the new cache."""
+    def position_weights(self, positions: int) -> tuple[Tensor, Tensor]:
+        """``qkv``'s weight (positions, 3C, C) and bias (positions, 3C) with the rotation of each frame position
+        0 .. positions-1 folded in (rotating an output pair is a linear map): one frame's rotated queries (scaled)
+        and keys then come from one matrix product, with no rotation ops (see :meth:`extend`)."""
+        if positions > self.rotary.shape[0]:
+            raise ValueError(f"{positions} positions asked, the rotary table has {self.rotary.shape[0]}")
+        C = self.qkv.in_features
+        half = C // self.heads // 2
+        turn = self.rotary[:positions]                                      # (P, 2, d / 2)
+
+        def fold(t: Tensor) -> Tensor:                                      # (3C, *rest) -> (P, 3C, *rest)
+            rest = t.shape[1:]
+            qk = t[:2 * C].reshape(2, self.heads, half, 2, *rest)
+            re, im = qk[:, :, :, 0], qk[:, :, :, 1]                         # feature pairs (2i, 2i + 1)
+            shape = (positions, 2, 1, half, *([1] * len(rest)))
+            cos, sin = turn.real.reshape(shape), turn.imag.reshape(shape)
+            rot = torch.stack([re * cos - im * sin, re * sin + im * cos], dim=4).reshape(positions, 2 * C, *rest)
+            return torch.cat([rot, t[2 * C:].expand(positions, *t[2 * C:].shape)], dim=1)
+        return fold(self.qkv.weight), fold(self.qkv.bias)
+
+    def extend(self, x: Tensor, cache: KVCache | None,
+               qkv_at: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, KVCache]:
+        """Append frames (B, T, C) after the cached ones (rotary only): their outputs and the new cache.
+
+        ``qkv_at``: :meth:`position_weights` (same values, fewer ops) for one-frame steps."""
         if self.window is None:
             raise ValueError("a key/value cache needs rotary positions (positions='rope')")
         B, T, C = x.shape
-        start = 0 if cache is None else cache[2]
-        q, k, v = self._qkv(x, start)
+        start = 0 if cache is None else cache[1]
+        if qkv_at is not None and T == 1:
+            if start >= qkv_at[0].shape[0]:
+                raise ValueError(f"frame position {start} is past the {qkv_at[0].shape[0]} position weights given")
+            qkv = F.linear(x, qkv_at[0][start], qkv_at[1][start]).view(B, 1, 3, self.heads, C // self.heads)
+            q, kv = qkv[:, :, 0], qkv[:, :, 1:]
+        else:
+            q, k, v = self._qkv(x, start)
+            kv = torch.stack([k, v], dim=2)
         if cache is not None:
-            k, v = torch.cat([cache[0], k], dim=1), torch.cat([cache[1], v], dim=1)
+            kv = torch.cat([cache[0], kv], dim=1)
+        k, v = kv[:, :, 0], kv[:, :, 1]
         if T == 1 and not (self.training and self.dropout):
             # one query over <= window keys (a rollout step): a few elementwise ops beat the fused kernel's set-up
             w = (q * k).sum(-1, keepdim=True).softmax(dim=1)
@@ -122,7 +153,7 @@ class CausalSelfAttention(nn.Module):
         else:
             y = self._attend(q.transpose(1, 2), k.transpose(1, 2), v.transpose(1, 2))
         keep = self.window - 1
-        return self.out(y), (k[:, -keep:], v[:, -keep:], start + T)
+        return self.out(y), (kv[:, -keep:], start + T)
 
 
 class Block(nn.Module):
@@ -142,9 +173,10 @@ class Block(nn.Module):
         x = (x[:, -1:] if last_only else x) + a
         return x + self.drop(self.mlp(self.norm2(x)))
 
-    def extend(self, x: Tensor, cache: KVCache | None) -> tuple[Tensor, KVCache]:
+    def extend(self, x: Tensor, cache: KVCache | None,
+               qkv_at: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, KVCache]:
         """:meth:`forward` of new frames after cached ones (see CausalSelfAttention.extend)."""
-        a, cache = self.attn.extend(self.norm1(x), cache)
+        a, cache = self.attn.extend(self.norm1(x), cache, qkv_at)
         x = x + (self.drop(a) if self.training else a)      # (no Dropout call when it does nothing: the
         h = self.mlp(self.norm2(x))                          # per-call overhead shows at a rollout's sizes)
         return x + (self.drop(h) if self.training else h), cache
@@ -202,11 +234,17 @@ class Predictor(nn.Module):
             x = block(x, last_only and i == len(self.blocks) - 1)
         return self.head(self.norm(x))
 
-    def extend(self, tokens: Tensor, caches: list[KVCache] | None) -> tuple[Tensor, list[KVCache]]:
+    def position_weights(self, positions: int) -> list[tuple[Tensor, Tensor]]:
+        """Rope only: every block's :meth:`CausalSelfAttention.position_weights` (pass them to :meth:`extend`)."""
+        return [block.attn.position_weights(positions) for block in self.blocks]
+
+    def extend(self, tokens: Tensor, caches: list[KVCache] | None,
+               qkv_at: list[tuple[Tensor, Tensor]] | None = None) -> tuple[Tensor, list[KVCache]]:
         """Rope only: predictions (B, T, obs_dim) for new frames after the cached ones, and the new caches
-        (one per block; None: no frames yet)."""
+        (one per block; None: no frames yet). ``qkv_at``: :meth:`position_weights`, for one-frame steps."""
         x, new = tokens, []
-        for block, cache in zip(self.blocks, caches or [None] * len(self.blocks)):
-            x, c = block.extend(x, cache)
+        n = len(self.blocks)
+        for block, cache, at in zip(self.blocks, caches or [None] * n, qkv_at or [None] * n):
+            x, c = block.extend(x, cache, at)
             new.append(c)
         return self.head(self.norm(x)), new

@@ -358,6 +358,29 @@ def test_rope_cached_rollout_matches_the_uncached_sequence(h):
     assert (actions.grad.abs().sum(dim=(0, 2)) > 0).all()   # GD plans through the cache
 
 
+def test_rope_position_weights_fold_the_rotation_into_one_product():
+    attn = make(ROPE).predictor.blocks[0].attn
+    x = torch.randn(4, 1, ROPE.token_dim)
+    w, b = attn.position_weights(6)
+    for pos in (0, 3, 5):
+        q, k, v = attn._qkv(x, pos)                                  # rotated at pos by the rotary table
+        folded = F.linear(x, w[pos], b[pos]).view(4, 1, 3, ROPE.heads, -1)
+        for i, ref in enumerate((q, k, v)):
+            assert_same_up_to_rounding(folded[:, :, i], ref)
+    assert not torch.allclose(w[0], w[3])                              # a position really turns the weights
+    with pytest.raises(ValueError, match="rotary table"):
+        attn.position_weights(10_000)
+    # a planner's many rollouts from one state: the history passes once, each call equals rollout
+    model = make(ROPE)
+    z_hist, a_hist = rand_z(model, 2, 3), rand_a(2, 2)
+    roll = model.rollout_from(z_hist, a_hist)
+    for seed in (1, 2):
+        actions = rand_a(6, 4, seed=seed)
+        torch.testing.assert_close(roll(actions), model.rollout(z_hist, a_hist, actions), rtol=0, atol=0)
+    with pytest.raises(ValueError, match="multiple"):
+        roll(rand_a(5, 4))
+
+
 def test_rope_sequence_loss_is_one_pass_and_the_config_is_checked():
     model = make(ROPE)
     z6, a6 = rand_z(model, 2, 6), rand_a(2, 5)
