@@ -275,13 +275,16 @@ class WorldModel(nn.Module):
         planned normalised actions. B0 must be 1 (broadcast) or divide B: history row e serves rows
         e*N .. e*N+N-1 with N = B // B0 (episode-major stacking, B = E*N).
         """
-        return self.rollout_from(z_hist, a_hist)(actions)
+        return self.rollout_from(z_hist, a_hist, fold_positions=False)(actions)
 
-    def rollout_from(self, z_hist: Tensor, a_hist: Tensor | None) -> Callable[[Tensor], Tensor]:
+    def rollout_from(self, z_hist: Tensor, a_hist: Tensor | None,
+                     fold_positions: bool = True) -> Callable[[Tensor], Tensor]:
         """``actions -> rollout(z_hist, a_hist, actions)``, with the work that does not depend on the actions
         done once: a planner rolls out many action sequences from one state. A rope predictor passes the
-        executed history frames here, once per history row, and folds its rotations into position weights
-        on the first call of each horizon; a sliding absolute window re-runs the whole window every step."""
+        executed history frames here, once per history row, and with ``fold_positions`` folds its rotations
+        into position weights on the first call of each horizon (this pays over many calls; one rollout, or
+        one per episode's weights, rotates each frame instead). A sliding absolute window re-runs the whole
+        window every step."""
         B0, h, _ = z_hist.shape
         if a_hist is None:
             a_hist = z_hist.new_zeros(B0, 0, self.cfg.action_dim_in)
@@ -299,7 +302,7 @@ class WorldModel(nn.Module):
             if not self.predictor.rope:
                 return self._window_rollout(_rows(z_hist, B), _rows(a_hist, B), actions)
             if H not in qkv_at:
-                qkv_at[H] = self.predictor.position_weights(h + H - 1)
+                qkv_at[H] = self.predictor.position_weights(h + H - 1) if fold_positions else None
             rows = None if caches is None else [(_rows(kv, B), pos) for kv, pos in caches]
             return self._cached_rollout(_rows(z_hist[:, -1:], B), rows, qkv_at[H], actions)
         return roll
@@ -317,7 +320,7 @@ class WorldModel(nn.Module):
                 aw = torch.cat([aw, actions[:, k + 1: k + 2]], dim=1)[:, -self.cfg.history:]
         return torch.stack(out, dim=1)
 
-    def _cached_rollout(self, z: Tensor, caches: list | None, qkv_at: list, actions: Tensor) -> Tensor:
+    def _cached_rollout(self, z: Tensor, caches: list | None, qkv_at: list | None, actions: Tensor) -> Tensor:
         """Rollout of a rope predictor from the current latents z (B, 1, obs_dim) after the cached history
         frames: each planned step passes one frame."""
         emb = self.action_encoder(actions)

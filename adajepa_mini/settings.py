@@ -1,12 +1,15 @@
-"""Process-wide settings: torch thread count and device selection.
+"""Process-wide settings: torch thread count, freed-memory reuse and device selection.
 
 On a 2-core machine ``torch.set_num_threads(2)`` can be many times slower than one thread when the
 other core is busy (see toolchain notes), so the thread count is a setting, read from the
-``ADAJEPA_THREADS`` environment variable (default 1) or set with :func:`set_threads`.
+``ADAJEPA_THREADS`` environment variable (default 1) or set with :func:`set_threads`, which every entry
+point (CLI, viewer, notebooks, test suite) calls once; it also calls :func:`keep_freed_memory`.
 """
 from __future__ import annotations
 
+import ctypes
 import os
+import sys
 
 import torch
 
@@ -17,11 +20,30 @@ THREADS_ENV = "ADAJEPA_THREADS"
 MAX_THREADS = 1024
 
 
+GLIBC_M_TRIM_THRESHOLD, GLIBC_M_MMAP_MAX = -1, -4  # mallopt parameter numbers (malloc.h)
+
+
 def set_threads(n: int | None = None) -> int:
-    """Set torch's intra-op thread count (``None``: ``$ADAJEPA_THREADS`` or 1). Returns it."""
+    """Set torch's intra-op thread count (``None``: ``$ADAJEPA_THREADS`` or 1) and keep freed memory for
+    reuse (:func:`keep_freed_memory`). Returns the thread count."""
     n = resolve_threads(n)
     torch.set_num_threads(n)
+    keep_freed_memory()
     return n
+
+
+def keep_freed_memory() -> bool:
+    """Have glibc's allocator keep freed memory for reuse instead of unmapping it (Linux only; returns whether
+    it applied). Without it every tensor over 32 MB is mapped afresh and page-faulted in: the per-episode
+    gradients of an adapted encoder layer (300 MB at 50 episodes) made an adaptation step about 20% slower, a
+    LoRA one 2x (``benchmarks/planning_speed.py``). The process then holds on to its peak memory."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        return bool(libc.mallopt(GLIBC_M_MMAP_MAX, 0)) and bool(libc.mallopt(GLIBC_M_TRIM_THRESHOLD, 2**31 - 1))
+    except (OSError, AttributeError):  # another C library (musl): leave its allocator alone
+        return False
 
 
 def resolve_threads(n: int | None = None) -> int:

@@ -1,7 +1,8 @@
 """Median ms per replan for CEM (200 x 10) and GD (100 steps), at batch 1 and batched over 50 episodes, for the
 absolute-position predictor and the rope predictor (cached rollout), on 1 and 2 torch threads; where the time
 goes (a profile of one CEM replan by op kind); the FLOP-limit ratio (matmul GFLOP/s achieved over a measured
-matmul peak); and the median adaptation ms per MPC step of every preset with its ratio to the CEM replan.
+matmul peak); the median adaptation ms per MPC step of every preset with its ratio to the CEM replan (at batch 1,
+and per episode batched); and, for the paper's preset, planning with the adapted weights next to the base model's.
 
 Usage: python benchmarks/planning_speed.py [--repeats 5] [--episodes 50] [--threads 1,2]
 Targets (issue 19, 2-core CPU): CEM 200 x 10 <= 100 ms per replan at batch 1 and per episode batched over 50;
@@ -21,6 +22,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from adajepa_mini.adaptation import PRESETS, AdaptConfig, Adapter
 from adajepa_mini.model import MODEL_PRESETS, WorldModel
 from adajepa_mini.planning import CEMPlanner, GDPlanner, LatentCost
+from adajepa_mini.settings import keep_freed_memory
 from common import median_time, report
 
 MODELS = ("default", "rope")
@@ -86,8 +88,11 @@ def matmul_peak(repeats: int) -> float:
     return best
 
 
-def adaptation_ms(model: WorldModel, preset: str, episodes: int, repeats: int, plan_ms: float) -> dict:
-    """Median ms per episode of one MPC step's adaptation (buffer recent5 already full), batched over episodes."""
+def adaptation_ms(model: WorldModel, preset: str, episodes: int, repeats: int, plan_ms: float,
+                  batched_plan_ms: float, planning: bool = False) -> dict:
+    """Median ms per episode of one MPC step's adaptation (buffer recent5 already full), batched over episodes,
+    over a CEM replan at batch 1 (``plan_ms``) and per episode batched (``batched_plan_ms``); with ``planning``
+    also CEM and GD planning with the adapted weights next to the base model's."""
     rng = np.random.default_rng(0)
     size = model.cfg.image_size
 
@@ -104,7 +109,16 @@ def adaptation_ms(model: WorldModel, preset: str, episodes: int, repeats: int, p
     data = [transitions() for _ in range(repeats + 1)]
     it = iter(data)
     ms = 1000 * median_time(lambda: adapter.observe(ids, next(it)), repeats) / episodes
-    return {"adapt_ms_per_episode": round(ms, 2), "ratio_to_cem_replan": round(ms / plan_ms, 4)}
+    out = {"adapt_ms_per_episode": round(ms, 2), "ratio_to_cem_replan": round(ms / plan_ms, 4),
+           "ratio_to_cem_batched_replan": round(ms / batched_plan_ms, 4)}
+    if planning:  # planning with the adapted weights (every episode's own copy) vs the base model, batched
+        for name, planner in (("cem", CEMPlanner()), ("gd", GDPlanner())):
+            frozen, adapted = (1000 * median_time(plan_fn(m, planner, episodes), repeats) / episodes
+                               for m in (model, adapter.model_for(ids)))
+            out[f"{name}_batch{episodes}_frozen_ms_per_episode"] = round(frozen, 1)
+            out[f"{name}_batch{episodes}_adapted_ms_per_episode"] = round(adapted, 1)
+            out[f"{name}_adapted_over_frozen"] = round(adapted / frozen, 2)
+    return out
 
 
 def main() -> None:
@@ -114,7 +128,7 @@ def main() -> None:
     p.add_argument("--threads", default="1,2", help="torch thread counts to time, comma-separated")
     args = p.parse_args()
     E = args.episodes
-    res: dict = {"models": {}}
+    res: dict = {"models": {}, "keeps_freed_memory": keep_freed_memory()}
     for threads in (int(t) for t in args.threads.split(",")):
         torch.set_num_threads(threads)
         peak = matmul_peak(args.repeats)
@@ -141,7 +155,9 @@ def main() -> None:
     torch.manual_seed(0)
     model = WorldModel(MODEL_PRESETS["rope"]).eval()
     plan_ms = res["models"]["rope"]["threads1"]["cem_batch1_ms_per_episode"]
-    res["adaptation_rope_threads1"] = {p: adaptation_ms(model, p, E, args.repeats, plan_ms)
+    batched_ms = res["models"]["rope"]["threads1"][f"cem_batch{E}_ms_per_episode"]
+    res["adaptation_rope_threads1"] = {p: adaptation_ms(model, p, E, args.repeats, plan_ms, batched_ms,
+                                                        planning=p == "predlast+enclast")
                                        for p in PRESETS if p not in ("frozen", "custom")}
     rope = res["models"]["rope"]
     best = {k: min(t[k] for t in rope.values() if isinstance(t, dict))

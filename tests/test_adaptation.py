@@ -2,6 +2,8 @@
 import copy
 import json
 import math
+import resource
+import sys
 from dataclasses import replace
 
 import numpy as np
@@ -9,6 +11,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from adajepa_mini import settings
 from adajepa_mini.adaptation import PRESETS, AdaptConfig, Adapter, make_adapter_factory
 from adajepa_mini.data import sample_goals
 from adajepa_mini.envs import PushObjEnv
@@ -417,3 +420,18 @@ def test_a_rope_model_adapts_only_its_selected_layers_through_the_cached_rollout
     for rb, rs in zip(batched, single):      # episodes batched through the vmapped cache = one by one
         np.testing.assert_allclose([s.state for s in rb.steps], [s.state for s in rs.steps], atol=1e-3)
     assert same_state(model, ref)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's allocator only")
+def test_freed_large_tensors_are_reused_without_page_faults():
+    """set_threads (every entry point, this suite's conftest too) keeps freed memory: a second 64 MB tensor, like
+    an adaptation step's per-episode gradients, reuses the first one's pages instead of faulting in new ones."""
+    assert settings.keep_freed_memory()
+
+    def faults_of_one_allocation() -> int:
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        x = torch.ones(16 << 20)
+        del x
+        return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+    counts = [faults_of_one_allocation() for _ in range(6)]   # the first one or two extend the heap
+    assert counts[-1] < 1000     # mapped afresh every time (glibc alone, over 32 MB): 16,384 pages of 4 KB

@@ -373,10 +373,12 @@ def test_rope_position_weights_fold_the_rotation_into_one_product():
     # a planner's many rollouts from one state: the history passes once, each call equals rollout
     model = make(ROPE)
     z_hist, a_hist = rand_z(model, 2, 3), rand_a(2, 2)
-    roll = model.rollout_from(z_hist, a_hist)
+    roll, unfolded = model.rollout_from(z_hist, a_hist), model.rollout_from(z_hist, a_hist, fold_positions=False)
     for seed in (1, 2):
         actions = rand_a(6, 4, seed=seed)
-        torch.testing.assert_close(roll(actions), model.rollout(z_hist, a_hist, actions), rtol=0, atol=0)
+        ref = model.rollout(z_hist, a_hist, actions)
+        assert_same_up_to_rounding(roll(actions), ref)
+        torch.testing.assert_close(unfolded(actions), ref, rtol=0, atol=0)
     with pytest.raises(ValueError, match="multiple"):
         roll(rand_a(5, 4))
 

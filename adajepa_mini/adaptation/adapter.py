@@ -211,6 +211,8 @@ class Adapter:
         recs: dict[int, dict] = {}
         with torch.no_grad(), eval_mode(self.model):
             self.weights.layout(episode_ids)
+            if not self.trunk_adapted:  # one trunk call for every episode's new frames fills the feature cache
+                self.features(np.stack([np.stack(tr["pixels"]) for tr in transitions]))
             for e, tr in zip(episode_ids, transitions):
                 self._push(e, tr)
             groups: dict[tuple, list[int]] = {}

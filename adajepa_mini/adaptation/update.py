@@ -10,6 +10,8 @@ import torch
 from torch import Tensor
 
 ADAM_BETAS, ADAM_EPS = (0.9, 0.999), 1e-8
+ROW_BLOCK = 1 << 18
+"""elements per episode row from which a step works row by row (its temporaries then fit in cache)"""
 
 
 class Scratch:
@@ -44,7 +46,13 @@ def optimizer_step(params: dict[str, Tensor], grads: dict[str, Tensor], lrs: dic
         if optimizer == "sgd":
             w.sub_(g * d if scaled else g, alpha=lr)
         elif steps == 1:  # a fresh Adam's first step: m_hat = g, v_hat = g^2 (a step of ~lr per weight)
-            w.addcdiv_(g * d if scaled else g, torch.abs(g, out=scratch(k, g)).add_(ADAM_EPS), value=-lr)
+            num = g * d if scaled else g
+            if g[0].numel() < ROW_BLOCK:
+                w.addcdiv_(num, torch.abs(g, out=scratch(k, g)).add_(ADAM_EPS), value=-lr)
+            else:  # row by row, so that the denominator stays in cache (an adapted encoder layer: 6 MB a row)
+                den = scratch(k, g[:1])[0]
+                for i in range(len(g)):
+                    w[i].addcdiv_(num[i], torch.abs(g[i], out=den).add_(ADAM_EPS), value=-lr)
         else:
             m, v = state.setdefault(k, (torch.zeros_like(w), torch.zeros_like(w)))
             m.mul_(b1).add_(g, alpha=1 - b1)
