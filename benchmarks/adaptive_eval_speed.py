@@ -1,10 +1,11 @@
 """Wall time of a 50-episode adaptive evaluation vs the frozen one on the same episodes (CEM, batched).
 
-Usage: python benchmarks/adaptive_eval_speed.py [--checkpoint CKPT] [--episodes 50] [--max-steps 8] [--shift dark]
+Usage: python benchmarks/adaptive_eval_speed.py [--checkpoint CKPT] [--planner cem|gd] [--episodes 50] [--max-steps 8]
+[--shift dark]
 Target: adaptive (predlast+enclast) wall time <= 1.3x frozen. Episodes stop on success, so the ratio per
 executed MPC step (wall time / steps run) is reported beside the raw ratio. Tuning seed 100, not 0-2.
-Clean goals mostly stay below the surprise gate; under ``--shift dark`` nearly every step updates.
-Writes benchmarks/results/adaptive_eval_speed[_SHIFT].json.
+The default loop has no gate (every step updates).
+Writes benchmarks/results/adaptive_eval_speed[_gd][_SHIFT].json.
 """
 from __future__ import annotations
 
@@ -25,12 +26,13 @@ def main() -> None:
     p.add_argument("--checkpoint", default=str(ShippedBundle("pusht").checkpoint))
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--max-steps", type=int, default=8)
+    p.add_argument("--planner", default="cem", help="cem or gd")
     p.add_argument("--preset", default="predlast+enclast")
     p.add_argument("--shift", default=None, help="visual shift of the evaluation (default: none)")
     args = p.parse_args()
     model, payload = load_checkpoint(args.checkpoint)
     cfg = EvalConfig(checkpoint=args.checkpoint, data=default_goal_source(args.checkpoint, payload),
-                     episodes=args.episodes, seeds=(100,), shift=args.shift, mpc=MPCConfig(max_steps=args.max_steps),
+                     episodes=args.episodes, seeds=(100,), shift=args.shift, mpc=MPCConfig(planner=args.planner, max_steps=args.max_steps),
                      batch=args.episodes)
     runs = {"frozen": evaluate(cfg, model=model, progress=True),
             args.preset: evaluate(cfg, model=model, progress=True, label=args.preset,
@@ -42,8 +44,8 @@ def main() -> None:
                      "success_rate": r["success_rate"], "plan_ms_median": r["plan_ms_median"],
                      "adapt_ms_median": r.get("adapt_ms_median")}
     f, a = out["frozen"], out[args.preset]
-    name = "adaptive_eval_speed" + (f"_{args.shift}" if args.shift else "")
-    report(name, {"checkpoint": args.checkpoint, "shift": args.shift, "episodes": args.episodes,
+    name = "adaptive_eval_speed" + ("_gd" if args.planner == "gd" else "") + (f"_{args.shift}" if args.shift else "")
+    report(name, {"checkpoint": args.checkpoint, "planner": args.planner, "shift": args.shift, "episodes": args.episodes,
                   "max_steps": args.max_steps, "runs": out,
                   "wall_ratio": round(a["wall_s"] / f["wall_s"], 3),
                   "per_step_ratio": round(a["ms_per_mpc_step"] / f["ms_per_mpc_step"], 3),

@@ -4,7 +4,7 @@ goes (a profile of one CEM replan by op kind); the FLOP-limit ratio (matmul GFLO
 matmul peak); the median adaptation ms per MPC step of every preset with its ratio to the CEM replan (at batch 1,
 and per episode batched); and, for the paper's preset, planning with the adapted weights next to the base model's.
 
-Usage: python benchmarks/planning_speed.py [--repeats 5] [--episodes 50] [--threads 1,2]
+Usage: python benchmarks/planning_speed.py [--repeats 5] [--episodes 50] [--threads 1,2] [--device cuda]
 Targets (issue 19, 2-core CPU): CEM 200 x 10 <= 100 ms per replan at batch 1 and per episode batched over 50;
 GD 100 steps batched over 50 <= 25 ms per episode; one predlast+enclast adaptation step <= 5% of a CEM replan.
 Weights do not change the cost, so the models are freshly initialised default-size ones.
@@ -22,7 +22,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from adajepa_mini.adaptation import PRESETS, AdaptConfig, Adapter
 from adajepa_mini.model import MODEL_PRESETS, WorldModel
 from adajepa_mini.planning import CEMPlanner, GDPlanner, LatentCost
-from adajepa_mini.settings import keep_freed_memory
+from adajepa_mini.settings import keep_freed_memory, resolve_device
 from common import median_time, report
 
 MODELS = ("default", "rope")
@@ -38,14 +38,23 @@ def problem(model: WorldModel, episodes: int):
     z_hist = torch.randn(episodes, 3, model.obs_dim, generator=g)
     a_hist = torch.randn(episodes, 2, model.action_dim, generator=g)
     z_goal = torch.randn(episodes, model.obs_dim, generator=g)
-    return z_hist, a_hist, z_goal, torch.zeros(episodes, 5, model.action_dim)
+    dev = next(model.parameters()).device
+    return (t.to(dev) for t in (z_hist, a_hist, z_goal, torch.zeros(episodes, 5, model.action_dim)))
 
 
 def plan_fn(model: WorldModel, planner, episodes: int):
+    """One planning call of ``episodes`` episodes (on a GPU: waited for, so that timing it times the work)."""
     zh, ah, zg, init = problem(model, episodes)
-    gens = [torch.Generator().manual_seed(i) for i in range(episodes)]
+    dev = zh.device
+    gens = [torch.Generator(device=dev).manual_seed(i) for i in range(episodes)]
     cost = LatentCost(model.visual_dim, mode="all", alpha=1.0)
-    return lambda: planner.plan(model, zh, ah, zg, init, generators=gens, cost_fn=cost)
+
+    def fn():
+        out = planner.plan(model, zh, ah, zg, init, generators=gens, cost_fn=cost)
+        if dev.type == "cuda":
+            torch.cuda.synchronize(dev)
+        return out
+    return fn
 
 
 def op_kind(name: str) -> str:
@@ -77,13 +86,14 @@ def matmul_gflop(fn) -> float:
     return counter.get_total_flops() / 1e9
 
 
-def matmul_peak(repeats: int) -> float:
+def matmul_peak(repeats: int, device: torch.device) -> float:
     """GFLOP/s of the predictor's largest product at CEM's batch (200 x 128 @ 128 x 384, with bias) and of a
     large square one; the larger is the peak the FLOP-limit ratio divides by."""
     best = 0.0
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
     for m, k, n in ((200, 128, 384), (2000, 128, 384), (1024, 1024, 1024)):
-        x, w, b = torch.randn(m, k), torch.randn(n, k), torch.randn(n)
-        t = median_time(lambda: [torch.nn.functional.linear(x, w, b) for _ in range(20)], repeats) / 20
+        x, w, b = (torch.randn(*s, device=device) for s in ((m, k), (n, k), (n,)))
+        t = median_time(lambda: ([torch.nn.functional.linear(x, w, b) for _ in range(20)], sync()), repeats) / 20
         best = max(best, 2 * m * k * n / t / 1e9)
     return best
 
@@ -126,16 +136,20 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--threads", default="1,2", help="torch thread counts to time, comma-separated")
+    p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (a GPU run writes planning_speed_cuda.json)")
     args = p.parse_args()
+    device = resolve_device(args.device)
     E = args.episodes
-    res: dict = {"models": {}, "keeps_freed_memory": keep_freed_memory()}
+    res: dict = {"device": str(device), "models": {}, "keeps_freed_memory": keep_freed_memory()}
+    if device.type == "cuda":
+        res["gpu"] = torch.cuda.get_device_name(device)
     for threads in (int(t) for t in args.threads.split(",")):
         torch.set_num_threads(threads)
-        peak = matmul_peak(args.repeats)
+        peak = matmul_peak(args.repeats, device)
         res.setdefault("matmul_peak_gflop_s", {})[f"threads{threads}"] = round(peak, 1)
         for name in MODELS:
             torch.manual_seed(0)
-            model = WorldModel(MODEL_PRESETS[name]).eval()
+            model = WorldModel(MODEL_PRESETS[name]).eval().to(device)
             row = res["models"].setdefault(name, {"positions": model.cfg.positions})
             timing = row.setdefault(f"threads{threads}", {})
             for planner_name, planner in (("cem", CEMPlanner()), ("gd", GDPlanner())):
@@ -149,11 +163,11 @@ def main() -> None:
                         timing["cem_batch1_matmul_gflop"] = round(gflop, 2)
                         timing["cem_batch1_gflop_s"] = round(gflop / ms * 1000, 1)
                         timing["cem_batch1_flop_limit_ratio"] = round(gflop / ms * 1000 / peak, 3)
-                        if threads == 1:
+                        if threads == 1 and device.type == "cpu":
                             timing["cem_batch1_breakdown_ms"] = breakdown(fn, ms)
     torch.set_num_threads(1)
     torch.manual_seed(0)
-    model = WorldModel(MODEL_PRESETS["rope"]).eval()
+    model = WorldModel(MODEL_PRESETS["rope"]).eval().to(device)
     plan_ms = res["models"]["rope"]["threads1"]["cem_batch1_ms_per_episode"]
     batched_ms = res["models"]["rope"]["threads1"][f"cem_batch{E}_ms_per_episode"]
     res["adaptation_rope_threads1"] = {p: adaptation_ms(model, p, E, args.repeats, plan_ms, batched_ms,
@@ -168,7 +182,7 @@ def main() -> None:
     res["meets_targets"] = {k: (best[k] if k in best else
                                 res["adaptation_rope_threads1"]["predlast+enclast"]["ratio_to_cem_replan"]) <= v
                             for k, v in res["targets"].items()}
-    report("planning_speed", res)
+    report("planning_speed" + ("" if device.type == "cpu" else "_cuda"), res)
 
 
 if __name__ == "__main__":
