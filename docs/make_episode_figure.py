@@ -2,12 +2,11 @@
 
 ``python docs/make_episode_figure.py`` (about 20 s on one CPU thread) runs the shipped
 ``adajepa_mini/checkpoints/pusht.pt`` twice on the same start and goal through ``mpc.run_episodes``, once
-frozen and once with the default test-time adaptation (``AdaptConfig()``: predlast+enclast, recent5,
-U=1, surprise gate 0.05), and writes ``docs/episode.png``. The default episode (shift ``dark``, GD
-planner, evaluation seed 1, episode 33) is one of the 13 of 150 in ``results/v1/shift_dark_gd.json`` that
-the adapted model solves and the frozen one does not (7 went the other way). Run alone it follows the
-recorded trajectories to within 0.2 px (``compare`` planned 50 episodes in one batch, and batched and
-single planning agree only up to float rounding).
+frozen and once with the default test-time adaptation (``AdaptConfig()``: the paper's loop, predlast+enclast,
+recent5, U=1, no gate), and writes ``docs/episode.png``. The default episode (shift ``dark``, GD planner,
+evaluation seed 1, episode 41) is one of the 12 of 150 in ``results/pusht/dark_gd.json`` that the adapted
+model solves and the frozen one does not (2 went the other way); run alone it ends as it did there (solved
+after 7 MPC steps), although batched and single planning agree only up to float rounding.
 """
 from __future__ import annotations
 
@@ -109,9 +108,9 @@ def main(argv: list[str] | None = None) -> Path:
     ap.add_argument("--shift", default="dark")
     ap.add_argument("--planner", default="gd", help="cem or gd")
     ap.add_argument("--seed", type=int, default=1, help="evaluation seed (its 50 start/goal pairs)")
-    ap.add_argument("--index", type=int, default=33, help="episode of that seed")
+    ap.add_argument("--index", type=int, default=41, help="episode of that seed")
     ap.add_argument("--max-steps", type=int, default=20)
-    ap.add_argument("--columns", default="0,3,6,10,20", help="MPC steps to draw")
+    ap.add_argument("--columns", default="0,2,4,7,20", help="MPC steps to draw")
     ap.add_argument("--out", default=str(REPO / "docs" / "episode.png"))
     args = ap.parse_args(argv)
     set_threads()
