@@ -295,9 +295,10 @@ def goal_statistics(problems: list[Problem]) -> dict[str, float]:
             "start_pos_err_median": q(np.linalg.norm(gl[:, :4] - st[:, :4], axis=1), 50)}
 
 
-def cumulative_success(records: list[EpisodeRecord], max_steps: int) -> np.ndarray:
-    """Fraction of episodes solved by MPC step 1..max_steps."""
-    first = np.array([r.mpc_steps if r.success else max_steps + 1 for r in records])
+def cumulative_success(records: list[EpisodeRecord] | list[dict], max_steps: int) -> np.ndarray:
+    """Fraction of episodes solved by MPC step 1..max_steps (episode records, or their JSON dicts)."""
+    rows = [(r["success"], r["mpc_steps"]) if isinstance(r, dict) else (r.success, r.mpc_steps) for r in records]
+    first = np.array([steps if success else max_steps + 1 for success, steps in rows])
     return np.array([(first <= t).mean() for t in range(1, max_steps + 1)])
 
 

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from .compare import paired
-from .evaluation import wilson_interval
+from .evaluation import cumulative_success, wilson_interval
 from .reports import method_colour
 from .shipped import shipped_dir
 from .storage import atomic_write_bytes, atomic_write_figure, atomic_write_json
@@ -176,7 +176,7 @@ def summarise(exp: Experiment, rows_cells: list[tuple[tuple[str, str, str], Cell
         report = min(REPORT_STEPS, max_steps)
         row = {"setting": label, "planner": planner, "method": method, "adapt": adapt[method],
                f"at{report}": rate(success_within(eps, report)), f"at{max_steps}": rate(success_within(eps, max_steps)),
-               "cumulative": cumulative_success_of(eps, max_steps), **latency(eps)}
+               "cumulative": [round(float(x), 4) for x in cumulative_success(eps, max_steps)], **latency(eps)}
         frozen = by_row.get((label, planner, frozen_label))
         if method != frozen_label and frozen:
             row["paired"] = paired({"episodes": frozen}, {"episodes": eps})
@@ -192,12 +192,6 @@ def latency(episodes: list[dict]) -> dict[str, float | None]:
     solved = [e["mpc_steps"] for e in episodes if e["success"]]
     med = lambda xs: round(float(np.median(xs)), 2) if xs else None  # noqa: E731
     return {"plan_ms": med(plan), "adapt_ms": med(adapt), "replans_to_success": med(solved)}
-
-
-def cumulative_success_of(episodes: list[dict], max_steps: int) -> list[float]:
-    """Fraction solved by each MPC step 1 .. max_steps (the records' own mpc_steps and success)."""
-    steps = np.array([e["mpc_steps"] if e["success"] else math.inf for e in episodes])
-    return [round(float((steps <= t).mean()), 4) for t in range(1, max_steps + 1)]
 
 
 def table(rows: list[dict], max_steps: int) -> list[str]:
