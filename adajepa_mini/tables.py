@@ -40,10 +40,10 @@ from .result_files import read_result, rerun_command, slim
 from .storage import atomic_write_bytes, atomic_write_figure
 
 STRONG_SHIFTS = ("blur", "snp1", "snp5", "dark")
+"""shifts where the adaptation issue asks for +10 points"""
 MULTI_SHAPE_MODELS = ("pushobj",)
 """checkpoint stems of the multi-shape model, on whose seen shapes the paper finds adaptation specialising it
 (the adaptation issue's target: >= +5 points; a single-shape model's clean rows: >= frozen - 2)"""
-"""shifts where the adaptation issue asks for +10 points"""
 MADE_BY = "Table made by: "
 
 
