@@ -277,21 +277,22 @@ class WorldModel(nn.Module):
         """
         return self.rollout_from(z_hist, a_hist, fold_positions=False)(actions)
 
-    def rollout_from(self, z_hist: Tensor, a_hist: Tensor | None,
-                     fold_positions: bool = True) -> Callable[[Tensor], Tensor]:
+    def rollout_from(self, z_hist: Tensor, a_hist: Tensor | None, fold_positions: bool = True,
+                     qkv_at: list[tuple[Tensor, Tensor]] | None = None) -> Callable[[Tensor], Tensor]:
         """``actions -> rollout(z_hist, a_hist, actions)``, with the work that does not depend on the actions
         done once: a planner rolls out many action sequences from one state. A rope predictor passes the
         executed history frames here, once per history row, and with ``fold_positions`` folds its rotations
-        into position weights on the first call of each horizon (this pays over many calls; one rollout, or
-        one per episode's weights, rotates each frame instead). A sliding absolute window re-runs the whole
-        window every step."""
+        into position weights on the first call of each horizon (this pays over many calls; one rollout
+        rotates each frame instead), or uses the given ``qkv_at`` (``predictor.position_weights`` for at least
+        h + H - 1 positions: the adapter folds each episode's weights once per planning call). A sliding
+        absolute window re-runs the whole window every step."""
         B0, h, _ = z_hist.shape
         if a_hist is None:
             a_hist = z_hist.new_zeros(B0, 0, self.cfg.action_dim_in)
         if not 1 <= h <= self.cfg.history or a_hist.shape[:2] != (B0, h - 1):
             raise ValueError(f"bad rollout shapes: z_hist {tuple(z_hist.shape)} (h <= {self.cfg.history}), "
                              f"a_hist {tuple(a_hist.shape)} (need ({B0}, {h - 1}, ...))")
-        caches, qkv_at = None, {}
+        caches, folded = None, {}
         if self.predictor.rope and h > 1:
             _, caches = self.predictor.extend(torch.cat([z_hist[:, :-1], self.action_encoder(a_hist)], -1), None)
 
@@ -301,10 +302,10 @@ class WorldModel(nn.Module):
                 raise ValueError(f"bad rollout shapes: {B} action rows for {B0} history rows (need a multiple)")
             if not self.predictor.rope:
                 return self._window_rollout(_rows(z_hist, B), _rows(a_hist, B), actions)
-            if H not in qkv_at:
-                qkv_at[H] = self.predictor.position_weights(h + H - 1) if fold_positions else None
+            if H not in folded:
+                folded[H] = qkv_at or (self.predictor.position_weights(h + H - 1) if fold_positions else None)
             rows = None if caches is None else [(_rows(kv, B), pos) for kv, pos in caches]
-            return self._cached_rollout(_rows(z_hist[:, -1:], B), rows, qkv_at[H], actions)
+            return self._cached_rollout(_rows(z_hist[:, -1:], B), rows, folded[H], actions)
         return roll
 
     def _window_rollout(self, z_hist: Tensor, a_hist: Tensor, actions: Tensor) -> Tensor:

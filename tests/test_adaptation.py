@@ -16,6 +16,7 @@ from adajepa_mini.adaptation import PRESETS, AdaptConfig, Adapter, make_adapter_
 from adajepa_mini.data import sample_goals
 from adajepa_mini.envs import PushObjEnv
 from adajepa_mini.evaluation import iterate_evaluation
+from adajepa_mini.model import MODEL_PRESETS, WorldModel
 from adajepa_mini.mpc import MPCConfig, Problem, collect_records
 from adajepa_mini.planning import CEMConfig, GDConfig
 
@@ -435,3 +436,24 @@ def test_freed_large_tensors_are_reused_without_page_faults():
         return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
     counts = [faults_of_one_allocation() for _ in range(6)]   # the first one or two extend the heap
     assert counts[-1] < 1000     # mapped afresh every time (glibc alone, over 32 MB): 16,384 pages of 4 KB
+
+
+@pytest.mark.parametrize("preset", ["predlast+enclast", "predfirst+enclast", "lora"])
+def test_adapted_rope_planning_folds_each_episodes_own_weights(preset):
+    """A planner's rollout_from on the adapted model folds the rotations into every episode's own qkv weights
+    (the blocks that adapt) or the shared ones once: the same rollouts as the per-call path, which really
+    depend on the episode's weights."""
+    torch.manual_seed(0)
+    model = WorldModel(MODEL_PRESETS["tiny_rope"]).eval()
+    ad = Adapter(model, 2, AdaptConfig(preset=preset, optimizer="sgd", pred_lr=0.5, enc_lr=0.5, gate=0.0))
+    for t0, t1 in zip(transitions(2), transitions(2, seed=1)):   # each episode its own weights
+        ad.observe([0, 1], [t0, t1])
+    view = ad.model_for([0, 1])
+    z, a_hist, acts = torch.randn(2, 3, model.obs_dim), torch.randn(2, 2, 10), torch.randn(2 * 4, 5, 10)
+    with torch.no_grad():
+        ref = view.rollout(z, a_hist, acts)
+        roll = view.rollout_from(z, a_hist)
+        assert_same = lambda x: torch.testing.assert_close(x, ref, rtol=1e-5, atol=1e-5 * ref.abs().max().item())  # noqa: E731
+        assert_same(roll(acts))
+        assert_same(roll(acts))                                            # the folded weights are reused
+        assert not torch.allclose(ref, model.rollout(z, a_hist, acts))     # the adapted weights do matter

@@ -67,6 +67,11 @@ class AdaptedModel:
         """WorldModel.rollout with per-episode weights; actions (E*N, H, A) are episode-major."""
         return self.adapter._rollout(self.params, z_hist, a_hist, actions, self.ids)
 
+    def rollout_from(self, z_hist: Tensor, a_hist: Tensor | None) -> Callable[[Tensor], Tensor]:
+        """WorldModel.rollout_from with per-episode weights: a rope predictor's rotations are folded into each
+        episode's weights once per planning call."""
+        return self.adapter._rollout_from(self.params, z_hist, a_hist, self.ids)
+
 
 class Adapter:
     """Per-episode test-time adaptation of ``model`` for ``n_episodes`` episodes (ids 0..n-1)."""
@@ -170,8 +175,33 @@ class Adapter:
             return self._by_episode(ids, lambda f, pr: _head(self.model, f, pr), lambda q, f, pr: self.weights.map(
                 lambda p, f, pr: self.weights.call(p, _head, f, pr), q, f, pr, rows=rows), ep, feats, proprio)
 
+    def _rollout_from(self, params: dict[str, Tensor], z_hist: Tensor, a_hist: Tensor | None,
+                      ids: list[int]) -> Callable[[Tensor], Tensor]:
+        dp = {k: params[k] for k in self.dyn_keys}
+        if not dp or not any(self.updates[e] for e in ids) or not self.model.predictor.rope:
+            return lambda actions: self._rollout(params, z_hist, a_hist, actions, ids)
+        blocks = self.model.predictor.blocks
+        own = [i for i in range(len(blocks)) if any(k.startswith(f"predictor.blocks.{i}.attn.qkv.") for k in dp)]
+        folded: dict[int, tuple] = {}
+
+        def fold(p: dict[str, Tensor], positions: int) -> list[Tensor]:  # [W_i, b_i, ...] of the adapted blocks
+            return self.weights.call(p, lambda m: [t for i in own for t in
+                                                   m.predictor.blocks[i].attn.position_weights(positions)])
+
+        def roll(actions: Tensor) -> Tensor:
+            positions = z_hist.shape[1] + actions.shape[1] - 1
+            if positions not in folded:  # shared blocks: the base weights once; adapted ones: (E, positions, ...)
+                with eval_mode(self.model):
+                    folded[positions] = (self.model.predictor.position_weights(positions), own,
+                                         self.weights.map(lambda p: fold(p, positions), dp) if own else [])
+            return self._rollout(params, z_hist, a_hist, actions, ids, folded[positions])
+        return roll
+
     def _rollout(self, params: dict[str, Tensor], z_hist: Tensor, a_hist: Tensor | None, actions: Tensor,
-                 ids: list[int]) -> Tensor:
+                 ids: list[int], qkv_at: tuple | None = None) -> Tensor:
+        """Per-episode rollout. ``qkv_at`` (from :meth:`_rollout_from`): the folded position weights of every block
+        (shared), the blocks whose qkv adapts, and those blocks' per-episode folded weights (which replace the
+        shared ones: passed through ``vmap``, while the shared ones stay one product over all rows)."""
         dp = {k: params[k] for k in self.dyn_keys}
         if not dp or not any(self.updates[e] for e in ids):
             with eval_mode(self.model):
@@ -188,12 +218,19 @@ class Adapter:
             z_hist, a_hist = z_hist.expand(E, -1, -1), a_hist.expand(E, -1, -1)
         n0 = N if B0 == B else 1
         zh, ah = z_hist.reshape(E, n0, h, D), a_hist.reshape(E, n0, *a_hist.shape[1:])
-        fn = lambda p, zh, ah, ac: self.weights.call(p, lambda m, *a: m.rollout(*a), zh, ah, ac)  # noqa: E731
-        base = lambda zh, ah, ac: self.model.rollout(  # noqa: E731
+        shared, own, per_episode = qkv_at or (None, [], [])
+
+        def fn(p: dict[str, Tensor], zh: Tensor, ah: Tensor, ac: Tensor, *pw: Tensor) -> Tensor:
+            pairs = None if shared is None else list(shared)
+            for j, i in enumerate(own):
+                pairs[i] = (pw[2 * j], pw[2 * j + 1])
+            return self.weights.call(p, lambda m, *a: m.rollout_from(a[0], a[1], fold_positions=False,
+                                                                      qkv_at=pairs)(a[2]), zh, ah, ac)
+        base = lambda zh, ah, ac, *pw: self.model.rollout(  # noqa: E731
             zh.flatten(0, 1), ah.flatten(0, 1), ac.flatten(0, 1)).reshape(*ac.shape[:2], H + 1, -1)
         with eval_mode(self.model):
             out = self._by_episode(ids, base, lambda q, *d: self.weights.map(fn, q, *d, rows=N),
-                                   dp, zh, ah, actions.reshape(E, N, H, A))
+                                   dp, zh, ah, actions.reshape(E, N, H, A), *per_episode)
         return out.reshape(B, H + 1, -1)
 
     # -- adaptation

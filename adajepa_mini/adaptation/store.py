@@ -125,18 +125,18 @@ class EpisodeWeights:
 
     def map(self, fn: Callable, params: dict[str, Tensor], *data: Tensor, rows: int = 1, batched: bool = True) -> Any:
         """fn(params_e, *data_e) for every episode e: chunked vmap by default, else (or on failure) a loop."""
-        if batched and self.cfg.batched and self.fallback is None and data[0].shape[0] > 1:
+        n = data[0].shape[0] if data else next(iter(params.values())).shape[0]
+        if batched and self.cfg.batched and self.fallback is None and n > 1:
             try:
                 with sdpa_kernel(SDPBackend.MATH), warnings.catch_warnings():
                     # sequence_loss's unfold has no vmap backward rule: torch loops over the (tiny) episode batch
                     warnings.filterwarnings("ignore", message=r".*batching rule for aten::unfold_backward")
                     chunk = max(1, self.cfg.chunk_rows // max(rows, 1))
-                    return vmap(fn, chunk_size=chunk if chunk < data[0].shape[0] else None)(params, *data)
+                    return vmap(fn, chunk_size=chunk if chunk < n else None)(params, *data)
             except (RuntimeError, NotImplementedError) as e:  # an op without a batching rule
                 self.fallback = f"{type(e).__name__}: {e}"
                 warnings.warn(f"adaptation: vmap failed, looping over episodes instead ({self.fallback})")
-        return stack_tree([fn({k: v[e] for k, v in params.items()}, *(d[e] for d in data))
-                           for e in range(data[0].shape[0])])
+        return stack_tree([fn({k: v[e] for k, v in params.items()}, *(d[e] for d in data)) for e in range(n)])
 
     def full_parameters(self, e: int) -> dict[str, Tensor]:
         """Episode e's full effective named parameters (base values where not adapted; LoRA merged)."""
