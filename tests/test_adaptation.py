@@ -13,6 +13,7 @@ import torch.nn.functional as F
 
 from adajepa_mini import settings
 from adajepa_mini.adaptation import PRESETS, AdaptConfig, Adapter, make_adapter_factory
+from adajepa_mini.adaptation.adapter import FOLD_MIN_ROWS
 from adajepa_mini.data import sample_goals
 from adajepa_mini.envs import PushObjEnv
 from adajepa_mini.evaluation import iterate_evaluation
@@ -449,11 +450,12 @@ def test_adapted_rope_planning_folds_each_episodes_own_weights(preset):
     for t0, t1 in zip(transitions(2), transitions(2, seed=1)):   # each episode its own weights
         ad.observe([0, 1], [t0, t1])
     view = ad.model_for([0, 1])
-    z, a_hist, acts = torch.randn(2, 3, model.obs_dim), torch.randn(2, 2, 10), torch.randn(2 * 4, 5, 10)
-    with torch.no_grad():
-        ref = view.rollout(z, a_hist, acts)
-        roll = view.rollout_from(z, a_hist)
-        assert_same = lambda x: torch.testing.assert_close(x, ref, rtol=1e-5, atol=1e-5 * ref.abs().max().item())  # noqa: E731
-        assert_same(roll(acts))
-        assert_same(roll(acts))                                            # the folded weights are reused
-        assert not torch.allclose(ref, model.rollout(z, a_hist, acts))     # the adapted weights do matter
+    z, a_hist = torch.randn(2, 3, model.obs_dim), torch.randn(2, 2, 10)
+    roll = view.rollout_from(z, a_hist)
+    for rows in (2, FOLD_MIN_ROWS):   # GD-like (adapted blocks rotate each frame), CEM-like (each episode folds)
+        acts = torch.randn(2 * rows, 5, 10)
+        with torch.no_grad():
+            ref = view.rollout(z, a_hist, acts)
+            for _ in range(2):                                            # the second call reuses the folded weights
+                torch.testing.assert_close(roll(acts), ref, rtol=1e-5, atol=1e-5 * ref.abs().max().item())
+            assert not torch.allclose(ref, model.rollout(z, a_hist, acts))  # the adapted weights do matter

@@ -40,6 +40,11 @@ def _loss_terms(m: nn.Module, x: Tensor, pr: Tensor, a: Tensor, stop_grad: bool,
     return loss, (seg, m.sequence_loss(z[-1:, -2:], a[-1:, -1:]))
 
 
+FOLD_MIN_ROWS = 16
+"""planned sequences per episode from which a planning call folds each episode's own rotated qkv weights: below
+it (GD plans one) reading an episode's weights for every position costs more than rotating its frames"""
+
+
 class AdaptedModel:
     """The model as seen by the planner for episodes ``ids`` (leading dims follow their order)."""
 
@@ -190,18 +195,20 @@ class Adapter:
 
         def roll(actions: Tensor) -> Tensor:
             positions = z_hist.shape[1] + actions.shape[1] - 1
-            if positions not in folded:  # shared blocks: the base weights once; adapted ones: (E, positions, ...)
+            mine = bool(own) and actions.shape[0] >= FOLD_MIN_ROWS * len(ids)
+            if (positions, mine) not in folded:  # shared blocks: base weights once; adapted: (E, positions, ...)
                 with eval_mode(self.model):
-                    folded[positions] = (self.model.predictor.position_weights(positions), own,
-                                         self.weights.map(lambda p: fold(p, positions), dp) if own else [])
-            return self._rollout(params, z_hist, a_hist, actions, ids, folded[positions])
+                    folded[positions, mine] = (self.model.predictor.position_weights(positions), own,
+                                               self.weights.map(lambda p: fold(p, positions), dp) if mine else [])
+            return self._rollout(params, z_hist, a_hist, actions, ids, folded[positions, mine])
         return roll
 
     def _rollout(self, params: dict[str, Tensor], z_hist: Tensor, a_hist: Tensor | None, actions: Tensor,
                  ids: list[int], qkv_at: tuple | None = None) -> Tensor:
         """Per-episode rollout. ``qkv_at`` (from :meth:`_rollout_from`): the folded position weights of every block
         (shared), the blocks whose qkv adapts, and those blocks' per-episode folded weights (which replace the
-        shared ones: passed through ``vmap``, while the shared ones stay one product over all rows)."""
+        shared ones: passed through ``vmap``, while the shared ones stay one product over all rows; none: those
+        blocks rotate each frame)."""
         dp = {k: params[k] for k in self.dyn_keys}
         if not dp or not any(self.updates[e] for e in ids):
             with eval_mode(self.model):
@@ -222,8 +229,8 @@ class Adapter:
 
         def fn(p: dict[str, Tensor], zh: Tensor, ah: Tensor, ac: Tensor, *pw: Tensor) -> Tensor:
             pairs = None if shared is None else list(shared)
-            for j, i in enumerate(own):
-                pairs[i] = (pw[2 * j], pw[2 * j + 1])
+            for j, i in enumerate(own):  # without per-episode folded weights these blocks rotate each frame
+                pairs[i] = (pw[2 * j], pw[2 * j + 1]) if pw else None
             return self.weights.call(p, lambda m, *a: m.rollout_from(a[0], a[1], fold_positions=False,
                                                                       qkv_at=pairs)(a[2]), zh, ah, ac)
         base = lambda zh, ah, ac, *pw: self.model.rollout(  # noqa: E731
