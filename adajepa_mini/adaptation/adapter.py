@@ -73,8 +73,9 @@ class AdaptedModel:
         return self.adapter._rollout(self.params, z_hist, a_hist, actions, self.ids)
 
     def rollout_from(self, z_hist: Tensor, a_hist: Tensor | None) -> Callable[[Tensor], Tensor]:
-        """WorldModel.rollout_from with per-episode weights: a rope predictor's rotations are folded into each
-        episode's weights once per planning call."""
+        """WorldModel.rollout_from with per-episode weights: a rope predictor's rotations are folded into the
+        shared weights once per planning call, and into each episode's own adapted ones when it plans at least
+        ``FOLD_MIN_ROWS`` sequences per episode."""
         return self.adapter._rollout_from(self.params, z_hist, a_hist, self.ids)
 
 
@@ -187,7 +188,7 @@ class Adapter:
             return lambda actions: self._rollout(params, z_hist, a_hist, actions, ids)
         blocks = self.model.predictor.blocks
         own = [i for i in range(len(blocks)) if any(k.startswith(f"predictor.blocks.{i}.attn.qkv.") for k in dp)]
-        folded: dict[int, tuple] = {}
+        folded: dict[tuple[int, bool], tuple] = {}
 
         def fold(p: dict[str, Tensor], positions: int) -> list[Tensor]:  # [W_i, b_i, ...] of the adapted blocks
             return self.weights.call(p, lambda m: [t for i in own for t in
