@@ -32,6 +32,13 @@ OP_KINDS = {"matmul": ("addmm", "mm", "bmm", "linear", "matmul"),
             "activation": ("gelu",),
             "copies and concatenation": ("cat", "copy_", "stack", "clone", "repeat_interleave", "index_select")}
 
+ADAPT_OP_KINDS = {"batched products (forwards, weight gradients)": ("bmm", "addmm", "mm", "linear"),
+                  "optimiser step (abs, add, addcdiv)": ("addcdiv", "abs", "add_"),
+                  "distance from the pretrained weights (sub, norm)": ("sub", "vector_norm"),
+                  "finiteness check (sum)": ("sum",),
+                  "encoder trunk (convolution, batch norm)": ("convolution", "batch_norm")}
+"""op kinds of an adaptation step's profile (``breakdown_ms_all_episodes``)"""
+
 
 def problem(model: WorldModel, episodes: int):
     g = torch.Generator().manual_seed(0)
@@ -57,21 +64,21 @@ def plan_fn(model: WorldModel, planner, episodes: int):
     return fn
 
 
-def op_kind(name: str) -> str:
-    for kind, keys in OP_KINDS.items():
+def op_kind(name: str, kinds: dict[str, tuple[str, ...]] = OP_KINDS) -> str:
+    for kind, keys in kinds.items():
         if any(k in name for k in keys):
             return kind
     return "other tensor ops"
 
 
-def breakdown(fn, wall_ms: float) -> dict[str, float]:
+def breakdown(fn, wall_ms: float, kinds: dict[str, tuple[str, ...]] = OP_KINDS) -> dict[str, float]:
     """ms per call by op kind (profiler self time), and the rest of the wall time: Python and dispatch."""
     fn()
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         fn()
     ms: dict[str, float] = defaultdict(float)
     for e in prof.key_averages():
-        ms[op_kind(e.key)] += e.self_cpu_time_total / 1000
+        ms[op_kind(e.key, kinds)] += e.self_cpu_time_total / 1000
     total = sum(ms.values())
     # the profiler's own overhead inflates its total: scale the kinds to the un-profiled wall time
     out = {k: round(v * wall_ms / total, 1) for k, v in sorted(ms.items(), key=lambda kv: -kv[1])}
@@ -121,7 +128,11 @@ def adaptation_ms(model: WorldModel, preset: str, episodes: int, repeats: int, p
     ms = 1000 * median_time(lambda: adapter.observe(ids, next(it)), repeats) / episodes
     out = {"adapt_ms_per_episode": round(ms, 2), "ratio_to_cem_replan": round(ms / plan_ms, 4),
            "ratio_to_cem_batched_replan": round(ms / batched_plan_ms, 4)}
-    if planning:  # planning with the adapted weights (every episode's own copy) vs the base model, batched
+    if planning:  # where one step of all episodes goes; planning with the adapted weights vs the base model
+        extra = iter([transitions() for _ in range(2)])
+        if next(model.parameters()).device.type == "cpu":  # (a CPU profile)
+            out["breakdown_ms_all_episodes"] = breakdown(lambda: adapter.observe(ids, next(extra)), ms * episodes,
+                                                         ADAPT_OP_KINDS)
         for name, planner in (("cem", CEMPlanner()), ("gd", GDPlanner())):
             frozen, adapted = (1000 * median_time(plan_fn(m, planner, episodes), repeats) / episodes
                                for m in (model, adapter.model_for(ids)))
