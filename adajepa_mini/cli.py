@@ -116,7 +116,7 @@ def cmd_experiment(args: argparse.Namespace) -> None:
     from .sweep import sweep_options
 
     r = run_experiment(args.name, quick=args.quick, out=args.out, progress=not args.quiet,
-                       command=_command_line(args), **sweep_options(args))
+                       command=_command_line(args), only=args.only, **sweep_options(args))
     print(json.dumps({k: r[k] for k in ("experiment", "cells", "failed")} | {"out": r["out"]}, indent=2))
 
 
@@ -193,8 +193,12 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("name", choices=names, metavar="name", help="one of: " + ", ".join(names))
     x.add_argument("--quick", action="store_true", help="4 episodes of one seed, 5 MPC steps: a smoke test")
     x.add_argument("--out", default=None, help="output folder (default: results/NAME, or results/NAME-quick)")
+    x.add_argument("--only", default=None, metavar="GLOB",
+                   help="run only the cells whose id matches this glob (e.g. '*-gd-*'); the table is made from every "
+                        "finished cell and says which are not run yet")
     add_sweep_arguments(x)
-    x.get_default("flags").update({"name": "name", "workers": "--workers", "ray_address": "--ray-address"})
+    x.get_default("flags").update({"name": "name", "workers": "--workers", "ray_address": "--ray-address",
+                                   "only": "--only"})
 
     tb = _command(sub, "tables", None, quiet=False, add_help=False,
                   help="markdown tables from result files (python -m adajepa_mini tables --help)")

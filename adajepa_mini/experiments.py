@@ -397,10 +397,14 @@ def run_experiment(name: str, quick: bool = False, out: str | Path | None = None
     max_steps = (QUICK if quick else {"mpc": {"max_steps": MAX_STEPS}})["mpc"]["max_steps"]
     rows = summarise(exp, rows_cells, summary["results"], max_steps)
     result = {"experiment": name, "about": exp.about, "quick": quick, "command": command, "max_steps": max_steps,
-              "cells": len(rows_cells), "failed": summary["failed"], "rows": rows, "out": str(out)}
+              "cells": len(rows_cells), "failed": summary["failed"], "not_run": summary["not_run"], "rows": rows,
+              "out": str(out)}
     atomic_write_json(out / "experiment.json", result)
     lines = [f"# {name}{' (quick: the numbers mean nothing)' if quick else ''}", "", exp.about, "",
              *table(rows, max_steps), ""]
+    if summary["not_run"]:
+        lines += [f"Partial: {len(summary['not_run'])} of {len(rows_cells)} cells not run yet (`--only` left them "
+                  f"out; a row pools only its finished seeds): {', '.join(summary['not_run'])}", ""]
     if summary["failed"]:
         lines += [f"Failed cells (rerun the command to retry them): {', '.join(summary['failed'])}", ""]
     lines += [f"Made by: `{command}`" if command else "", ""]

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import fnmatch
 import importlib
 import json
 import multiprocessing
@@ -224,7 +225,8 @@ def default_workers(n_cells: int, threads: int) -> int:
 
 
 def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", workers: int | None = None,
-              ray_address: str | None = None, threads: int | None = None, progress: bool = True) -> dict[str, Any]:
+              ray_address: str | None = None, threads: int | None = None, progress: bool = True,
+              only: str | None = None) -> dict[str, Any]:
     """Run every cell of the grid not already finished in ``out_dir`` (see the module docstring); returns the
     summary (also written to ``out_dir/summary.json``) plus ``results``: {id: result} of every finished cell,
     in grid order.
@@ -238,9 +240,12 @@ def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", w
             connection, else a new local instance).
         threads: torch threads per cell (default ``$ADAJEPA_THREADS`` or 1); a Ray task asks for that many CPUs.
         progress: show a progress bar over the cells.
+        only: run only the unfinished cells whose id matches this glob pattern (``"*-gd-*"``); the others are
+            listed as ``not_run`` (finished ones are still loaded), so a grid can be run a slice at a time.
 
     The summary lists the ids ``done`` (computed now), ``skipped`` (finished before, same spec), ``changed``
-    (recomputed because the spec changed) and ``failed`` (``errors``: id -> message), ``cell_wall_s`` of the
+    (recomputed because the spec changed), ``failed`` (``errors``: id -> message), ``not_run`` (left out by
+    ``only``), ``cell_wall_s`` of the
     cells run now, and the sweep's ``wall_s``; ``interrupted`` is true when it was stopped. Failures are also
     printed at the end; they do not raise.
     """
@@ -254,6 +259,9 @@ def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", w
     if workers is not None:
         workers = check_number("workers", workers, 1, None, integer=True)
     cells = check_cells(cells)
+    if only is not None and not any(fnmatch.fnmatchcase(c.id, only) for c in cells):
+        raise ValueError(f"only={only!r} matches none of the {len(cells)} cell ids (e.g. "
+                         f"{', '.join(c.id for c in cells[:3])}); use a glob pattern such as '*-gd-*'")
     out = check_writable_output(out_dir, "directory", overwrite=True, is_ours=_is_sweep_dir, what="sweep directory",
                                 option="out_dir")
     if executor == "ray":
@@ -261,12 +269,15 @@ def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", w
     cell_dir = out / "cells"
     cell_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    results, skipped, changed, todo = {}, [], [], []
+    results, skipped, changed, todo, not_run = {}, [], [], [], []
     for c in cells:
         record = _recorded(cell_dir / f"{c.id}.json")
         if record is not None and record.get("fn") == c.fn and record.get("spec") == c.spec:
             results[c.id] = record["result"]
             skipped.append(c.id)
+            continue
+        if only is not None and not fnmatch.fnmatchcase(c.id, only):
+            not_run.append(c.id)
             continue
         if record is not None:
             changed.append(c.id)
@@ -275,7 +286,8 @@ def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", w
         todo.append(c)
     summary: dict[str, Any] = {"format": SUMMARY_FORMAT, "executor": executor, "threads": threads,
                                "cells": len(cells), "done": [], "skipped": skipped, "changed": changed,
-                               "failed": [], "errors": {}, "cell_wall_s": {}, "interrupted": False}
+                               "failed": [], "errors": {}, "not_run": not_run, "cell_wall_s": {},
+                               "interrupted": False}
     if executor == "local":
         workers = workers or default_workers(len(todo), threads)
         summary["workers"] = workers
@@ -283,7 +295,8 @@ def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", w
     else:
         summary["ray_address"] = ray_address
         outcomes = _ray_outcomes(todo, threads, ray_address)
-    bar = tqdm(total=len(cells), initial=len(skipped), desc="sweep", unit="cell", disable=not progress)
+    bar = tqdm(total=len(cells) - len(not_run), initial=len(skipped), desc="sweep", unit="cell",
+               disable=not progress)
     try:
         with contextlib.closing(outcomes):
             for c, outcome in outcomes:

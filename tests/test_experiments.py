@@ -53,8 +53,14 @@ def test_a_tiny_experiment_writes_paired_tables_and_resumes(tmp_path, tiny_maze_
                                                                "damping_scale": 50.0}),),
                      methods=presets("frozen", "predlast+enclast"), planners=("gd",))
     out = tmp_path / "x"
+    part = run_experiment("tiny", quick=True, out=out, progress=False, experiment=exp, checkpoints=tmp_path,
+                          workers=1, only="*-frozen-*")                      # a slice first: frozen only
+    assert [row["method"] for row in part["rows"]] == ["frozen"]
+    assert part["not_run"] == ["damping_50-gd-predlast+enclast-s0"]
+    assert "Partial: 1 of 2 cells not run yet" in (out / "table.md").read_text()
     r = run_experiment("tiny", quick=True, out=out, progress=False, experiment=exp, checkpoints=tmp_path, workers=1)
-    assert r["cells"] == 2 and not r["failed"]
+    assert r["cells"] == 2 and not r["failed"] and not r["not_run"]
+    assert "Partial" not in (out / "table.md").read_text()
     rows = {row["method"]: row for row in r["rows"]}
     assert rows["frozen"]["at5"]["episodes"] == QUICK["episodes"] and "paired" not in rows["frozen"]
     p = rows["predlast+enclast"]["paired"]
@@ -69,6 +75,7 @@ def test_a_tiny_experiment_writes_paired_tables_and_resumes(tmp_path, tiny_maze_
                            workers=1)
     assert again["rows"] == r["rows"]                                       # resumed: nothing recomputed
     assert len(json.loads((out / "summary.json").read_text())["skipped"]) == 2
+    assert rows["frozen"] == part["rows"][0]                                # the slice's cell was not rerun
 
 
 def test_cli_names_the_valid_experiments(capsys):

@@ -123,6 +123,22 @@ def test_an_interrupted_sweep_resumes_without_recomputing_finished_cells(tmp_pat
     assert runs(log)["b"] == 2 and runs(log)["a"] == 1
 
 
+def test_only_runs_the_matching_cells_and_a_later_run_adds_the_rest(tmp_path):
+    log, out = tmp_path / "runs.log", tmp_path / "sweep"
+    cells = [Cell(f"{n}-{p}", COUNTED, {"name": f"{n}-{p}", "x": i, "log": str(log)})
+             for i, (n, p) in enumerate((n, p) for n in "ab" for p in ("cem", "gd"))]
+    part = run_sweep(cells, out, workers=1, progress=False, only="*-gd")
+    assert sorted(part["done"]) == ["a-gd", "b-gd"] and part["not_run"] == ["a-cem", "b-cem"]
+    assert list(part["results"]) == ["a-gd", "b-gd"] and set(runs(log)) == {"a-gd", "b-gd"}
+    other = run_sweep(cells, out, workers=1, progress=False, only="a-*")  # finished cells are loaded, not rerun
+    assert other["done"] == ["a-cem"] and other["skipped"] == ["a-gd", "b-gd"] and other["not_run"] == ["b-cem"]
+    assert list(other["results"]) == ["a-cem", "a-gd", "b-gd"]
+    rest = run_sweep(cells, out, workers=1, progress=False)
+    assert rest["done"] == ["b-cem"] and not rest["not_run"] and runs(log) == {c.id: 1 for c in cells}
+    with pytest.raises(ValueError, match=r"only='\*-mppi' matches none of the 4 cell ids \(e\.g\. a-cem"):
+        run_sweep(cells, out, progress=False, only="*-mppi")
+
+
 def test_a_failing_cell_is_recorded_and_does_not_stop_the_others(tmp_path, capsys):
     log, out = tmp_path / "runs.log", tmp_path / "sweep"
     cells = [Cell(n, COUNTED, {"name": n, "x": i, "log": str(log), "fail": n == "b"}) for i, n in enumerate("abc")]
