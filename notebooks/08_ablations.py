@@ -116,9 +116,16 @@ print(len(notebook.result_tables("ablation*.md")) + len(notebook.result_tables("
 from adajepa_mini import experiments
 from adajepa_mini.sweep import run_cell
 
+from IPython.display import Image
+
 for name in [*experiments.EXPERIMENTS, "data-scale"]:
     table = notebook.result_tables(f"{name}/table.md")
-    print(f"{name}: " + (f"see results/{name}/table.md" if table else f"not run yet (python -m adajepa_mini experiment {name})"))
+    if not table:
+        print(f"{name}: not run yet (python -m adajepa_mini experiment {name})")
+        continue
+    display(Markdown(table[0].read_text()))
+    for png in notebook.result_tables(f"{name}/*.png"):   # curves.png, heatmaps.png, data_scale.png
+        display(Image(filename=str(png), width=900))
 
 grid = {name: experiments.grid(exp, quick=QUICK) for name, exp in experiments.EXPERIMENTS.items()}
 exp_w = widgets.Dropdown(options=list(grid), value="dynamics-shift", description="experiment")
