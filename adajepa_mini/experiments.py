@@ -197,7 +197,7 @@ def latency(episodes: list[dict]) -> dict[str, float | None]:
 def table(rows: list[dict], max_steps: int) -> list[str]:
     report = min(REPORT_STEPS, max_steps)
     lines = [f"| setting | planner | method | success % at {report} steps (95% CI) | at {max_steps} steps | "
-             "only adapted / only frozen (McNemar p) | plan ms | adapt ms | replans to success |",
+             f"only adapted / only frozen at {max_steps} (McNemar p) | plan ms | adapt ms | replans to success |",
              "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         a, b = r[f"at{report}"], r[f"at{max_steps}"]
