@@ -245,8 +245,8 @@ def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", w
 
     The summary lists the ids ``done`` (computed now), ``skipped`` (finished before, same spec), ``changed``
     (recomputed because the spec changed), ``failed`` (``errors``: id -> message), ``not_run`` (left out by
-    ``only``), ``cell_wall_s`` of the
-    cells run now, and the sweep's ``wall_s``; ``interrupted`` is true when it was stopped. Failures are also
+    ``only``), ``cell_wall_s`` of every finished cell (a loaded one's from its record, so a rerun keeps the
+    timings), and the sweep's ``wall_s``; ``interrupted`` is true when it was stopped. Failures are also
     printed at the end; they do not raise.
     """
     check_choice("executor", executor, EXECUTORS, kind="executor")
@@ -269,12 +269,14 @@ def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", w
     cell_dir = out / "cells"
     cell_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    results, skipped, changed, todo, not_run = {}, [], [], [], []
+    results, skipped, changed, todo, not_run, wall = {}, [], [], [], [], {}
     for c in cells:
         record = _recorded(cell_dir / f"{c.id}.json")
         if record is not None and record.get("fn") == c.fn and record.get("spec") == c.spec:
             results[c.id] = record["result"]
             skipped.append(c.id)
+            if "wall_s" in record:
+                wall[c.id] = record["wall_s"]
             continue
         if only is not None and not fnmatch.fnmatchcase(c.id, only):
             not_run.append(c.id)
@@ -286,7 +288,7 @@ def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", w
         todo.append(c)
     summary: dict[str, Any] = {"format": SUMMARY_FORMAT, "executor": executor, "threads": threads,
                                "cells": len(cells), "done": [], "skipped": skipped, "changed": changed,
-                               "failed": [], "errors": {}, "not_run": not_run, "cell_wall_s": {},
+                               "failed": [], "errors": {}, "not_run": not_run, "cell_wall_s": wall,
                                "interrupted": False}
     if executor == "local":
         workers = workers or default_workers(len(todo), threads)

@@ -111,6 +111,7 @@ def test_an_interrupted_sweep_resumes_without_recomputing_finished_cells(tmp_pat
     before = runs(log)
     resumed = run_sweep(cells, out, workers=2, progress=False)
     assert resumed["skipped"] == ["a", "b"] and sorted(resumed["done"]) == ["c", "d"]
+    assert set(resumed["cell_wall_s"]) == set("abcd")  # the loaded cells keep their recorded times
     assert {n: (out / "cells" / f"{n}.json").stat().st_mtime_ns for n in "ab"} == finished
     after = runs(log)
     assert (after["a"], after["b"], after["c"]) == (1, 1, before["c"] + 1)
