@@ -112,7 +112,7 @@ EXPERIMENTS: dict[str, Experiment] = {
     "ablation-lr-steps-buffer": Experiment(
         "predlast+enclast: lr scale x gradient steps x buffer, and stop-gradient off, on a seen and an unseen "
         "shape (GD)",
-        (Setting("shape T", "pushobj", {"shape": "T"}), Setting("shape I", "pushobj", {"shape": "I"})),
+        (Setting("shape T", "pushobj", {"shape": "T"}), Setting("square", "pushobj", {"shape": "square"})),
         methods=lr_steps_buffer(), planners=("gd",)),
     "latency": Experiment(
         "ms per replan (planning vs adaptation) and replans to success of every preset, CEM and GD, on one "

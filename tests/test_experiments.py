@@ -30,6 +30,7 @@ def test_named_grids_are_settings_x_planners_x_methods_x_seeds():
                                        "buffer_size": 5}
     assert methods["no stop-grad"]["stop_grad"] is False
     ablation = cells(EXPERIMENTS["ablation-lr-steps-buffer"], quick=True)
+    assert {c.spec["eval"]["shape"] for c in ablation} == {"T", "square"}   # the paper's seen and unseen shape
     for c in ablation:    # every variant is a valid AdaptConfig (checked as a cell would)
         from adajepa_mini.cells import config_from_dict
         from adajepa_mini.adaptation import AdaptConfig
