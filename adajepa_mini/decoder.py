@@ -21,6 +21,7 @@ from tqdm.auto import tqdm
 from .checkpoint import CheckpointError, load_checkpoint, load_verified, torch_file_format
 from .data import load_dataset
 from .model import Decoder, ModelConfig, WorldModel
+from .settings import resolve_device
 from .storage import atomic_write_bytes, check_writable_output
 from .validation import SEED_RANGE, check_number
 
@@ -73,6 +74,8 @@ class DecoderConfig:
     """seed for initialisation and frame order"""
     overwrite: bool = False
     """replace an existing decoder file (only a decoder; atomically)"""
+    device: str = "cpu"
+    """torch device ('cpu', 'cuda', 'cuda:N'); the decoder file is saved on the CPU either way"""
 
     def validate(self) -> "DecoderConfig":
         """Check every option before any work (one ValueError naming it); returns self."""
@@ -82,6 +85,7 @@ class DecoderConfig:
                 check_number(name, value, lo, hi, lo_open=lo_open, integer=isinstance(lo, int))
         if not isinstance(self.checkpoint, (str, Path)) or not str(self.checkpoint).strip():
             raise ValueError(f"checkpoint must be a path to a world-model checkpoint, got {self.checkpoint!r}")
+        resolve_device(self.device)
         return self
 
     def output(self) -> Path:
@@ -105,19 +109,21 @@ def train_decoder(cfg: DecoderConfig | str, progress: bool = True, **options) ->
     path = check_writable_output(cfg.output(), "file", cfg.overwrite, is_ours=is_decoder_file, what="decoder")
     model, payload = load_checkpoint(cfg.checkpoint)
     ds = load_dataset(cfg.data or payload["dataset"]["path"])
+    device = resolve_device(cfg.device)
     torch.manual_seed(cfg.seed)
     dec = Decoder(model.cfg)
     opt = torch.optim.Adam(dec.parameters(), lr=cfg.lr)
     frames = ds["train"].frames.reshape(-1, *ds["train"].frames.shape[2:])
     test = ds["test"].frames.reshape(-1, *ds["test"].frames.shape[2:])
     init_decoder_bias(dec, frames[::97])
+    model, dec = model.to(device), dec.to(device)
     deadline = time.perf_counter() + 60 * cfg.minutes if cfg.minutes else math.inf
     rng = np.random.default_rng(cfg.seed)
     bar = tqdm(total=cfg.epochs * math.ceil(len(frames) / cfg.batch_size), desc="decoder", unit="step", disable=not progress)
     for _ in range(cfg.epochs):
         order = rng.permutation(len(frames))
         for i in range(0, len(order), cfg.batch_size):
-            pix = torch.from_numpy(frames[np.sort(order[i:i + cfg.batch_size])])
+            pix = torch.from_numpy(frames[np.sort(order[i:i + cfg.batch_size])]).to(device)
             with torch.no_grad():
                 z = model.encode_visual(pix)
             target = pix.permute(0, 3, 1, 2).float() / 127.5 - 1
@@ -133,7 +139,7 @@ def train_decoder(cfg: DecoderConfig | str, progress: bool = True, **options) ->
             break
     bar.close()
     metrics = decoder_quality(model, dec, frames, test)
-    save_decoder(path, dec, model, metrics)
+    save_decoder(path, dec.cpu(), model.cpu(), metrics)
     return {"decoder": str(path), **metrics}
 
 
@@ -143,8 +149,10 @@ def decoder_quality(model: WorldModel, dec: Decoder, train_frames: np.ndarray, t
     """Decoder MSE on held-out frames against the mean-training-image baseline (pixels in [-1, 1])."""
     rng = np.random.default_rng(0)
     pick = torch.from_numpy(test_frames[np.sort(rng.choice(len(test_frames), min(n, len(test_frames)), replace=False))])
+    pick = pick.to(next(dec.parameters()).device)
     target = pick.permute(0, 3, 1, 2).float() / 127.5 - 1
     mean_img = torch.from_numpy(train_frames[:: max(1, len(train_frames) // 2000)]).permute(0, 3, 1, 2).float().mean(0) / 127.5 - 1
+    mean_img = mean_img.to(pick.device)
     return {"decoder_mse": float(F.mse_loss(dec(model.encode_visual(pick)), target)),
             "mean_image_mse": float(F.mse_loss(mean_img.expand_as(target), target))}
 

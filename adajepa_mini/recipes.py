@@ -69,9 +69,10 @@ class Recipe:
         return CollectConfig(out=str(out), env=self.env, trajectories=self.trajectories, steps=STEPS, seed=seed,
                              overwrite=True, **where)
 
-    def train_config(self, data: str | Path, run: str | Path, seed: int) -> TrainConfig:
+    def train_config(self, data: str | Path, run: str | Path, seed: int, device: str = "cpu") -> TrainConfig:
         """The world-model training this recipe runs (it replaces an earlier run of the recipe)."""
         return TrainConfig(data=str(data), out=str(run), steps=self.train_steps, minutes=self.train_minutes,
+                           device=device,
                            seed=seed, preset=self.preset, batch_size=self.batch_size,
                            covariance_weight=self.covariance_weight,
                            reconstruction_weight=self.reconstruction_weight, shape_weight=self.shape_weight,
@@ -152,6 +153,8 @@ class RecipeRun:
     """seed of the data (the unseen-shape goals use seed + 1) and of training"""
     ship: bool = False
     """copy the result into adajepa_mini/checkpoints/ (shipped recipes only)"""
+    device: str = "cpu"
+    """torch device of training and the decoder ('cpu', 'cuda', 'cuda:N'; the shipped checkpoints are CPU runs)"""
 
     def validate(self) -> "RecipeRun":
         """Check the arguments and the outputs before any work: every output of the recipe is either absent
@@ -166,7 +169,7 @@ class RecipeRun:
         if r.unseen_shapes:
             check_writable_output(unseen_dir(self.name, self.root), "directory", True, is_ours=is_dataset_dir,
                                   what="dataset", option="root")
-        check_run_output(r.train_config(data, run, self.seed))  # the rules train itself applies
+        check_run_output(r.train_config(data, run, self.seed, self.device).validate())  # the rules train itself applies
         return self
 
     def paths(self) -> tuple[Path, Path]:
@@ -205,9 +208,9 @@ def run_recipe(run: RecipeRun | str, progress: bool = True, **options) -> dict:
         collect(want, progress=progress)
     if r.unseen_shapes:
         collect_unseen(name, root, seed, progress)
-    metrics = train(r.train_config(data, run_dir, seed), progress=progress)
+    metrics = train(r.train_config(data, run_dir, seed, run.device), progress=progress)
     dec = train_decoder(str(run_dir / "model.pt"), data=str(data), epochs=100, minutes=r.decoder_minutes, seed=seed,
-                        overwrite=True, progress=progress)
+                        overwrite=True, device=run.device, progress=progress)
     summary = {"recipe": name, "command": f"python -m adajepa_mini recipe {name}" + (" --ship" if ship else ""),
                "minutes_total": round((time.perf_counter() - t0) / 60, 2), "steps": metrics["steps"],
                "stopped_by": metrics["stopped_by"], "best_step": metrics["best_step"],

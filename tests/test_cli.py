@@ -120,7 +120,8 @@ OTHER_CASES = [  # (command + fixed args, the flag's args, the flag the message 
     ("train", ["--preset", "huge"], "--preset"), ("train", ["--lr-schedule", "step"], "--lr-schedule"),
     ("train", ["--shape-order", "5"], "--shape-order"), ("train", ["--device", "tpu"], "--device"),
     ("collect", ["--env", "atari"], "--env"), ("collect", ["--shapes", "T,hexagon"], "--shapes"),
-    ("recipe", ["--ship"], "--ship"),
+    ("recipe", ["--ship"], "--ship"), ("recipe", ["--device", "tpu"], "--device"),
+    ("train-decoder", ["--device", "tpu"], "--device"),
     # a knob given without the thing it modifies
     ("evaluate", ["--adapt-steps", "3"], "--adapt-steps"), ("evaluate", ["--pred-lr", "0.01"], "--pred-lr"),
     ("evaluate", ["--no-stop-grad"], "--stop-grad"),
