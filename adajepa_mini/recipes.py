@@ -211,7 +211,8 @@ def run_recipe(run: RecipeRun | str, progress: bool = True, **options) -> dict:
     metrics = train(r.train_config(data, run_dir, seed, run.device), progress=progress)
     dec = train_decoder(str(run_dir / "model.pt"), data=str(data), epochs=100, minutes=r.decoder_minutes, seed=seed,
                         overwrite=True, device=run.device, progress=progress)
-    summary = {"recipe": name, "command": f"python -m adajepa_mini recipe {name}" + (" --ship" if ship else ""),
+    summary = {"recipe": name, "command": f"python -m adajepa_mini recipe {name}" + (" --ship" if ship else "")
+               + (f" --device {run.device}" if run.device != "cpu" else ""),
                "minutes_total": round((time.perf_counter() - t0) / 60, 2), "steps": metrics["steps"],
                "stopped_by": metrics["stopped_by"], "best_step": metrics["best_step"],
                "best": next(r for r in metrics["epochs"] if r["step"] == metrics["best_step"]),
