@@ -125,7 +125,9 @@ EXPERIMENTS: dict[str, Experiment] = {
 
 
 def slug(text: str) -> str:
-    return re.sub(r"[^A-Za-z0-9.+-]+", "_", text).strip("_")
+    """``text`` as part of a cell id (a file name): other characters become ``_``; a leading ``+`` (shape "+")
+    is spelled ``plus``, since an id starts with a letter or digit."""
+    return re.sub(r"^\+", "plus", re.sub(r"[^A-Za-z0-9.+-]+", "_", text).strip("_"))
 
 
 def grid(exp: Experiment, quick: bool = False,

@@ -37,6 +37,15 @@ def test_named_grids_are_settings_x_planners_x_methods_x_seeds():
         config_from_dict(AdaptConfig, c.spec["adapt"]).validate()
 
 
+def test_every_named_grid_has_valid_distinct_cell_ids():
+    from adajepa_mini.sweep import check_cells
+    for name, exp in EXPERIMENTS.items():
+        ids = [c.id for c in check_cells(cells(exp))]      # refuses an id that cannot name a file
+        assert len(set(ids)) == len(ids), name
+    shapes = {c.id.split("-gd-")[0] for c in cells(EXPERIMENTS["shape-shift"]) if "-gd-" in c.id}
+    assert shapes == {"T", "L", "Z", "plus", "I", "smallT", "square"}
+
+
 def test_heatmaps_place_each_variant_at_its_lr_and_steps(tmp_path):
     rows = [{"setting": "T", "planner": "gd", "method": "frozen", "at20": {"success": 0.5}}]
     rows += [{"setting": "T", "planner": "gd", "method": m, "at20": {"success": 0.5 + 0.1 * i}, "paired": {}}
