@@ -5,7 +5,7 @@ Reads the ``cell_wall_s`` of every ``results/<experiment>/summary.json`` (second
 steps on 1 torch thread, two cells at a time on this machine's 2 cores) and classes each cell by environment
 family (PointMaze, or PushT / PushObj), planner and method kind (frozen, LoRA, a layer preset). A cell of a grid is
 then priced at its own measured time, or else at the median of its class, times its gradient steps U for the
-adaptive part (frozen + U x (adapted - frozen)). A class with no measured cell (CEM on PushT / PushObj) takes the
+adaptive part (frozen + U x (adapted - frozen)). A class with no measured cell (once: CEM on PushT / PushObj) takes the
 PointMaze median of its planner and kind, scaled by the two families' ratio for GD cells of that kind; one with
 no cell of its planner and kind anywhere (CEM LoRA) takes its family's frozen CEM time times the GD ratio of the
 kind to frozen. Wall time on
