@@ -37,11 +37,10 @@ def test_named_grids_are_settings_x_planners_x_methods_x_seeds():
         config_from_dict(AdaptConfig, c.spec["adapt"]).validate()
 
 
-def test_every_named_grid_has_valid_distinct_cell_ids():
+def test_every_named_grid_has_valid_cell_ids():
     from adajepa_mini.sweep import check_cells
-    for name, exp in EXPERIMENTS.items():
-        ids = [c.id for c in check_cells(cells(exp))]      # refuses an id that cannot name a file
-        assert len(set(ids)) == len(ids), name
+    for exp in EXPERIMENTS.values():
+        check_cells(cells(exp))      # refuses an id that cannot name a file, or one used twice
     shapes = {c.id.split("-gd-")[0] for c in cells(EXPERIMENTS["shape-shift"]) if "-gd-" in c.id}
     assert shapes == {"T", "L", "Z", "plus", "I", "smallT", "square"}
 
