@@ -198,7 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "finished cell and says which are not run yet")
     add_sweep_arguments(x)
     x.get_default("flags").update({"name": "name", "workers": "--workers", "ray_address": "--ray-address",
-                                   "only": "--only"})
+                                   "only": "--only", "reuse": "--reuse"})
 
     tb = _command(sub, "tables", None, quiet=False, add_help=False,
                   help="markdown tables from result files (python -m adajepa_mini tables --help)")

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from .adaptation.config import AdaptConfig
 from .compare import paired
 from .evaluation import cumulative_success, wilson_interval
 from .reports import method_colour
@@ -51,11 +52,18 @@ def presets(*names: str) -> tuple[Method, ...]:
     return tuple((n, {"preset": n}) for n in names)
 
 
+def without_defaults(adapt: dict) -> dict:
+    """``adapt`` less the AdaptConfig fields it sets to their defaults (``preset`` kept): a variant that is a
+    preset at its defaults gets the preset's spec, so its cells are the ones other grids ran (``--reuse``)."""
+    default = AdaptConfig()
+    return {k: v for k, v in adapt.items() if k == "preset" or getattr(default, k) != v}
+
+
 def lr_steps_buffer(preset: str = "predlast+enclast") -> tuple[Method, ...]:
     """The paper's Figure-5 style ablation: lr scale x gradient steps U x buffer, and stop-gradient off."""
     buffers = {"none": {"buffer": "none"}, "recent5": {"buffer": "recent", "buffer_size": 5},
                "recent10": {"buffer": "recent", "buffer_size": 10}, "hard5": {"buffer": "hard", "buffer_size": 5}}
-    grid = tuple((f"lr{lr:g}-U{u}-{b}", {"preset": preset, "lr_scale": lr, "steps": u, **kw})
+    grid = tuple((f"lr{lr:g}-U{u}-{b}", without_defaults({"preset": preset, "lr_scale": lr, "steps": u, **kw}))
                  for b, kw in buffers.items() for u in (1, 2, 3) for lr in (0.3, 1.0, 3.0))
     return presets("frozen") + grid + (("no stop-grad", {"preset": preset, "stop_grad": False}),)
 
@@ -407,6 +415,10 @@ def run_experiment(name: str, quick: bool = False, out: str | Path | None = None
     if summary["not_run"]:
         lines += [f"Partial: {len(summary['not_run'])} of {len(rows_cells)} cells not run yet (`--only` left them "
                   f"out; a row pools only its finished seeds): {', '.join(summary['not_run'])}", ""]
+    if summary["reused_from"]:
+        sources = sorted({str(Path(f).parent.parent) for f in summary["reused_from"].values()})
+        lines += [f"{len(summary['reused_from'])} cells are copies of the same cells (same spec) finished in "
+                  f"{', '.join(sources)} (`--reuse`).", ""]
     if summary["failed"]:
         lines += [f"Failed cells (rerun the command to retry them): {', '.join(summary['failed'])}", ""]
     lines += [f"Made by: `{command}`" if command else "", ""]

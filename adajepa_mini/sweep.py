@@ -16,7 +16,9 @@ passes :func:`sweep_options` of its parsed arguments to :func:`run_sweep`.
 
 ``out_dir`` holds ``cells/<id>.json`` ({id, fn, spec, result, wall_s}) per finished cell, ``cells/<id>.error.json``
 ({id, fn, spec, error, traceback}) per failed one, and ``summary.json``. A rerun skips every cell whose file
-records the same fn and spec, recomputes one whose spec changed (and says so) and retries failed ones. A
+records the same fn and spec, recomputes one whose spec changed (and says so) and retries failed ones.
+``reuse`` names other sweep directories: an unfinished cell whose fn and spec equal a finished cell's there is
+copied from it (its record says ``reused_from``) instead of computed, so grids that share cells compute them once. A
 failing cell does not stop the others; KeyboardInterrupt (Ctrl-C, or raised by a cell) stops the sweep and
 keeps what finished. Results are the function's return value round-tripped through JSON, so a fresh result
 equals one loaded from disk.
@@ -218,6 +220,20 @@ def _recorded(path: Path) -> dict | None:
     return record if isinstance(record, dict) and "result" in record else None
 
 
+def _reusable(dirs: list[str | Path]) -> dict[str, tuple[Path, dict]]:
+    """fn and spec (canonical JSON) -> (file, record) of every finished cell in the sweep directories ``dirs``
+    (the first one found wins); a directory that does not exist is a ValueError, one without cells/ gives none."""
+    found: dict[str, tuple[Path, dict]] = {}
+    for d in dirs:
+        if not Path(d).is_dir():
+            raise ValueError(f"reuse: {str(d)!r} is not a directory (give sweep directories such as results/NAME)")
+        for path in sorted((Path(d) / "cells").glob("*.json")):
+            record = None if path.name.endswith(".error.json") else _recorded(path)
+            if record is not None and isinstance(record.get("fn"), str):
+                found.setdefault(json.dumps([record["fn"], record.get("spec")], sort_keys=True), (path, record))
+    return found
+
+
 def default_workers(n_cells: int, threads: int) -> int:
     """Local pool size: one worker per ``threads`` cores this process may use, at most one per cell."""
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
@@ -226,7 +242,7 @@ def default_workers(n_cells: int, threads: int) -> int:
 
 def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", workers: int | None = None,
               ray_address: str | None = None, threads: int | None = None, progress: bool = True,
-              only: str | None = None) -> dict[str, Any]:
+              only: str | None = None, reuse: list[str | Path] | None = None) -> dict[str, Any]:
     """Run every cell of the grid not already finished in ``out_dir`` (see the module docstring); returns the
     summary (also written to ``out_dir/summary.json``) plus ``results``: {id: result} of every finished cell,
     in grid order.
@@ -242,10 +258,12 @@ def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", w
         progress: show a progress bar over the cells.
         only: run only the unfinished cells whose id matches this glob pattern (``"*-gd-*"``); the others are
             listed as ``not_run`` (finished ones are still loaded), so a grid can be run a slice at a time.
+        reuse: other sweep directories whose finished cells of the same fn and spec are copied, not computed.
 
     The summary lists the ids ``done`` (computed now), ``skipped`` (finished before, same spec), ``changed``
-    (recomputed because the spec changed), ``failed`` (``errors``: id -> message), ``not_run`` (left out by
-    ``only``), ``cell_wall_s`` of every finished cell (a loaded one's from its record, so a rerun keeps the
+    (recomputed because the spec changed), ``reused`` (copied from a ``reuse`` directory now), ``failed``
+    (``errors``: id -> message), ``not_run`` (left out by ``only``); ``reused_from`` (id -> source file of every
+    finished cell that is a copy, made now or before), ``cell_wall_s`` of every finished cell (a loaded one's from its record, so a rerun keeps the
     timings), and the sweep's ``wall_s``; ``interrupted`` is true when it was stopped. Failures are also
     printed at the end; they do not raise.
     """
@@ -268,15 +286,24 @@ def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", w
         _import_ray()  # the missing extra fails before any work
     cell_dir = out / "cells"
     cell_dir.mkdir(parents=True, exist_ok=True)
+    elsewhere = _reusable([d for d in reuse or [] if Path(d).resolve() != out.resolve()])
     t0 = time.perf_counter()
-    results, skipped, changed, todo, not_run, wall = {}, [], [], [], [], {}
+    results, skipped, reused, changed, todo, not_run, wall, origin = {}, [], [], [], [], [], {}, {}
     for c in cells:
         record = _recorded(cell_dir / f"{c.id}.json")
-        if record is not None and record.get("fn") == c.fn and record.get("spec") == c.spec:
+        finished = record is not None and record.get("fn") == c.fn and record.get("spec") == c.spec
+        source = None if finished else elsewhere.get(json.dumps([c.fn, c.spec], sort_keys=True))
+        if source is not None:
+            record = {**source[1], "id": c.id, "reused_from": str(source[0])}
+            atomic_write_json(cell_dir / f"{c.id}.json", record)
+            (cell_dir / f"{c.id}.error.json").unlink(missing_ok=True)
+        if finished or source is not None:
             results[c.id] = record["result"]
-            skipped.append(c.id)
+            (skipped if finished else reused).append(c.id)
             if "wall_s" in record:
                 wall[c.id] = record["wall_s"]
+            if "reused_from" in record:
+                origin[c.id] = record["reused_from"]
             continue
         if only is not None and not fnmatch.fnmatchcase(c.id, only):
             not_run.append(c.id)
@@ -287,7 +314,8 @@ def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", w
                   file=sys.stderr)
         todo.append(c)
     summary: dict[str, Any] = {"format": SUMMARY_FORMAT, "executor": executor, "threads": threads,
-                               "cells": len(cells), "done": [], "skipped": skipped, "changed": changed,
+                               "cells": len(cells), "done": [], "skipped": skipped, "reused": reused,
+                               "changed": changed, "reused_from": origin,
                                "failed": [], "errors": {}, "not_run": not_run, "cell_wall_s": wall,
                                "interrupted": False}
     if executor == "local":
@@ -297,7 +325,7 @@ def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", w
     else:
         summary["ray_address"] = ray_address
         outcomes = _ray_outcomes(todo, threads, ray_address)
-    bar = tqdm(total=len(cells) - len(not_run), initial=len(skipped), desc="sweep", unit="cell",
+    bar = tqdm(total=len(cells) - len(not_run), initial=len(skipped) + len(reused), desc="sweep", unit="cell",
                disable=not progress)
     try:
         with contextlib.closing(outcomes):
@@ -329,15 +357,20 @@ def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", w
 
 
 def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
-    """Add a grid command's executor flags: ``--workers N`` (local pool size) and ``--ray-address ADDRESS``."""
+    """Add a grid command's executor flags: ``--workers N`` (local pool size), ``--ray-address ADDRESS`` and
+    ``--reuse DIR [DIR ...]``."""
     p.add_argument("--workers", type=value_parser(int), default=None, metavar="N",
                    help="cells run at once on this machine (default: cores // threads, at most one per cell)")
     p.add_argument("--ray-address", default=None, metavar="ADDRESS",
                    help="run the grid on a Ray cluster instead: its address, 'auto' (the cluster this machine "
                         f"belongs to) or 'local' (a new local instance); needs {RAY_HINT}")
+    p.add_argument("--reuse", nargs="+", default=None, metavar="DIR",
+                   help="other sweep directories (results/NAME): a cell with the same function and spec finished "
+                        "there is copied instead of computed")
 
 
 def sweep_options(args: argparse.Namespace) -> dict[str, Any]:
-    """:func:`run_sweep`'s ``executor``, ``workers`` and ``ray_address`` from :func:`add_sweep_arguments`' flags."""
+    """:func:`run_sweep`'s ``executor``, ``workers``, ``ray_address`` and ``reuse`` from :func:`add_sweep_arguments`'
+    flags."""
     return {"executor": "ray" if args.ray_address else "local", "workers": args.workers,
-            "ray_address": args.ray_address}
+            "ray_address": args.ray_address, "reuse": args.reuse}

@@ -26,9 +26,13 @@ def test_named_grids_are_settings_x_planners_x_methods_x_seeds():
     assert len(cells(EXPERIMENTS["ablation-layers"])) == 4 * 1 * 7 * 3
     methods = dict(lr_steps_buffer())
     assert len(methods) == 1 + 3 * 3 * 4 + 1 and methods["frozen"] == {"preset": "frozen"}
-    assert methods["lr3-U2-hard5"] == {"preset": "predlast+enclast", "lr_scale": 3.0, "steps": 2, "buffer": "hard",
-                                       "buffer_size": 5}
+    assert methods["lr3-U2-hard5"] == {"preset": "predlast+enclast", "lr_scale": 3.0, "steps": 2, "buffer": "hard"}
+    assert methods["lr1-U1-recent10"] == {"preset": "predlast+enclast", "buffer_size": 10}
     assert methods["no stop-grad"]["stop_grad"] is False
+    # the variant at every default is the preset's own spec: the same cells as shape-shift's (--reuse)
+    assert methods["lr1-U1-recent5"] == {"preset": "predlast+enclast"} == dict(EXPERIMENTS["shape-shift"].methods)[
+        "predlast+enclast"]
+    assert methods["lr1-U2-none"] == {"preset": "predlast+enclast", "steps": 2, "buffer": "none"}
     ablation = cells(EXPERIMENTS["ablation-lr-steps-buffer"], quick=True)
     assert {c.spec["eval"]["shape"] for c in ablation} == {"T", "square"}   # the paper's seen and unseen shape
     for c in ablation:    # every variant is a valid AdaptConfig (checked as a cell would)
@@ -85,6 +89,10 @@ def test_a_tiny_experiment_writes_paired_tables_and_resumes(tmp_path, tiny_maze_
     assert again["rows"] == r["rows"]                                       # resumed: nothing recomputed
     assert len(json.loads((out / "summary.json").read_text())["skipped"]) == 2
     assert rows["frozen"] == part["rows"][0]                                # the slice's cell was not rerun
+    copied = run_experiment("tiny", quick=True, out=tmp_path / "y", progress=False, experiment=exp,
+                            checkpoints=tmp_path, workers=1, reuse=[out])     # another grid sharing its cells
+    assert copied["rows"] == r["rows"]
+    assert "2 cells are copies of the same cells" in (tmp_path / "y" / "table.md").read_text()
 
 
 def test_cli_names_the_valid_experiments(capsys):

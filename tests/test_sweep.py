@@ -196,10 +196,32 @@ def test_config_from_dict_builds_nested_configs_and_names_unknown_fields():
 def test_the_executor_flags_choose_the_executor():
     p = OneLineErrorParser()
     add_sweep_arguments(p)
-    assert sweep_options(p.parse_args([])) == {"executor": "local", "workers": None, "ray_address": None}
+    assert sweep_options(p.parse_args([])) == {"executor": "local", "workers": None, "ray_address": None,
+                                               "reuse": None}
     assert sweep_options(p.parse_args(["--workers", "3"]))["workers"] == 3
     assert sweep_options(p.parse_args(["--ray-address", "auto"])) == {"executor": "ray", "workers": None,
-                                                                       "ray_address": "auto"}
+                                                                       "ray_address": "auto", "reuse": None}
+    assert sweep_options(p.parse_args(["--reuse", "results/a", "results/b"]))["reuse"] == ["results/a", "results/b"]
+
+
+def test_reuse_copies_cells_of_the_same_spec_from_another_sweep(tmp_path):
+    log = tmp_path / "log.txt"
+    first = [Cell(f"a{x}", COUNTED, {"log": str(log), "name": f"a{x}", "x": x}) for x in (1, 2)]
+    run_sweep(first, tmp_path / "first", progress=False)
+    # b1 has a1's spec under another id, b3 is new, b2 differs from a2 in one field
+    second = [Cell("b1", COUNTED, first[0].spec), Cell("b2", COUNTED, {**first[1].spec, "x": 20}),
+              Cell("b3", COUNTED, {"log": str(log), "name": "b3", "x": 3})]
+    s = run_sweep(second, tmp_path / "second", reuse=[tmp_path / "first"], progress=False)
+    assert s["reused"] == ["b1"] and s["done"] == ["b2", "b3"] and runs(log) == {"a1": 1, "a2": 2, "b3": 1}
+    assert s["results"] == {"b1": {"x2": 2}, "b2": {"x2": 40}, "b3": {"x2": 6}}
+    record = json.loads((tmp_path / "second" / "cells" / "b1.json").read_text())
+    assert record["id"] == "b1" and record["reused_from"].endswith("a1.json")
+    assert set(s["reused_from"]) == {"b1"}
+    again = run_sweep(second, tmp_path / "second", reuse=[tmp_path / "first"], progress=False)
+    assert again["skipped"] == ["b1", "b2", "b3"] and not again["reused"] and not again["done"]
+    assert again["reused_from"] == s["reused_from"]
+    with pytest.raises(ValueError, match="reuse: .*nowhere.* is not a directory"):
+        run_sweep(second, tmp_path / "third", reuse=[tmp_path / "nowhere"], progress=False)
 
 
 def test_the_ray_executor_without_ray_names_the_extra(tmp_path, monkeypatch):
