@@ -12,8 +12,9 @@ report, is read from the same episodes, and the 30-step cumulative-success curve
 Writes under ``results/NAME/`` (``--quick``: ``results/NAME-quick/``): ``cells/`` (one JSON per cell),
 ``summary.json`` (the sweep's), ``experiment.json`` (per setting, planner and method: success at 20 and 30
 steps with Wilson intervals, paired counts against frozen with McNemar's p, the cumulative curve),
-``table.md`` and ``curves.png``. ``--quick`` runs every cell on 4 episodes of one seed, 5 MPC steps and
-small planners: minutes, for a smoke test; its numbers mean nothing.
+``table.md`` and the Experiment's ``figures`` (``curves.png``; ``heatmaps.png``, ``latency.png``). ``--quick``
+runs every cell on 4 episodes of one seed, 5 MPC steps and small planners: minutes, for a smoke test; its
+numbers mean nothing.
 """
 from __future__ import annotations
 
@@ -92,6 +93,8 @@ class Experiment:
     """frozen (first) and the adaptation methods compared with it"""
     planners: tuple[str, ...] = ("cem", "gd")
     """latent planners"""
+    figures: tuple[str, ...] = ("curves",)
+    """what it draws besides table.md: curves (cumulative success), heatmaps (lr x U gains), latency (ms bars)"""
 
 
 MAZE = {"env": "pointmaze", "maze": "medium"}
@@ -121,13 +124,13 @@ EXPERIMENTS: dict[str, Experiment] = {
         "predlast+enclast: lr scale x gradient steps x buffer, and stop-gradient off, on a seen and an unseen "
         "shape (GD)",
         (Setting("shape T", "pushobj", {"shape": "T"}), Setting("square", "pushobj", {"shape": "square"})),
-        methods=lr_steps_buffer(), planners=("gd",)),
+        methods=lr_steps_buffer(), planners=("gd",), figures=("curves", "heatmaps")),
     "latency": Experiment(
         "ms per replan (planning vs adaptation) and replans to success of every preset, CEM and GD, on one "
         "setting of each environment family",
         (Setting("damping 50", "pointmaze", {**MAZE, "damping_scale": 50.0}),
          Setting("dark", "pusht", {"shift": "dark"})),
-        methods=presets("frozen", *ALL_PRESETS)),
+        methods=presets("frozen", *ALL_PRESETS), figures=("curves", "latency")),
 }
 """the experiments by name"""
 
@@ -288,6 +291,41 @@ def heatmaps(rows: list[dict], path: Path) -> dict[tuple[str, str], np.ndarray]:
     return grids
 
 
+def latency_bars(rows: list[dict], path: Path) -> None:
+    """Median ms per MPC step and episode, planning plus adapting, a bar per method and a panel per (setting,
+    planner), each bar labelled with the median replans to success."""
+    from matplotlib.figure import Figure
+
+    panels = list(dict.fromkeys((r["setting"], r["planner"]) for r in rows))
+    cols = min(4, len(panels))
+    n = max(sum((r["setting"], r["planner"]) == p for r in rows) for p in panels)
+    fig = Figure(figsize=(3.6 * cols, 1.2 + 0.3 * n * math.ceil(len(panels) / cols)))
+    axes = fig.subplots(math.ceil(len(panels) / cols), cols, squeeze=False)
+    for ax, (setting, planner) in zip(axes.flat, panels):
+        mine = [r for r in rows if (r["setting"], r["planner"]) == (setting, planner)]
+        y = np.arange(len(mine))[::-1]
+        plan = np.array([r["plan_ms"] or 0.0 for r in mine])
+        adapt = np.array([r["adapt_ms"] or 0.0 for r in mine])
+        ax.barh(y, plan, color="0.7", label="plan")
+        ax.barh(y, adapt, left=plan, color="tab:red", label="adapt")
+        for yi, total, r in zip(y, plan + adapt, mine):
+            if r["replans_to_success"] is not None:
+                ax.text(total, yi, f" {r['replans_to_success']:g}", va="center", fontsize=7)
+        ax.set(yticks=y, yticklabels=[r["method"] for r in mine], title=f"{setting}, {planner.upper()}",
+               xlabel="ms per MPC step and episode")
+        ax.set_xlim(0, 1.2 * max(float((plan + adapt).max()), 1e-9))
+        ax.tick_params(axis="y", labelsize=7)
+    for ax in axes.flat[len(panels):]:
+        ax.axis("off")
+    fig.suptitle("planning + adaptation time (numbers: median replans to success)", fontsize=9)
+    axes[0, 0].legend(fontsize=7, loc="upper right")
+    atomic_write_figure(fig, path)
+
+
+FIGURES = {"curves": plot, "heatmaps": heatmaps, "latency": latency_bars}
+"""an Experiment's figure names -> the function that draws it from the table rows"""
+
+
 # --- data scale: one model per (shapes K, trajectories per shape), each evaluated on seen and unseen shapes
 
 DATA_SCALE = {"K": (1, 2, 4), "per_shape": (125, 250, 500), "train_steps": 2500, "preset": "rope", "batch_size": 32,
@@ -424,7 +462,6 @@ def run_experiment(name: str, quick: bool = False, out: str | Path | None = None
     lines += [f"Made by: `{command}`" if command else "", ""]
     atomic_write_bytes(out / "table.md", "\n".join(lines).encode())
     if rows:
-        plot(rows, out / "curves.png")
-        if len(exp.methods) > 8:
-            heatmaps(rows, out / "heatmaps.png")
+        for name in exp.figures:
+            FIGURES[name](rows, out / f"{name}.png")
     return result

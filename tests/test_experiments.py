@@ -59,6 +59,16 @@ def test_heatmaps_place_each_variant_at_its_lr_and_steps(tmp_path):
     np.testing.assert_allclose(grids[("T", "hard5")], [[20.0, np.nan], [np.nan, np.nan]])
 
 
+def test_every_named_figure_is_drawn_and_latency_bars_write_a_png(tmp_path):
+    from adajepa_mini.experiments import FIGURES, latency_bars
+    assert all(set(e.figures) <= set(FIGURES) for e in EXPERIMENTS.values())
+    assert "latency" in EXPERIMENTS["latency"].figures and "heatmaps" in EXPERIMENTS["ablation-lr-steps-buffer"].figures
+    rows = [{"setting": "dark", "planner": p, "method": m, "plan_ms": 10.0, "adapt_ms": a, "replans_to_success": r}
+            for p in ("cem", "gd") for m, a, r in (("frozen", None, None), ("lora", 2.5, 7.0))]
+    latency_bars(rows, tmp_path / "latency.png")
+    assert (tmp_path / "latency.png").read_bytes()[:4] == b"\x89PNG"
+
+
 def test_a_tiny_experiment_writes_paired_tables_and_resumes(tmp_path, tiny_maze_world, capsys):
     ds, model = tiny_maze_world(tmp_path)
     save_checkpoint(tmp_path / "tiny.pt", model, dataset={"path": str(tmp_path / "data"), **ds.meta["env_config"]})
