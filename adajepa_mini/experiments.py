@@ -193,6 +193,7 @@ def summarise(exp: Experiment, rows_cells: list[tuple[tuple[str, str, str], Cell
         frozen = by_row.get((label, planner, frozen_label))
         if method != frozen_label and frozen:
             row["paired"] = paired({"episodes": frozen}, {"episodes": eps})
+            row["replans_both"] = replans_both(frozen, eps)
         rows.append(row)
     return rows
 
@@ -207,16 +208,30 @@ def latency(episodes: list[dict]) -> dict[str, float | None]:
     return {"plan_ms": med(plan), "adapt_ms": med(adapt), "replans_to_success": med(solved)}
 
 
+def replans_both(frozen: list[dict], adapted: list[dict]) -> dict[str, Any]:
+    """Median replans to success of frozen and of a method on the problems (seed, index) both solve: a method
+    that solves harder problems is not charged for their longer episodes."""
+    f = {(e["seed"], e["index"]): e for e in frozen}
+    both = [(f[k]["mpc_steps"], e["mpc_steps"]) for e in adapted
+            if (k := (e["seed"], e["index"])) in f and e["success"] and f[k]["success"]]
+    med = lambda xs: round(float(np.median(xs)), 2) if xs else None  # noqa: E731
+    return {"episodes": len(both), "frozen": med([b[0] for b in both]), "adapted": med([b[1] for b in both])}
+
+
 def table(rows: list[dict], max_steps: int) -> list[str]:
     report = min(REPORT_STEPS, max_steps)
     lines = [f"| setting | planner | method | success % at {report} steps (95% CI) | at {max_steps} steps | "
-             f"only adapted / only frozen at {max_steps} (McNemar p) | plan ms | adapt ms | replans to success |",
+             f"only adapted / only frozen at {max_steps} (McNemar p) | plan ms | adapt ms | replans to success "
+             "(on the problems frozen and this both solve: frozen -> this, how many) |",
              "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         a, b = r[f"at{report}"], r[f"at{max_steps}"]
         p = r.get("paired")
         pair = f"{p['only_adapted']} / {p['only_frozen']} (p={p['mcnemar_p']:.2f})" if p else ""
         ms = " | ".join("" if r.get(k) is None else f"{r[k]:g}" for k in ("plan_ms", "adapt_ms", "replans_to_success"))
+        both = r.get("replans_both") or {}
+        if both.get("episodes"):
+            ms += f" ({both['frozen']:g} -> {both['adapted']:g}, {both['episodes']})"
         lines.append(f"| {r['setting']} | {r['planner']} | {r['method']} | {100 * a['success']:.1f} "
                      f"({100 * a['ci95'][0]:.0f}-{100 * a['ci95'][1]:.0f}) | {100 * b['success']:.1f} | {pair} | "
                      f"{ms} |")
@@ -293,7 +308,7 @@ def heatmaps(rows: list[dict], path: Path) -> dict[tuple[str, str], np.ndarray]:
 
 def latency_bars(rows: list[dict], path: Path) -> None:
     """Median ms per MPC step and episode, planning plus adapting, a bar per method and a panel per (setting,
-    planner), each bar labelled with the median replans to success."""
+    planner), each bar labelled with the median replans to success (:func:`replans_both` where there is one)."""
     from matplotlib.figure import Figure
 
     panels = list(dict.fromkeys((r["setting"], r["planner"]) for r in rows))
@@ -309,15 +324,18 @@ def latency_bars(rows: list[dict], path: Path) -> None:
         ax.barh(y, plan, color="0.7", label="plan")
         ax.barh(y, adapt, left=plan, color="tab:red", label="adapt")
         for yi, total, r in zip(y, plan + adapt, mine):
-            if r["replans_to_success"] is not None:
-                ax.text(total, yi, f" {r['replans_to_success']:g}", va="center", fontsize=7)
+            both = r.get("replans_both") or {}
+            label = (f" {both['adapted']:g} (frozen {both['frozen']:g})" if both.get("episodes") else
+                     "" if r["replans_to_success"] is None else f" {r['replans_to_success']:g}")
+            ax.text(total, yi, label, va="center", fontsize=7)
         ax.set(yticks=y, yticklabels=[r["method"] for r in mine], title=f"{setting}, {planner.upper()}",
                xlabel="ms per MPC step and episode")
-        ax.set_xlim(0, 1.2 * max(float((plan + adapt).max()), 1e-9))
+        ax.set_xlim(0, 1.35 * max(float((plan + adapt).max()), 1e-9))
         ax.tick_params(axis="y", labelsize=7)
     for ax in axes.flat[len(panels):]:
         ax.axis("off")
-    fig.suptitle("planning + adaptation time (numbers: median replans to success)", fontsize=9)
+    fig.suptitle("planning + adaptation time; numbers: median replans to success (a method's on the problems it and "
+                 "frozen both solve, frozen's there in brackets)", fontsize=9)
     axes[0, 0].legend(fontsize=7, loc="upper right")
     atomic_write_figure(fig, path)
 

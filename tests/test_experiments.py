@@ -59,12 +59,22 @@ def test_heatmaps_place_each_variant_at_its_lr_and_steps(tmp_path):
     np.testing.assert_allclose(grids[("T", "hard5")], [[20.0, np.nan], [np.nan, np.nan]])
 
 
+def test_replans_both_compares_only_the_problems_both_solve():
+    from adajepa_mini.experiments import replans_both
+    ep = lambda i, ok, n: {"seed": 0, "index": i, "success": ok, "mpc_steps": n}  # noqa: E731
+    frozen = [ep(0, True, 20), ep(1, True, 10), ep(2, False, 30)]
+    adapted = [ep(0, True, 12), ep(1, False, 30), ep(2, True, 25)]
+    assert replans_both(frozen, adapted) == {"episodes": 1, "frozen": 20.0, "adapted": 12.0}
+    assert replans_both(frozen, [ep(0, False, 30)]) == {"episodes": 0, "frozen": None, "adapted": None}
+
+
 def test_every_named_figure_is_drawn_and_latency_bars_write_a_png(tmp_path):
     from adajepa_mini.experiments import FIGURES, latency_bars
     assert all(set(e.figures) <= set(FIGURES) for e in EXPERIMENTS.values())
     assert "latency" in EXPERIMENTS["latency"].figures and "heatmaps" in EXPERIMENTS["ablation-lr-steps-buffer"].figures
     rows = [{"setting": "dark", "planner": p, "method": m, "plan_ms": 10.0, "adapt_ms": a, "replans_to_success": r}
             for p in ("cem", "gd") for m, a, r in (("frozen", None, None), ("lora", 2.5, 7.0))]
+    rows[1]["replans_both"] = {"episodes": 3, "frozen": 9.0, "adapted": 7.0}
     latency_bars(rows, tmp_path / "latency.png")
     assert (tmp_path / "latency.png").read_bytes()[:4] == b"\x89PNG"
 
@@ -91,6 +101,8 @@ def test_a_tiny_experiment_writes_paired_tables_and_resumes(tmp_path, tiny_maze_
     assert len(rows["frozen"]["cumulative"]) == QUICK["mpc"]["max_steps"]
     assert rows["frozen"]["plan_ms"] > 0 and rows["frozen"]["adapt_ms"] is None      # latency columns
     assert rows["predlast+enclast"]["adapt_ms"] > 0
+    both = rows["predlast+enclast"]["replans_both"]
+    assert both["episodes"] == p["both"] and (both["frozen"] is None) == (p["both"] == 0)
     assert json.loads((out / "experiment.json").read_text())["rows"] == r["rows"]
     assert "| damping 50 | gd | predlast+enclast |" in (out / "table.md").read_text()
     assert (out / "curves.png").read_bytes()[:4] == b"\x89PNG"
