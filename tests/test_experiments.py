@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from adajepa_mini.checkpoint import save_checkpoint
-from adajepa_mini.experiments import (EXPERIMENTS, QUICK, Experiment, Setting, cells, heatmaps, lr_steps_buffer,
-                                      presets, run_experiment)
+from adajepa_mini.experiments import (EXPERIMENTS, QUICK, Experiment, Setting, cells, lr_steps_buffer, presets,
+                                      run_experiment)
+from adajepa_mini.grid_figures import FIGURES, heatmaps, latency_bars
 
 
 def test_named_grids_are_settings_x_planners_x_methods_x_seeds():
@@ -69,7 +70,6 @@ def test_replans_both_compares_only_the_problems_both_solve():
 
 
 def test_every_named_figure_is_drawn_and_latency_bars_write_a_png(tmp_path):
-    from adajepa_mini.experiments import FIGURES, latency_bars
     assert all(set(e.figures) <= set(FIGURES) for e in EXPERIMENTS.values())
     assert "latency" in EXPERIMENTS["latency"].figures and "heatmaps" in EXPERIMENTS["ablation-lr-steps-buffer"].figures
     rows = [{"setting": "dark", "planner": p, "method": m, "plan_ms": 10.0, "adapt_ms": a, "replans_to_success": r}
