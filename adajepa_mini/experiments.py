@@ -238,6 +238,17 @@ def table(rows: list[dict], max_steps: int) -> list[str]:
     return lines
 
 
+def seed_groups(ids: list[str]) -> list[str]:
+    """Cell ids with their seeds folded, in first-seen order: ``a-s0, a-s1, b-s2`` -> ``a-s{0,1}, b-s2``."""
+    seeds: dict[str, list[str]] = {}
+    for cid in ids:
+        m = re.fullmatch(r"(.*)-s(\d+)", cid)
+        base, seed = (m.group(1), m.group(2)) if m else (cid, None)
+        seeds.setdefault(base, []).append(seed)
+    return [base if s == [None] else f"{base}-s{s[0]}" if len(s) == 1 else f"{base}-s{{{','.join(s)}}}"
+            for base, s in seeds.items()]
+
+
 # --- data scale: one model per (shapes K, trajectories per shape), each evaluated on seen and unseen shapes
 
 DATA_SCALE = {"K": (1, 2, 4), "per_shape": (125, 250, 500), "train_steps": 2500, "preset": "rope", "batch_size": 32,
@@ -347,7 +358,7 @@ def run_experiment(name: str, quick: bool = False, out: str | Path | None = None
              *table(rows, max_steps), ""]
     if summary["not_run"]:
         lines += [f"Partial: {len(summary['not_run'])} of {len(rows_cells)} cells not run yet (`--only` left them "
-                  f"out; a row pools only its finished seeds): {', '.join(summary['not_run'])}", ""]
+                  f"out; a row pools only its finished seeds): {', '.join(seed_groups(summary['not_run']))}", ""]
     if summary["reused_from"]:
         sources = sorted({str(Path(f).parent.parent) for f in summary["reused_from"].values()})
         lines += [f"{len(summary['reused_from'])} cells are copies of the same cells (same spec) finished in "

@@ -8,7 +8,7 @@ import pytest
 
 from adajepa_mini.checkpoint import save_checkpoint
 from adajepa_mini.experiments import (EXPERIMENTS, QUICK, Experiment, Setting, cells, lr_steps_buffer, presets,
-                                      run_experiment)
+                                      run_experiment, seed_groups)
 from adajepa_mini.grid_figures import FIGURES, heatmaps, latency_bars
 
 
@@ -77,6 +77,10 @@ def test_every_named_figure_is_drawn_and_latency_bars_write_a_png(tmp_path):
     rows[1]["replans_both"] = {"episodes": 3, "frozen": 9.0, "adapted": 7.0}
     latency_bars(rows, tmp_path / "latency.png")
     assert (tmp_path / "latency.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_seed_groups_fold_seeds_of_one_cell_in_first_seen_order():
+    assert seed_groups(["a-gd-x-s0", "b-s2", "a-gd-x-s1", "plain"]) == ["a-gd-x-s{0,1}", "b-s2", "plain"]
 
 
 def test_a_tiny_experiment_writes_paired_tables_and_resumes(tmp_path, tiny_maze_world, capsys):
