@@ -10,7 +10,7 @@ process pool or a Ray cluster. Episodes run 30 MPC steps: success within 20 step
 report, is read from the same episodes, and the 30-step cumulative-success curves are the paper's plots.
 
 Writes under ``results/NAME/`` (``--quick``: ``results/NAME-quick/``): ``cells/`` (one JSON per cell),
-``summary.json`` (the sweep's), ``experiment.json`` (per setting, planner and method: success at 20 and 30
+``archive/`` (their slim gzipped copies: committed, and restored from on a fresh checkout), ``summary.json`` (the sweep's), ``experiment.json`` (per setting, planner and method: success at 20 and 30
 steps with Wilson intervals, paired counts against frozen with McNemar's p, the cumulative curve),
 ``table.md`` and the Experiment's ``figures`` (``curves.png``; ``heatmaps.png``, ``latency.png``). ``--quick``
 runs every cell on 4 episodes of one seed, 5 MPC steps and small planners: minutes, for a smoke test; its
@@ -305,7 +305,7 @@ def run_data_scale(quick: bool = False, out: str | Path | None = None, progress:
     model beats the largest frozen one."""
     out = Path(out or f"results/data-scale{'-quick' if quick else ''}")
     grid_ = data_scale_cells(quick, out, goals)
-    summary = run_sweep(grid_, out, progress=progress, **sweep)
+    summary = run_sweep(grid_, out, progress=progress, archive=True, **sweep)
     max_steps = (QUICK if quick else {"mpc": {"max_steps": MAX_STEPS}})["mpc"]["max_steps"]
     rows = data_scale_rows(grid_, summary["results"], max_steps)
     frozen = [r for r in rows if r["method"] == "frozen"]
@@ -347,7 +347,7 @@ def run_experiment(name: str, quick: bool = False, out: str | Path | None = None
     exp = experiment or EXPERIMENTS[check_choice("name", name, (*EXPERIMENTS, "data-scale"), kind="experiment")]
     out = Path(out or f"results/{name}{'-quick' if quick else ''}")
     rows_cells = grid(exp, quick, checkpoints)
-    summary = run_sweep([c for _, c in rows_cells], out, progress=progress, **sweep)
+    summary = run_sweep([c for _, c in rows_cells], out, progress=progress, archive=True, **sweep)
     max_steps = (QUICK if quick else {"mpc": {"max_steps": MAX_STEPS}})["mpc"]["max_steps"]
     rows = summarise(exp, rows_cells, summary["results"], max_steps)
     result = {"experiment": name, "about": exp.about, "quick": quick, "command": command, "max_steps": max_steps,

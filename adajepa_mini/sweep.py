@@ -22,12 +22,19 @@ copied from it (its record says ``reused_from``) instead of computed, so grids t
 failing cell does not stop the others; KeyboardInterrupt (Ctrl-C, or raised by a cell) stops the sweep and
 keeps what finished. Results are the function's return value round-tripped through JSON, so a fresh result
 equals one loaded from disk.
+
+``cells/`` is working state (full traces, not committed). With ``archive=True`` each finished cell is also
+written to ``archive/<id>.json.gz``: the record with its result slimmed by :func:`slim_result` (floats to 4
+significant digits, no per-step ``state``), small enough to commit. A cell missing from ``cells/`` (a fresh
+checkout, another machine) whose archived fn and spec match is restored from there instead of computed, so a
+grid too big for one sitting accumulates across machines.
 """
 from __future__ import annotations
 
 import argparse
 import contextlib
 import fnmatch
+import gzip
 import importlib
 import json
 import multiprocessing
@@ -46,7 +53,7 @@ from tqdm.auto import tqdm
 
 from . import settings
 from .config_cli import value_parser
-from .storage import atomic_write_json, check_writable_output
+from .storage import atomic_write_bytes, atomic_write_json, check_writable_output, round_floats
 from .validation import check_choice, check_number
 
 EXECUTORS = ("local", "ray")
@@ -54,6 +61,8 @@ SUMMARY_FORMAT = "adajepa_mini.sweep"
 CELL_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._=,+-]{0,199}")
 """a cell id: a file name (letters, digits and ``._=,+-``, at most 200 characters)"""
 RAY_HINT = "pip install 'adajepa-mini[ray]' (or pip install ray)"
+ARCHIVE_DIGITS, ARCHIVE_DROP = 4, ("state",)
+"""an archived result: floats to 4 significant digits, without the per-step simulator states (bulky traces)"""
 
 
 @dataclass(frozen=True)
@@ -208,26 +217,51 @@ def _ray_outcomes(todo: list[Cell], threads: int, address: str | None) -> Iterat
 
 
 def _is_sweep_dir(path: Path) -> bool:
-    return not any(path.iterdir()) or (path / "cells").is_dir()
+    """Empty, or a sweep's: it has ``cells/``, or the ``summary.json`` a sweep writes (a fresh checkout of a
+    committed results folder, whose cells are not committed)."""
+    if not any(path.iterdir()) or (path / "cells").is_dir():
+        return True
+    try:
+        return json.loads((path / "summary.json").read_text()).get("format") == SUMMARY_FORMAT
+    except (OSError, ValueError, AttributeError):
+        return False
 
 
 def _recorded(path: Path) -> dict | None:
-    """A cell file's record, or None when it cannot be read (then the cell runs again)."""
+    """A cell file's record (``cells/<id>.json`` or ``archive/<id>.json.gz``), or None when it cannot be read
+    (then the cell runs again)."""
     try:
-        record = json.loads(path.read_text())
-    except (OSError, ValueError):
+        data = path.read_bytes()
+        record = json.loads(gzip.decompress(data) if path.suffix == ".gz" else data)
+    except (OSError, ValueError, EOFError):
         return None
     return record if isinstance(record, dict) and "result" in record else None
 
 
+def slim_result(result: Any) -> Any:
+    """What the archive keeps of a result: every float to ``ARCHIVE_DIGITS`` significant digits, every dict
+    key in ``ARCHIVE_DROP`` (per-step simulator states) left out; success flags, counts and step numbers exact."""
+    if isinstance(result, dict):
+        return {k: slim_result(v) for k, v in result.items() if k not in ARCHIVE_DROP}
+    if isinstance(result, list):
+        return [slim_result(v) for v in result]
+    return round_floats(result, ARCHIVE_DIGITS)
+
+
+def _write_archive(path: Path, record: dict) -> None:
+    data = json.dumps({**record, "result": slim_result(record["result"]), "archived": True}, sort_keys=True)
+    atomic_write_bytes(path, gzip.compress(data.encode(), mtime=0))
+
+
 def _reusable(dirs: list[str | Path]) -> dict[str, tuple[Path, dict]]:
     """fn and spec (canonical JSON) -> (file, record) of every finished cell in the sweep directories ``dirs``
-    (the first one found wins); a directory that does not exist is a ValueError, one without cells/ gives none."""
+    (``cells/`` first, then ``archive/``; the first one found wins); a directory that does not exist is a
+    ValueError, one without either gives none."""
     found: dict[str, tuple[Path, dict]] = {}
     for d in dirs:
         if not Path(d).is_dir():
             raise ValueError(f"reuse: {str(d)!r} is not a directory (give sweep directories such as results/NAME)")
-        for path in sorted((Path(d) / "cells").glob("*.json")):
+        for path in [*sorted((Path(d) / "cells").glob("*.json")), *sorted((Path(d) / "archive").glob("*.json.gz"))]:
             record = None if path.name.endswith(".error.json") else _recorded(path)
             if record is not None and isinstance(record.get("fn"), str):
                 found.setdefault(json.dumps([record["fn"], record.get("spec")], sort_keys=True), (path, record))
@@ -242,7 +276,8 @@ def default_workers(n_cells: int, threads: int) -> int:
 
 def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", workers: int | None = None,
               ray_address: str | None = None, threads: int | None = None, progress: bool = True,
-              only: str | None = None, reuse: list[str | Path] | None = None) -> dict[str, Any]:
+              only: str | None = None, reuse: list[str | Path] | None = None,
+              archive: bool = False) -> dict[str, Any]:
     """Run every cell of the grid not already finished in ``out_dir`` (see the module docstring); returns the
     summary (also written to ``out_dir/summary.json``) plus ``results``: {id: result} of every finished cell,
     in grid order.
@@ -259,8 +294,11 @@ def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", w
         only: run only the unfinished cells whose id matches this glob pattern (``"*-gd-*"``); the others are
             listed as ``not_run`` (finished ones are still loaded), so a grid can be run a slice at a time.
         reuse: other sweep directories whose finished cells of the same fn and spec are copied, not computed.
+        archive: keep a slim gzipped copy of every finished cell in ``out_dir/archive/`` and restore cells
+            missing from ``cells/`` from it (see the module docstring).
 
-    The summary lists the ids ``done`` (computed now), ``skipped`` (finished before, same spec), ``changed``
+    The summary lists the ids ``done`` (computed now), ``skipped`` (finished before, same spec; ``restored``:
+    those of them read back from the archive now), ``changed``
     (recomputed because the spec changed), ``reused`` (copied from a ``reuse`` directory now), ``failed``
     (``errors``: id -> message), ``not_run`` (left out by ``only``); ``reused_from`` (id -> source file of every
     finished cell that is a copy, made now or before), ``cell_wall_s`` of every finished cell (a loaded one's from its record, so a rerun keeps the
@@ -286,16 +324,28 @@ def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", w
         _import_ray()  # the missing extra fails before any work
     cell_dir = out / "cells"
     cell_dir.mkdir(parents=True, exist_ok=True)
+    archive_dir = out / "archive" if archive else None
     elsewhere = _reusable([d for d in reuse or [] if Path(d).resolve() != out.resolve()])
     t0 = time.perf_counter()
     results, skipped, reused, changed, todo, not_run, wall, origin = {}, [], [], [], [], [], {}, {}
+    restored = []
     for c in cells:
         record = _recorded(cell_dir / f"{c.id}.json")
         finished = record is not None and record.get("fn") == c.fn and record.get("spec") == c.spec
+        if archive_dir is not None and finished and not (archive_dir / f"{c.id}.json.gz").exists():
+            _write_archive(archive_dir / f"{c.id}.json.gz", record)
+        elif archive_dir is not None and not finished:
+            archived = _recorded(archive_dir / f"{c.id}.json.gz")
+            if archived is not None and archived.get("fn") == c.fn and archived.get("spec") == c.spec:
+                record, finished = archived, True
+                atomic_write_json(cell_dir / f"{c.id}.json", record)
+                restored.append(c.id)
         source = None if finished else elsewhere.get(json.dumps([c.fn, c.spec], sort_keys=True))
         if source is not None:
             record = {**source[1], "id": c.id, "reused_from": str(source[0])}
             atomic_write_json(cell_dir / f"{c.id}.json", record)
+            if archive_dir is not None:
+                _write_archive(archive_dir / f"{c.id}.json.gz", record)
             (cell_dir / f"{c.id}.error.json").unlink(missing_ok=True)
         if finished or source is not None:
             results[c.id] = record["result"]
@@ -314,7 +364,8 @@ def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", w
                   file=sys.stderr)
         todo.append(c)
     summary: dict[str, Any] = {"format": SUMMARY_FORMAT, "executor": executor, "threads": threads,
-                               "cells": len(cells), "done": [], "skipped": skipped, "reused": reused,
+                               "cells": len(cells), "done": [], "skipped": skipped, "restored": restored,
+                               "reused": reused,
                                "changed": changed, "reused_from": origin,
                                "failed": [], "errors": {}, "not_run": not_run, "cell_wall_s": wall,
                                "interrupted": False}
@@ -338,6 +389,8 @@ def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", w
                     summary["errors"][c.id] = outcome["error"]
                 else:
                     atomic_write_json(cell_dir / f"{c.id}.json", record)
+                    if archive_dir is not None:
+                        _write_archive(archive_dir / f"{c.id}.json.gz", record)
                     (cell_dir / f"{c.id}.error.json").unlink(missing_ok=True)
                     results[c.id] = outcome["result"]
                     summary["done"].append(c.id)

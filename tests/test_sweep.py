@@ -2,7 +2,9 @@
 sweep without recomputing finished cells, failing cells recorded without stopping the others, bad input."""
 from __future__ import annotations
 
+import gzip
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -41,6 +43,17 @@ def counted_cell(spec: dict) -> dict:
 
 
 COUNTED = f"{__name__}:counted_cell"
+
+
+def traced_cell(spec: dict) -> dict:
+    """A test cell with an evaluation's shape: a float, and per-step records with a bulky ``state``."""
+    with open(spec["log"], "a") as f:
+        f.write(spec["name"] + "\n")
+    return {"value": spec["x"] / 3, "episodes": [{"success": True, "mpc_steps": 7,
+                                                  "steps": [{"state": [spec["x"] / 7] * 5, "plan_ms": 12.345678}]}]}
+
+
+TRACED = f"{__name__}:traced_cell"
 
 
 def runs(log: Path) -> dict[str, int]:
@@ -229,3 +242,23 @@ def test_the_ray_executor_without_ray_names_the_extra(tmp_path, monkeypatch):
     with pytest.raises(ImportError, match=r"pip install 'adajepa-mini\[ray\]'"):
         run_sweep([Cell("a", COUNTED, {})], tmp_path / "sweep", executor="ray", progress=False)
     assert not (tmp_path / "sweep").exists()
+
+
+def test_the_archive_restores_finished_cells_on_a_fresh_checkout(tmp_path):
+    log, out = tmp_path / "runs.log", tmp_path / "sweep"
+    cells = [Cell(n, TRACED, {"name": n, "x": i + 1, "log": str(log)}) for i, n in enumerate("abc")]
+    first = run_sweep(cells, out, workers=1, progress=False, only="[ab]", archive=True)
+    assert sorted(p.name for p in (out / "archive").iterdir()) == ["a.json.gz", "b.json.gz"]
+    shutil.rmtree(out / "cells")  # what a clone has: summary.json and the archive, no cells/
+    second = run_sweep(cells, out, workers=1, progress=False, archive=True)
+    assert second["restored"] == second["skipped"] == ["a", "b"] and second["done"] == ["c"]
+    assert runs(log) == {"a": 1, "b": 1, "c": 1}  # nothing finished was computed again
+    slim = second["results"]["a"]  # floats to 4 significant digits, no per-step states; flags and counts exact
+    assert slim == {"value": 0.3333, "episodes": [{"success": True, "mpc_steps": 7, "steps": [{"plan_ms": 12.35}]}]}
+    assert first["results"]["a"]["value"] == 1 / 3 and "state" in first["results"]["a"]["episodes"][0]["steps"][0]
+    assert json.loads(gzip.decompress((out / "archive" / "c.json.gz").read_bytes()))["result"]["value"] == 1.0
+    cells[0] = Cell("a", TRACED, {**cells[0].spec, "x": 10})  # an archived cell of another spec is not used
+    shutil.rmtree(out / "cells")
+    third = run_sweep(cells, out, workers=1, progress=False, archive=True)
+    assert third["done"] == ["a"] and third["restored"] == ["b", "c"] and runs(log)["a"] == 2
+    assert third["results"]["a"]["value"] == 10 / 3
