@@ -60,34 +60,26 @@ def evaluate_cell(spec: dict) -> dict[str, Any]:
                     extra_config={"adapt": adapt.to_dict()})
 
 
-DATA_SCALE_KEYS = ("root", "collect", "train", "eval", "shapes", "methods")
+TRAIN_KEYS = ("root", "collect", "train")
 
 
-def data_scale_cell(spec: dict) -> dict[str, Any]:
-    """One model of a data-scale study: collect a slice of data, train on it, then evaluate it on every shape.
+def collect_and_train_cell(spec: dict) -> dict[str, Any]:
+    """Collect a dataset and train a model on it (one model of the data-scale study).
 
-    ``spec``: ``root`` (where its dataset and run go: ``root/data``, ``root/run``), ``collect`` (CollectConfig
-    fields: shapes, trajectories, seed), ``train`` (TrainConfig fields: steps, preset, batch_size, ...),
-    ``eval`` (EvalConfig fields every evaluation shares: ``data`` the goal split, episodes, seeds, mpc),
-    ``shapes`` (evaluation shapes) and ``methods`` (adaptation presets, frozen first). Returns the run's last
-    validation record and {shape: {method: evaluate result}}. An existing run of the same spec is replaced.
+    ``spec``: ``root`` (where the dataset and run go: ``root/data``, ``root/run``), ``collect`` (CollectConfig
+    fields: shapes, trajectories, seed) and ``train`` (TrainConfig fields: steps, preset, batch_size, ...).
+    Returns the checkpoint's path and the run's last validation record. An existing run is replaced.
     """
     from .data import CollectConfig, collect
     from .train import TrainConfig, train
 
     for k in spec:
-        if k not in DATA_SCALE_KEYS:
-            raise ValueError(f"data-scale cell: unknown spec key {k!r}; valid keys: {', '.join(DATA_SCALE_KEYS)}")
+        if k not in TRAIN_KEYS:
+            raise ValueError(f"collect-and-train cell: unknown spec key {k!r}; valid keys: {', '.join(TRAIN_KEYS)}")
     root = Path(spec["root"])
     data, run = root / "data", root / "run"
     collect(config_from_dict(CollectConfig, {**spec["collect"], "out": str(data), "overwrite": True}, "collect."),
             progress=False)
     metrics = train(config_from_dict(TrainConfig, {**spec["train"], "data": str(data), "out": str(run),
                                                    "overwrite": True}, "train."), progress=False)
-    results: dict[str, dict] = {}
-    for shape in spec["shapes"]:
-        for method in spec["methods"]:
-            ev = {**spec["eval"], "checkpoint": str(run / "model.pt"), "shape": shape}
-            adapt = {"preset": method, "gate": 0.0}
-            results.setdefault(shape, {})[method] = evaluate_cell({"eval": ev, "adapt": adapt})
-    return {"validation": metrics["epochs"][-1], "results": results}
+    return {"checkpoint": str(run / "model.pt"), "validation": metrics["epochs"][-1]}

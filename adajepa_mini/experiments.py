@@ -18,10 +18,12 @@ numbers mean nothing.
 """
 from __future__ import annotations
 
+import json
 import re
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -31,7 +33,7 @@ from .evaluation import cumulative_success, wilson_interval
 from .grid_figures import FIGURES, plot_data_scale
 from .shipped import shipped_dir
 from .storage import atomic_write_bytes, atomic_write_json
-from .sweep import Cell, run_sweep
+from .sweep import Cell, open_sweep_dir, run_sweep, unfinished
 from .validation import check_choice
 
 MAX_STEPS, REPORT_STEPS = 30, 20
@@ -69,12 +71,12 @@ def lr_steps_buffer(preset: str = "predlast+enclast") -> tuple[Method, ...]:
 
 @dataclass(frozen=True)
 class Setting:
-    """What the episodes of one table row face: EvalConfig fields (checkpoint as a shipped file stem)."""
+    """What the episodes of one table row face: EvalConfig fields (checkpoint as a file stem)."""
 
     label: str
     """row name in the table"""
     model: str
-    """shipped checkpoint stem (adajepa_mini/checkpoints/<model>.pt)"""
+    """checkpoint stem in the checkpoint folder (the shipped one: adajepa_mini/checkpoints/<model>.pt)"""
     eval: dict = field(default_factory=dict)
     """EvalConfig fields: env, maze, mass_scale, damping_scale, shape, shift"""
 
@@ -260,88 +262,123 @@ DATA_SCALE_QUICK = {"K": (1, 2), "per_shape": (8,), "train_steps": 4, "preset": 
                     "shapes": ("T", "L"), "unseen": ("I",)}
 
 
-def data_scale_cells(quick: bool, root: Path, goals: Path | None = None) -> list[Cell]:
-    """One cell per (K, trajectories per shape): its data and run go under ``root/work/<id>``."""
-    c = {**DATA_SCALE, **(DATA_SCALE_QUICK if quick else {})}
-    size = QUICK if quick else {"seeds": SEEDS, "episodes": EPISODES, "mpc": {"max_steps": MAX_STEPS}}
-    mpc = {k: v for k, v in size["mpc"].items() if k != "cem"} | {"planner": c["planner"]}
-    goals = goals or shipped_dir() / "pushobj_test.npz"
-    out = []
-    for k in c["K"]:
-        for n in c["per_shape"]:
-            cid = f"K{k}-n{n}"
-            spec = {"root": str(root / "work" / cid),
-                    "collect": {"shapes": list(c["shapes"][:k]), "trajectories": k * n, "seed": 0},
-                    "train": {"steps": c["train_steps"], "preset": c["preset"], "batch_size": c["batch_size"],
-                              "reconstruction_weight": 1.0, "probe": False},
-                    "eval": {"data": str(goals), "episodes": size["episodes"], "batch": size["episodes"],
-                             "seeds": list(size["seeds"]), "mpc": mpc},
-                    "shapes": list(c["shapes"] + c["unseen"]), "methods": list(c["methods"])}
-            out.append(Cell(cid, "adajepa_mini.cells:data_scale_cell", spec))
-    return out
+def _data_scale(quick: bool) -> dict[str, Any]:
+    return {**DATA_SCALE, **(DATA_SCALE_QUICK if quick else {})}
 
 
-def data_scale_rows(cells_: list[Cell], results: dict[str, Any], max_steps: int) -> list[dict]:
-    """Per model and method: mean success over its seen shapes and over the unseen ones (at 20 steps)."""
+def data_scale_models(quick: bool, root: Path) -> list[Cell]:
+    """One training cell per (K, trajectories per shape): its data and run go under ``root/work/<id>``."""
+    c = _data_scale(quick)
+    return [Cell(f"K{k}-n{n}", "adajepa_mini.cells:collect_and_train_cell",
+                 {"root": str(root / "work" / f"K{k}-n{n}"),
+                  "collect": {"shapes": list(c["shapes"][:k]), "trajectories": k * n, "seed": 0},
+                  "train": {"steps": c["train_steps"], "preset": c["preset"], "batch_size": c["batch_size"],
+                            "reconstruction_weight": 1.0, "probe": False}})
+            for k in c["K"] for n in c["per_shape"]]
+
+
+def data_scale_experiment(quick: bool, goals: Path | None = None) -> Experiment:
+    """The evaluations: every model x every shape (goals: the shipped PushObj test split) x frozen / adapted x
+    seed, each an ordinary evaluate cell of the model's checkpoint (``work/<model>/run/model.pt``)."""
+    c = _data_scale(quick)
+    goals = str(goals or shipped_dir() / "pushobj_test.npz")
+    models = [f"K{k}-n{n}" for k in c["K"] for n in c["per_shape"]]
+    return Experiment("PushObj models on K in {1, 2, 4} shapes x 125-500 trajectories per shape, frozen vs "
+                      "adapted on seen and unseen shapes",
+                      tuple(Setting(f"{m} {shape}", f"{m}/run/model", {"shape": shape, "data": goals})
+                            for m in models for shape in c["shapes"] + c["unseen"]),
+                      methods=presets(*c["methods"]), planners=(c["planner"],), figures=())
+
+
+def data_scale_rows(exp_rows: list[dict], models: list[Cell], validation: dict[str, dict],
+                    max_steps: int) -> list[dict]:
+    """Per model and method: mean success (at 20 steps) over its training shapes (seen) and over the others
+    (unseen), from the per-shape rows; ``shapes`` counts the shapes finished so far."""
     report = min(REPORT_STEPS, max_steps)
     rows = []
-    for c in cells_:
-        if c.id not in results:
-            continue
-        seen = set(c.spec["collect"]["shapes"])
-        for method in c.spec["methods"]:
-            by = {shape: rate(success_within(r[method]["episodes"], report))["success"]
-                  for shape, r in results[c.id]["results"].items()}
-            rows.append({"model": c.id, "K": len(seen), "trajectories": c.spec["collect"]["trajectories"],
-                         "method": method, "seen": float(np.mean([v for s, v in by.items() if s in seen])),
-                         "unseen": float(np.mean([v for s, v in by.items() if s not in seen])), "by_shape": by,
-                         "val_pred": results[c.id]["validation"].get("val_pred")})
+    for m in models:
+        seen = set(m.spec["collect"]["shapes"])
+        for method in dict.fromkeys(r["method"] for r in exp_rows):
+            by = {r["setting"].split(" ", 1)[1]: r[f"at{report}"]["success"] for r in exp_rows
+                  if r["setting"].split(" ", 1)[0] == m.id and r["method"] == method}
+            if not by:
+                continue
+            part = {g: [v for s, v in by.items() if (s in seen) == (g == "seen")] for g in ("seen", "unseen")}
+            rows.append({"model": m.id, "K": len(seen), "trajectories": m.spec["collect"]["trajectories"],
+                         "method": method, **{g: float(np.mean(v)) if v else None for g, v in part.items()},
+                         "by_shape": by, "val_pred": validation.get(m.id, {}).get("val_pred")})
     return rows
 
 
+def train_data_scale_models(models: list[Cell], exp_cells: list[Cell], out: Path, only: str | None,
+                            progress: bool, **sweep: Any) -> dict[str, dict]:
+    """Train (as a sweep in ``out/work/models``, not committed) the models that an unfinished evaluation cell
+    picked by ``only`` needs and whose checkpoint is missing; returns every model's validation record known,
+    kept in ``out/models.json`` (committed, so a fresh checkout still has them)."""
+    needed = {c.spec["eval"]["checkpoint"] for c in unfinished(exp_cells, out, only)}
+    todo = [m for m in models if str(Path(m.spec["root"]) / "run" / "model.pt") in needed
+            and not (Path(m.spec["root"]) / "run" / "model.pt").is_file()]
+    known_path = out / "models.json"
+    known = json.loads(known_path.read_text()) if known_path.is_file() else {}
+    if todo:
+        for m in todo:  # a record whose checkpoint is gone (work/ cleaned) is not a finished model
+            (out / "work" / "models" / "cells" / f"{m.id}.json").unlink(missing_ok=True)
+        trained = run_sweep(todo, out / "work" / "models", progress=progress,
+                            **{k: v for k, v in sweep.items() if k != "reuse"})
+        known |= {cid: r["validation"] for cid, r in trained["results"].items()}
+        atomic_write_json(known_path, known)
+        if trained["failed"]:
+            print(f"data-scale: models that failed to train: {', '.join(trained['failed'])}", file=sys.stderr)
+    return known
+
+
 def run_data_scale(quick: bool = False, out: str | Path | None = None, progress: bool = True, command: str = "",
-                   goals: Path | None = None, **sweep: Any) -> dict[str, Any]:
-    """The data-scale study (``experiment data-scale``): the paper's claim to test is that a small-data adapted
-    model beats the largest frozen one."""
-    out = Path(out or f"results/data-scale{'-quick' if quick else ''}")
-    grid_ = data_scale_cells(quick, out, goals)
-    summary = run_sweep(grid_, out, progress=progress, archive=True, **sweep)
+                   goals: Path | None = None, only: str | None = None, **sweep: Any) -> dict[str, Any]:
+    """The data-scale study (``experiment data-scale``): trains the models the unfinished evaluation cells need,
+    runs the evaluations as an experiment grid (per-shape rows, paired against frozen), then sums them up per
+    model: the paper's claim to test is that a small-data adapted model beats the largest frozen one."""
+    out = open_sweep_dir(out or f"results/data-scale{'-quick' if quick else ''}")
+    exp, models = data_scale_experiment(quick, goals), data_scale_models(quick, out)
+    exp_cells = cells(exp, quick, out / "work")
+    validation = train_data_scale_models(models, exp_cells, out, only, progress, **sweep)
     max_steps = (QUICK if quick else {"mpc": {"max_steps": MAX_STEPS}})["mpc"]["max_steps"]
-    rows = data_scale_rows(grid_, summary["results"], max_steps)
-    frozen = [r for r in rows if r["method"] == "frozen"]
-    largest = max(frozen, key=lambda r: r["trajectories"], default=None)
-    beats = [r["model"] for r in rows if largest and r["method"] != "frozen"
-             and r["trajectories"] < largest["trajectories"] and r["seen"] > largest["seen"]]
-    result = {"experiment": "data-scale", "quick": quick, "command": command, "max_steps": max_steps,
-              "cells": len(grid_), "failed": summary["failed"], "rows": rows, "out": str(out),
-              "largest_frozen": largest and {k: largest[k] for k in ("model", "seen", "unseen")},
-              "smaller_adapted_beating_it": beats}
-    atomic_write_json(out / "experiment.json", result)
-    report = min(REPORT_STEPS, max_steps)
-    lines = [f"# data-scale{' (quick: the numbers mean nothing)' if quick else ''}", "",
-             f"Mean success % at {report} steps over the model's training shapes (seen) and the rest (unseen).", "",
-             "| K shapes | trajectories | method | seen % | unseen % | val_pred |", "|---|---|---|---|---|---|"]
-    for r in rows:
-        val = "" if r["val_pred"] is None else f"{r['val_pred']:.4f}"
-        lines.append(f"| {r['K']} | {r['trajectories']} | {r['method']} | {100 * r['seen']:.1f} | "
-                     f"{100 * r['unseen']:.1f} | {val} |")
-    if largest:
-        lines += ["", f"The paper's claim (a small-data adapted model beats the largest frozen one, "
-                      f"{largest['model']}: {100 * largest['seen']:.1f}% on its seen shapes): "
-                      + (f"met by {', '.join(beats)}." if beats else "not met by any smaller adapted model.")]
-    lines += ["", f"Made by: `{command}`" if command else "", ""]
-    atomic_write_bytes(out / "table.md", "\n".join(lines).encode())
-    if rows:
-        plot_data_scale(rows, out / "data_scale.png")
-    return result
+
+    def by_model(exp_rows: list[dict]) -> tuple[dict, list[str]]:
+        rows = data_scale_rows(exp_rows, models, validation, max_steps)
+        frozen = [r for r in rows if r["method"] == "frozen" and r["seen"] is not None]
+        largest = max(frozen, key=lambda r: r["trajectories"], default=None)
+        beats = [r["model"] for r in rows if largest and r["method"] != "frozen" and r["seen"] is not None
+                 and r["trajectories"] < largest["trajectories"] and r["seen"] > largest["seen"]]
+        lines = [f"Mean success % at {min(REPORT_STEPS, max_steps)} steps over the model's training shapes (seen) "
+                 "and the others (unseen); per shape below.", "",
+                 "| K shapes | trajectories | method | seen % | unseen % | shapes done | val_pred |",
+                 "|---|---|---|---|---|---|---|"]
+        pct = lambda v: "" if v is None else f"{100 * v:.1f}"  # noqa: E731
+        for r in rows:
+            val = "" if r["val_pred"] is None else f"{r['val_pred']:.4f}"
+            lines.append(f"| {r['K']} | {r['trajectories']} | {r['method']} | {pct(r['seen'])} | "
+                         f"{pct(r['unseen'])} | {len(r['by_shape'])} | {val} |")
+        if largest:
+            lines += ["", f"The paper's claim (a small-data adapted model beats the largest frozen one, "
+                          f"{largest['model']}: {100 * largest['seen']:.1f}% on its seen shapes): "
+                          + (f"met by {', '.join(beats)}." if beats else "not met by any smaller adapted model.")]
+        if rows:
+            plot_data_scale(rows, out / "data_scale.png")
+        return ({"models": rows, "largest_frozen": largest and {k: largest[k] for k in ("model", "seen", "unseen")},
+                 "smaller_adapted_beating_it": beats}, lines + [""])
+
+    return run_experiment("data-scale", quick, out, progress, command, experiment=exp, checkpoints=out / "work",
+                          summary_first=by_model, only=only, **sweep)
 
 
 def run_experiment(name: str, quick: bool = False, out: str | Path | None = None, progress: bool = True,
                    command: str = "", experiment: Experiment | None = None, checkpoints: Path | None = None,
+                   summary_first: Callable[[list[dict]], tuple[dict, list[str]]] | None = None,
                    **sweep: Any) -> dict[str, Any]:
     """Run (or resume) experiment ``name`` and write its results; returns the experiment summary (with ``out``).
     ``command``: the command line, recorded beside the table; ``experiment`` / ``checkpoints`` replace the named
-    grid and the shipped checkpoint folder (tests)."""
+    grid and the checkpoint folder (tests, data-scale); ``summary_first(rows)`` gives more summary keys and the
+    lines that go before the table (data-scale's per-model means)."""
     if name == "data-scale" and experiment is None:
         return run_data_scale(quick, out, progress, command, **sweep)
     exp = experiment or EXPERIMENTS[check_choice("name", name, (*EXPERIMENTS, "data-scale"), kind="experiment")]
@@ -353,8 +390,10 @@ def run_experiment(name: str, quick: bool = False, out: str | Path | None = None
     result = {"experiment": name, "about": exp.about, "quick": quick, "command": command, "max_steps": max_steps,
               "cells": len(rows_cells), "failed": summary["failed"], "not_run": summary["not_run"], "rows": rows,
               "out": str(out)}
+    first, before = summary_first(rows) if summary_first else ({}, [])
+    result |= first
     atomic_write_json(out / "experiment.json", result)
-    lines = [f"# {name}{' (quick: the numbers mean nothing)' if quick else ''}", "", exp.about, "",
+    lines = [f"# {name}{' (quick: the numbers mean nothing)' if quick else ''}", "", exp.about, "", *before,
              *table(rows, max_steps), ""]
     if summary["not_run"]:
         lines += [f"Partial: {len(summary['not_run'])} of {len(rows_cells)} cells not run yet (`--only` left them "

@@ -1,5 +1,5 @@
 """The experiment grids' figures, drawn from their table rows (:mod:`adajepa_mini.experiments`): cumulative
-success curves, lr x U gain heatmaps, latency bars and the data-scale lines."""
+success curves, lr x U gain heatmaps, latency bars and the data-scale lines and heatmaps."""
 from __future__ import annotations
 
 import io
@@ -118,19 +118,41 @@ def latency_bars(rows: list[dict], path: Path) -> None:
 
 
 def plot_data_scale(rows: list[dict], path: Path) -> None:
-    """Success against trajectories per shape, one line per (K, method); seen and unseen shapes side by side."""
+    """Top: success against trajectories per shape, a line per (K, method), seen and unseen shapes side by
+    side. Bottom: the same as K x trajectories-per-shape heatmaps, one per (seen / unseen, method), like the
+    paper's; a model with no finished shape of a group is left blank."""
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(8, 3.2))
-    axes = fig.subplots(1, 2, sharey=True)
-    for ax, part in zip(axes, ("seen", "unseen")):
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    ks = sorted({r["K"] for r in rows})
+    ns = sorted({r["trajectories"] // r["K"] for r in rows})
+    cols = 2 * len(methods)
+    fig = Figure(figsize=(2.6 * cols, 6.0))
+    grid = fig.add_gridspec(2, cols)
+    for i, part in enumerate(("seen", "unseen")):
+        ax = fig.add_subplot(grid[0, i * len(methods):(i + 1) * len(methods)])
         for (k, method) in dict.fromkeys((r["K"], r["method"]) for r in rows):
-            sel = sorted((r for r in rows if (r["K"], r["method"]) == (k, method)), key=lambda r: r["trajectories"])
+            sel = sorted((r for r in rows if (r["K"], r["method"]) == (k, method) and r[part] is not None),
+                         key=lambda r: r["trajectories"])
             ax.plot([r["trajectories"] / k for r in sel], [100 * r[part] for r in sel], "o-" if method != "frozen"
                     else "o--", color=method_colour(method), alpha=0.4 + 0.6 * k / 4, label=f"K={k} {method}")
-        ax.set(xscale="log", xlabel="trajectories per shape", title=f"{part} shapes", ylim=(0, 100))
-    axes[0].set_ylabel("success %")
-    axes[1].legend(fontsize=6)
+        ax.set(xscale="log", xlabel="trajectories per shape", title=f"{part} shapes", ylim=(0, 100),
+               ylabel="success %" if i == 0 else None)
+        ax.set_xticks(ns, [str(n) for n in ns], minor=False)
+        ax.minorticks_off()
+        ax.legend(fontsize=6)
+        for j, method in enumerate(methods):
+            g = np.full((len(ks), len(ns)), np.nan)
+            for r in rows:
+                if r["method"] == method and r[part] is not None:
+                    g[ks.index(r["K"]), ns.index(r["trajectories"] // r["K"])] = 100 * r[part]
+            hm = fig.add_subplot(grid[1, i * len(methods) + j])
+            hm.imshow(g, cmap="viridis", vmin=0, vmax=100, origin="lower", aspect="auto")
+            for (y, x), v in np.ndenumerate(g):
+                if np.isfinite(v):
+                    hm.text(x, y, f"{v:.0f}", ha="center", va="center", fontsize=8, color="w" if v < 60 else "k")
+            hm.set(xticks=range(len(ns)), xticklabels=ns, yticks=range(len(ks)), yticklabels=ks,
+                   title=f"{part}, {method}", xlabel="trajectories per shape", ylabel="K shapes" if i + j == 0 else None)
     atomic_write_figure(fig, path)
 
 

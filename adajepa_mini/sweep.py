@@ -268,6 +268,25 @@ def _reusable(dirs: list[str | Path]) -> dict[str, tuple[Path, dict]]:
     return found
 
 
+def open_sweep_dir(out_dir: str | Path) -> Path:
+    """``out_dir`` with its ``cells/`` created, after refusing a path that is neither empty nor a sweep's."""
+    out = check_writable_output(out_dir, "directory", overwrite=True, is_ours=_is_sweep_dir, what="sweep directory",
+                                option="out_dir")
+    (out / "cells").mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def unfinished(cells: list[Cell], out_dir: str | Path, only: str | None = None) -> list[Cell]:
+    """The cells of the grid that :func:`run_sweep` would run now in ``out_dir`` (``only`` as there): those with
+    no finished record of the same fn and spec in ``cells/`` or ``archive/``."""
+    out = Path(out_dir)
+
+    def done(c: Cell) -> bool:
+        return any(r is not None and r.get("fn") == c.fn and r.get("spec") == c.spec
+                   for r in (_recorded(out / "cells" / f"{c.id}.json"), _recorded(out / "archive" / f"{c.id}.json.gz")))
+    return [c for c in check_cells(cells) if (only is None or fnmatch.fnmatchcase(c.id, only)) and not done(c)]
+
+
 def default_workers(n_cells: int, threads: int) -> int:
     """Local pool size: one worker per ``threads`` cores this process may use, at most one per cell."""
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
@@ -318,12 +337,10 @@ def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", w
     if only is not None and not any(fnmatch.fnmatchcase(c.id, only) for c in cells):
         raise ValueError(f"only={only!r} matches none of the {len(cells)} cell ids (e.g. "
                          f"{', '.join(c.id for c in cells[:3])}); use a glob pattern such as '*-gd-*'")
-    out = check_writable_output(out_dir, "directory", overwrite=True, is_ours=_is_sweep_dir, what="sweep directory",
-                                option="out_dir")
     if executor == "ray":
         _import_ray()  # the missing extra fails before any work
+    out = open_sweep_dir(out_dir)
     cell_dir = out / "cells"
-    cell_dir.mkdir(parents=True, exist_ok=True)
     archive_dir = out / "archive" if archive else None
     elsewhere = _reusable([d for d in reuse or [] if Path(d).resolve() != out.resolve()])
     t0 = time.perf_counter()

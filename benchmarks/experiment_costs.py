@@ -9,8 +9,9 @@ adaptive part (frozen + U x (adapted - frozen)). A class with no measured cell (
 PointMaze median of its planner and kind, scaled by the two families' ratio for GD cells of that kind; one with
 no cell of its planner and kind anywhere (CEM LoRA) takes its family's frozen CEM time times the GD ratio of the
 kind to frozen. Wall time on
-N workers is core-hours / N (cells are independent; the last round's stragglers are ignored). ``data-scale`` is
-priced by its evaluations only (7 shapes x 2 methods x 3 seeds per model), not its 9 trainings.
+N workers is core-hours / N (cells are independent; the last round's stragglers are ignored), but never less
+than the grid's longest cell. ``data-scale`` is priced by its evaluation cells only (9 models x 7 shapes x 2
+methods x 3 seeds), not its 9 trainings, which run first.
 Writes benchmarks/results/experiment_costs.json.
 """
 from __future__ import annotations
@@ -20,7 +21,7 @@ import json
 import statistics
 from pathlib import Path
 
-from adajepa_mini.experiments import DATA_SCALE, EXPERIMENTS, SEEDS, grid
+from adajepa_mini.experiments import EXPERIMENTS, data_scale_experiment, grid
 from common import report
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
@@ -76,20 +77,16 @@ def main() -> None:
     times = measured_times()
     med = class_medians(times)
     rows = {}
-    for name, exp in EXPERIMENTS.items():
-        cells = [c for _, c in grid(exp)]
+    for name, exp in {**EXPERIMENTS, "data-scale": data_scale_experiment(False)}.items():
+        cells = [c for _, c in grid(exp, checkpoints=RESULTS / "data-scale" / "work")]
         run = [c for c in cells if c.id in times]
-        secs = sum(times[c.id] if c.id in times else price(kind(c), c.spec["adapt"].get("steps", 1), med)
-                   for c in cells)
-        rows[name] = {"cells": len(cells), "cells_measured": len(run), "core_h": round(secs / 3600, 2)}
-    # data-scale: per model, every shape x method x seed is one PushObj GD evaluation of 50 episodes
-    per_model = sum(price(("push", "gd", "frozen" if m == "frozen" else "adapted"), 1, med)
-                    for m in DATA_SCALE["methods"]) * (len(DATA_SCALE["shapes"]) + len(DATA_SCALE["unseen"])) * len(SEEDS)
-    models = len(DATA_SCALE["K"]) * len(DATA_SCALE["per_shape"])
-    rows["data-scale"] = {"cells": models, "cells_measured": 0, "core_h": round(models * per_model / 3600, 2),
-                          "note": "evaluations only; plus 9 trainings of 2,500 steps"}
+        each = [times[c.id] if c.id in times else price(kind(c), c.spec["adapt"].get("steps", 1), med)
+                for c in cells]
+        rows[name] = {"cells": len(cells), "cells_measured": len(run), "core_h": round(sum(each) / 3600, 2),
+                      "longest_cell_h": round(max(each) / 3600, 2)}
+    rows["data-scale"]["note"] = "evaluations only; plus 9 trainings of 2,500 steps"
     for r in rows.values():
-        r["wall_h"] = {str(n): round(r["core_h"] / n, 2) for n in args.workers}
+        r["wall_h"] = {str(n): round(max(r["core_h"] / n, r["longest_cell_h"]), 2) for n in args.workers}
     total = round(sum(r["core_h"] for r in rows.values()), 1)
     left = round(sum(r["core_h"] for r in rows.values() if r["cells_measured"] < r["cells"]), 1)
     print("| experiment | cells | measured | core-hours | " + " | ".join(f"wall h, {n} workers" for n in args.workers)

@@ -128,19 +128,27 @@ def test_cli_names_the_valid_experiments(capsys):
     assert "dynamics-shift" in err and "layout-shift" in err
 
 
-def test_data_scale_trains_a_model_per_cell_and_scores_seen_and_unseen_shapes(tmp_path):
-    from adajepa_mini.experiments import data_scale_cells, run_data_scale
-    grid = data_scale_cells(True, tmp_path / "x")
-    assert [c.id for c in grid] == ["K1-n8", "K2-n8"]
-    assert grid[1].spec["collect"] == {"shapes": ["T", "L"], "trajectories": 16, "seed": 0}
-    full = data_scale_cells(False, tmp_path / "y")
+def test_data_scale_trains_only_the_models_its_chosen_cells_need_and_scores_seen_and_unseen_shapes(tmp_path):
+    from adajepa_mini.experiments import cells, data_scale_experiment, data_scale_models, run_data_scale
+    models = data_scale_models(True, tmp_path / "x")
+    assert [m.id for m in models] == ["K1-n8", "K2-n8"]
+    assert models[1].spec["collect"] == {"shapes": ["T", "L"], "trajectories": 16, "seed": 0}
+    full = data_scale_models(False, tmp_path / "y")
     assert len(full) == 9 and full[-1].spec["collect"]["shapes"] == ["T", "L", "Z", "+"]
-    r = run_data_scale(quick=True, out=tmp_path / "x", progress=False, workers=1)   # goals: the shipped split
-    assert not r["failed"] and len(r["rows"]) == 2 * 2
-    k1 = next(row for row in r["rows"] if row["model"] == "K1-n8" and row["method"] == "frozen")
+    assert len(cells(data_scale_experiment(False), False, tmp_path / "y" / "work")) == 9 * 7 * 2 * 3
+    out = tmp_path / "x"
+    part = run_data_scale(quick=True, out=out, progress=False, workers=1, only="K1-n8_*")  # goals: the shipped split
+    k1_model = out / "work" / "K1-n8" / "run" / "model.pt"
+    assert k1_model.is_file() and not (out / "work" / "K2-n8").exists()      # only the model its cells need
+    assert len(part["not_run"]) == 6 and {r["model"] for r in part["models"]} == {"K1-n8"}
+    trained = k1_model.stat().st_mtime_ns
+    r = run_data_scale(quick=True, out=out, progress=False, workers=1)
+    assert k1_model.stat().st_mtime_ns == trained                             # not trained again
+    assert not r["failed"] and len(r["models"]) == 2 * 2 and len(r["rows"]) == 2 * 3 * 2
+    k1 = next(row for row in r["models"] if row["model"] == "K1-n8" and row["method"] == "frozen")
     assert set(k1["by_shape"]) == {"T", "L", "I"}
-    assert k1["seen"] == k1["by_shape"]["T"]                       # K=1 trains on T only
+    assert k1["seen"] == k1["by_shape"]["T"]                                  # K=1 trains on T only
     assert k1["unseen"] == (k1["by_shape"]["L"] + k1["by_shape"]["I"]) / 2
-    assert (tmp_path / "x" / "work" / "K2-n8" / "run" / "model.pt").is_file()
-    assert "| 2 | 16 | predlast+enclast |" in (tmp_path / "x" / "table.md").read_text()
-    assert r["largest_frozen"]["model"] == "K2-n8"
+    assert set(json.loads((out / "models.json").read_text())) == {"K1-n8", "K2-n8"}
+    assert "| 2 | 16 | predlast+enclast |" in (out / "table.md").read_text()
+    assert r["largest_frozen"]["model"] == "K2-n8" and (out / "data_scale.png").is_file()

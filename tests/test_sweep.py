@@ -225,7 +225,7 @@ def test_reuse_copies_cells_of_the_same_spec_from_another_sweep(tmp_path):
     second = [Cell("b1", COUNTED, first[0].spec), Cell("b2", COUNTED, {**first[1].spec, "x": 20}),
               Cell("b3", COUNTED, {"log": str(log), "name": "b3", "x": 3})]
     s = run_sweep(second, tmp_path / "second", reuse=[tmp_path / "first"], progress=False)
-    assert s["reused"] == ["b1"] and s["done"] == ["b2", "b3"] and runs(log) == {"a1": 1, "a2": 2, "b3": 1}
+    assert s["reused"] == ["b1"] and sorted(s["done"]) == ["b2", "b3"] and runs(log) == {"a1": 1, "a2": 2, "b3": 1}
     assert s["results"] == {"b1": {"x2": 2}, "b2": {"x2": 40}, "b3": {"x2": 6}}
     record = json.loads((tmp_path / "second" / "cells" / "b1.json").read_text())
     assert record["id"] == "b1" and record["reused_from"].endswith("a1.json")
