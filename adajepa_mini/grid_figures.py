@@ -73,7 +73,8 @@ def heatmaps(rows: list[dict], path: Path) -> dict[tuple[str, str], np.ndarray]:
             if np.isfinite(v):
                 ax.text(x, y, f"{v:+.0f}", ha="center", va="center", fontsize=7)
         ax.set(xticks=range(len(lrs)), xticklabels=[f"{v:g}" for v in lrs], yticks=range(len(us)),
-               yticklabels=us, title=f"{setting}, {buf}", xlabel="lr scale", ylabel="gradient steps U")
+               yticklabels=us, title=f"{setting}, {buf}", xlabel="lr scale",
+               ylabel="gradient steps U" if buffers.index(buf) == 0 else None)
     fig.colorbar(im, ax=axes.ravel().tolist(), label="success - frozen (points)")
     out = io.BytesIO()  # not atomic_write_figure: its tight layout does not fit a shared colour bar
     fig.savefig(out, format="png", dpi=110)
