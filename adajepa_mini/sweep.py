@@ -238,6 +238,11 @@ def _recorded(path: Path) -> dict | None:
     return record if isinstance(record, dict) and "result" in record else None
 
 
+def _record_of(record: dict | None, cell: Cell) -> bool:
+    """Whether ``record`` is a finished record of ``cell`` (its fn and spec)."""
+    return record is not None and record.get("fn") == cell.fn and record.get("spec") == cell.spec
+
+
 def slim_result(result: Any) -> Any:
     """What the archive keeps of a result: every float to ``ARCHIVE_DIGITS`` significant digits, every dict
     key in ``ARCHIVE_DROP`` (per-step simulator states) left out; success flags, counts and step numbers exact."""
@@ -282,8 +287,8 @@ def unfinished(cells: list[Cell], out_dir: str | Path, only: str | None = None) 
     out = Path(out_dir)
 
     def done(c: Cell) -> bool:
-        return any(r is not None and r.get("fn") == c.fn and r.get("spec") == c.spec
-                   for r in (_recorded(out / "cells" / f"{c.id}.json"), _recorded(out / "archive" / f"{c.id}.json.gz")))
+        return any(_record_of(_recorded(out / sub / f"{c.id}{ext}"), c)
+                   for sub, ext in (("cells", ".json"), ("archive", ".json.gz")))
     return [c for c in check_cells(cells) if (only is None or fnmatch.fnmatchcase(c.id, only)) and not done(c)]
 
 
@@ -348,12 +353,12 @@ def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", w
     restored = []
     for c in cells:
         record = _recorded(cell_dir / f"{c.id}.json")
-        finished = record is not None and record.get("fn") == c.fn and record.get("spec") == c.spec
+        finished = _record_of(record, c)
         if archive_dir is not None and finished and not (archive_dir / f"{c.id}.json.gz").exists():
             _write_archive(archive_dir / f"{c.id}.json.gz", record)
         elif archive_dir is not None and not finished:
             archived = _recorded(archive_dir / f"{c.id}.json.gz")
-            if archived is not None and archived.get("fn") == c.fn and archived.get("spec") == c.spec:
+            if _record_of(archived, c):
                 record, finished = archived, True
                 atomic_write_json(cell_dir / f"{c.id}.json", record)
                 restored.append(c.id)
