@@ -10,8 +10,9 @@ process pool or a Ray cluster. Episodes run 30 MPC steps: success within 20 step
 report, is read from the same episodes, and the 30-step cumulative-success curves are the paper's plots.
 
 Writes under ``results/NAME/`` (``--quick``: ``results/NAME-quick/``): ``cells/`` (one JSON per cell),
-``archive/`` (their slim gzipped copies: committed, and restored from on a fresh checkout), ``summary.json`` (the sweep's), ``experiment.json`` (per setting, planner and method: success at 20 and 30
-steps with Wilson intervals, paired counts against frozen with McNemar's p, the cumulative curve),
+``archive/`` (their slim gzipped copies: committed, and restored from on a fresh checkout), ``summary.json``
+(the sweep's), ``experiment.json`` (per setting, planner and method: success at 20 and 30 steps with Wilson
+intervals, paired counts against frozen with McNemar's p, the cumulative curve),
 ``table.md`` and the Experiment's ``figures`` (``curves.png``; ``heatmaps.png``, ``latency.png``). ``--quick``
 runs every cell on 4 episodes of one seed, 5 MPC steps and small planners: minutes, for a smoke test; its
 numbers mean nothing.
@@ -293,7 +294,7 @@ def data_scale_experiment(quick: bool, goals: Path | None = None) -> Experiment:
 def data_scale_rows(exp_rows: list[dict], models: list[Cell], validation: dict[str, dict],
                     max_steps: int) -> list[dict]:
     """Per model and method: mean success (at 20 steps) over its training shapes (seen) and over the others
-    (unseen), from the per-shape rows; ``shapes`` counts the shapes finished so far."""
+    (unseen), from the per-shape rows; ``by_shape`` holds the shapes finished so far."""
     report = min(REPORT_STEPS, max_steps)
     rows = []
     for m in models:
@@ -315,9 +316,8 @@ def train_data_scale_models(models: list[Cell], exp_cells: list[Cell], out: Path
     """Train (as a sweep in ``out/work/models``, not committed) the models that an unfinished evaluation cell
     picked by ``only`` needs and whose checkpoint is missing; returns every model's validation record known,
     kept in ``out/models.json`` (committed, so a fresh checkout still has them)."""
-    needed = {c.spec["eval"]["checkpoint"] for c in unfinished(exp_cells, out, only)}
-    todo = [m for m in models if str(Path(m.spec["root"]) / "run" / "model.pt") in needed
-            and not (Path(m.spec["root"]) / "run" / "model.pt").is_file()]
+    needed = {Path(c.spec["eval"]["checkpoint"]) for c in unfinished(exp_cells, out, only)}
+    todo = [m for m in models if (ckpt := Path(m.spec["root"]) / "run" / "model.pt") in needed and not ckpt.is_file()]
     known_path = out / "models.json"
     known = json.loads(known_path.read_text()) if known_path.is_file() else {}
     if todo:

@@ -253,7 +253,7 @@ def slim_result(result: Any) -> Any:
     return round_floats(result, ARCHIVE_DIGITS)
 
 
-def _write_archive(path: Path, record: dict) -> None:
+def _write_archive(path: Path, record: dict) -> None:  # sorted keys, mtime 0: the same record, the same bytes
     data = json.dumps({**record, "result": slim_result(record["result"]), "archived": True}, sort_keys=True)
     atomic_write_bytes(path, gzip.compress(data.encode(), mtime=0))
 
@@ -349,8 +349,7 @@ def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", w
     archive_dir = out / "archive" if archive else None
     elsewhere = _reusable([d for d in reuse or [] if Path(d).resolve() != out.resolve()])
     t0 = time.perf_counter()
-    results, skipped, reused, changed, todo, not_run, wall, origin = {}, [], [], [], [], [], {}, {}
-    restored = []
+    results, skipped, reused, changed, todo, not_run, wall, origin, restored = {}, [], [], [], [], [], {}, {}, []
     for c in cells:
         record = _recorded(cell_dir / f"{c.id}.json")
         finished = _record_of(record, c)
