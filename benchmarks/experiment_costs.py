@@ -82,13 +82,14 @@ def main() -> None:
         run = [c for c in cells if c.id in times]
         each = [times[c.id] if c.id in times else price(kind(c), c.spec["adapt"].get("steps", 1), med)
                 for c in cells]
+        left = sum(e for c, e in zip(cells, each) if c.id not in times)
         rows[name] = {"cells": len(cells), "cells_measured": len(run), "core_h": round(sum(each) / 3600, 2),
-                      "longest_cell_h": round(max(each) / 3600, 2)}
+                      "core_h_not_run": round(left / 3600, 2), "longest_cell_h": round(max(each) / 3600, 2)}
     rows["data-scale"]["note"] = "evaluations only; plus 9 trainings of 2,500 steps"
     for r in rows.values():
         r["wall_h"] = {str(n): round(max(r["core_h"] / n, r["longest_cell_h"]), 2) for n in args.workers}
     total = round(sum(r["core_h"] for r in rows.values()), 1)
-    left = round(sum(r["core_h"] for r in rows.values() if r["cells_measured"] < r["cells"]), 1)
+    left = round(sum(r["core_h_not_run"] for r in rows.values()), 1)
     print("| experiment | cells | measured | core-hours | " + " | ".join(f"wall h, {n} workers" for n in args.workers)
           + " |\n|" + "---|" * (4 + len(args.workers)))
     for name, r in rows.items():
