@@ -82,9 +82,9 @@ def main() -> None:
         run = [c for c in cells if c.id in times]
         each = [times[c.id] if c.id in times else price(kind(c), c.spec["adapt"].get("steps", 1), med)
                 for c in cells]
-        left = sum(e for c, e in zip(cells, each) if c.id not in times)
+        not_run_s = sum(e for c, e in zip(cells, each) if c.id not in times)
         rows[name] = {"cells": len(cells), "cells_measured": len(run), "core_h": round(sum(each) / 3600, 2),
-                      "core_h_not_run": round(left / 3600, 2), "longest_cell_h": round(max(each) / 3600, 2)}
+                      "core_h_not_run": round(not_run_s / 3600, 2), "longest_cell_h": round(max(each) / 3600, 2)}
     rows["data-scale"]["note"] = "evaluations only; plus 9 trainings of 2,500 steps"
     for r in rows.values():
         r["wall_h"] = {str(n): round(max(r["core_h"] / n, r["longest_cell_h"]), 2) for n in args.workers}
