@@ -64,8 +64,8 @@ def heatmaps(rows: list[dict], path: Path) -> dict[tuple[str, str], np.ndarray]:
         return grids
     settings = list(dict.fromkeys(s for s, _ in grids))
     buffers = list(dict.fromkeys(b for _, b in grids))
-    fig = Figure(figsize=(2.6 * len(buffers), 2.4 * len(settings)))
-    axes = fig.subplots(len(settings), len(buffers), squeeze=False)
+    fig = Figure(figsize=(2.6 * len(buffers), 2.7 * len(settings)))
+    axes = fig.subplots(len(settings), len(buffers), squeeze=False, gridspec_kw={"hspace": 0.55})
     for (setting, buf), g in grids.items():
         ax = axes[settings.index(setting), buffers.index(buf)]
         im = ax.imshow(g, cmap="RdBu", vmin=-30, vmax=30, origin="lower")
