@@ -68,10 +68,11 @@ def collect_and_train_cell(spec: dict) -> dict[str, Any]:
 
     ``spec``: ``root`` (where the dataset and run go: ``root/data``, ``root/run``), ``collect`` (CollectConfig
     fields: shapes, trajectories, seed) and ``train`` (TrainConfig fields: steps, preset, batch_size, ...).
-    Returns the checkpoint's path and the run's last validation record. An existing run is replaced.
+    Returns the checkpoint's path and its validation record (the best epoch's, whose weights it holds). An
+    existing run is replaced.
     """
     from .data import CollectConfig, collect
-    from .train import TrainConfig, train
+    from .train import TrainConfig, best_record, train
 
     for k in spec:
         if k not in TRAIN_KEYS:
@@ -82,4 +83,4 @@ def collect_and_train_cell(spec: dict) -> dict[str, Any]:
             progress=False)
     metrics = train(config_from_dict(TrainConfig, {**spec["train"], "data": str(data), "out": str(run),
                                                    "overwrite": True}, "train."), progress=False)
-    return {"checkpoint": str(run / "model.pt"), "validation": metrics["epochs"][-1]}
+    return {"checkpoint": str(run / "model.pt"), "validation": best_record(metrics)}

@@ -167,6 +167,11 @@ def selection_score(record: dict) -> float:
     return record["val_rollout5"] / max(record["val_rollout5_copy"], 1e-12)
 
 
+def best_record(metrics: dict) -> dict:
+    """The validation record of the epoch whose weights ``model.pt`` holds (``best_epoch``), not the last one."""
+    return next(r for r in metrics["epochs"] if r["epoch"] == metrics["best_epoch"])
+
+
 def make_optimizer(model: WorldModel, cfg: TrainConfig, aux: Decoder | None = None,
                    shape: ShapeHead | None = None) -> torch.optim.Optimizer:
     """AdamW over the encoder, predictor and action/proprio groups at their lrs (weight decay on the last

@@ -16,7 +16,7 @@ from adajepa_mini.envs.pushobj import BLOCK_COLOUR
 from adajepa_mini.model import MODEL_PRESETS, WorldModel
 from adajepa_mini.objectives import block_moments
 from adajepa_mini.probe import SHAPE_PROBE_TARGETS, pose_targets, shape_probe
-from adajepa_mini.train import TrainConfig, lr_factor, train, validate
+from adajepa_mini.train import TrainConfig, best_record, lr_factor, train, validate
 
 
 @pytest.fixture(scope="module")
@@ -93,6 +93,9 @@ def test_model_pt_holds_the_best_validation_epoch(run, tmp_path):
     scores = [r["score"] for r in metrics["epochs"]]
     best = metrics["epochs"][scores.index(min(scores))]
     assert metrics["best_epoch"] == best["epoch"] and metrics["best_step"] == best["step"]
+    assert best_record(metrics) == best
+    assert best_record({"epochs": [{"epoch": 1, "score": 0.1}, {"epoch": 2, "score": 0.3}], "best_epoch": 1}) == \
+        {"epoch": 1, "score": 0.1}                                      # not the last epoch's record
     payload = read_checkpoint(root / "run" / "model.pt")
     assert payload["step"] == best["step"] and payload["optimizer"] is None
     last = read_checkpoint(root / "run" / "last.pt")
