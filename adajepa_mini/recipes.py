@@ -18,7 +18,7 @@ from .decoder import DECODER_FILE, train_decoder
 from .envs import SHAPES, recorded_physics
 from .shipped import ShippedBundle, shipped_dir
 from .storage import atomic_write_bytes, atomic_write_json, check_writable_output
-from .train import TrainConfig, check_run_output, train
+from .train import TrainConfig, best_record, check_run_output, train
 from .validation import SEED_RANGE, check_names, check_number
 
 
@@ -215,7 +215,7 @@ def run_recipe(run: RecipeRun | str, progress: bool = True, **options) -> dict:
                + (f" --device {run.device}" if run.device != "cpu" else ""),
                "minutes_total": round((time.perf_counter() - t0) / 60, 2), "steps": metrics["steps"],
                "stopped_by": metrics["stopped_by"], "best_step": metrics["best_step"],
-               "best": next(r for r in metrics["epochs"] if r["step"] == metrics["best_step"]),
+               "best": best_record(metrics),
                "final": metrics["epochs"][-1], "probe_r2": metrics.get("probe_r2"), "decoder": dec}
     if "probe_r2_by_shape" in metrics:
         summary["probe_r2_by_shape"] = metrics["probe_r2_by_shape"]
