@@ -59,6 +59,9 @@ def load_verified(path: str | Path, what: str = "checkpoint") -> Any:
     safely, or holds a tensor with NaN or +-inf (named, with the count of others).
     """
     path = Path(path)
+    if path.is_dir():
+        raise CheckpointError(f"{what} {path} is a directory, not a {what} file; give the file inside it"
+                              + (" (e.g. RUN/model.pt)" if what == "checkpoint" else ""))
     if not path.is_file():
         raise CheckpointError(f"{what} {path} does not exist" + ("; train one with `python -m adajepa_mini train`"
                                                                   if what == "checkpoint" else ""))

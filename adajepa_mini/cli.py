@@ -16,7 +16,7 @@ import sys
 from typing import Any
 
 from . import settings
-from .adaptation import GATE_SIGNALS, OPTIMIZERS, PRESETS, AdaptConfig
+from .adaptation import GATE_SIGNALS, NORM_MODES, OPTIMIZERS, PRESETS, AdaptConfig
 from .compare import GRID_KEYS
 from .config_cli import OneLineErrorParser, add_config_args, config_from_args, flag_message, value_parser
 from .data import ENVS, CollectConfig
@@ -36,13 +36,16 @@ EVAL_RENAMES = {"mpc": ""}
 ADAPT_PREFIX = "adapt."
 ADAPT_RENAMES = {ADAPT_PREFIX + k: v for k, v in {
     "preset": "adapt", "pred_lr": "pred-lr", "enc_lr": "enc-lr", "lr_scale": "lr-scale", "lr_decay": "lr-decay",
-    "optimizer": "optimizer", "buffer": "buffer", "stop_grad": "stop-grad", "gate": "gate", "gate_on": "gate-on"}.items()}
+    "optimizer": "optimizer", "buffer": "buffer", "stop_grad": "stop-grad", "gate": "gate", "gate_on": "gate-on",
+    "norm_mode": "norm-mode", "norm_momentum": "norm-momentum", "norm_prior": "norm-prior", "norm_init": "norm-init",
+    "train_dropout": "train-dropout"}.items()}
 """AdaptConfig flags under their earlier names (``steps`` and ``every`` are ``--adapt-steps``, ``--adapt-every``)"""
 ADAPT_SKIP = (ADAPT_PREFIX + "buffer_size",)
 """set through ``--buffer recentN`` / ``hardN``"""
 CHOICES = {"env": ENVS, "shape": SHAPES, "shapes": SHAPES, "shift": SHIFTS, "mpc.planner": PLANNERS,
            "mpc.cost_mode": COST_MODES, "preset": MODEL_PRESETS, "lr_schedule": LR_SCHEDULES, "shape_order": MOMENT_ORDERS,
-           ADAPT_PREFIX + "preset": PRESETS, ADAPT_PREFIX + "optimizer": OPTIMIZERS, ADAPT_PREFIX + "gate_on": GATE_SIGNALS}
+           ADAPT_PREFIX + "preset": PRESETS, ADAPT_PREFIX + "optimizer": OPTIMIZERS, ADAPT_PREFIX + "gate_on": GATE_SIGNALS,
+           ADAPT_PREFIX + "norm_mode": NORM_MODES}
 """the valid values listed in each field's help (the configs' validate methods check them)"""
 
 

@@ -165,6 +165,8 @@ class AdapterHook(Protocol):
 
     def model_for(self, episode_ids: list[int]) -> Any: ...
     def observe(self, episode_ids: list[int], transitions: list[dict]) -> list[dict]: ...
+    # optional: start(episode_ids, frames), called once before the first plan with each episode's first
+    # observation and goal frame, (2, H, W, 3)
 
 
 @dataclass
@@ -226,6 +228,8 @@ def run_episodes(model: Any, problems: list[Problem], cfg: MPCConfig, adapter: A
     history = model.cfg.history
     live = [start_episode(p) for p in problems]
     H = cfg.horizon
+    if adapter is not None and hasattr(adapter, "start"):
+        adapter.start(list(range(len(live))), [np.stack([e.pixels[0], e.goal_pixels]) for e in live])
     for t in range(cfg.max_steps):
         active = [i for i, e in enumerate(live) if not e.done]
         if not active or (stop is not None and stop.is_set()):

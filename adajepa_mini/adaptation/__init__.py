@@ -29,11 +29,13 @@ This package imports nothing from the rest of the project. Its rooms:
 """
 from .adapter import AdaptedModel, Adapter, make_adapter_factory
 from .buffer import TransitionBuffer
-from .config import (ADAPT_RANGES, BUFFERS, GATE_SIGNALS, OPTIMIZERS, PRESETS, AdaptConfig, lora_targets,
-                     preset_patterns, select_parameters)
+from .config import (ADAPT_RANGES, BUFFERS, GATE_SIGNALS, NORM_MODES, OPTIMIZERS, PRESETS, AdaptConfig,
+                     lora_targets, preset_patterns, select_parameters)
+from .norm import EpisodeStatistics, batchnorm_layers, stream_statistics
 from .store import EpisodeWeights, eval_mode
 from .update import ADAM_BETAS, ADAM_EPS, optimizer_step
 
-__all__ = ["ADAM_BETAS", "ADAM_EPS", "ADAPT_RANGES", "BUFFERS", "GATE_SIGNALS", "OPTIMIZERS", "PRESETS", "AdaptConfig", "AdaptedModel",
-           "Adapter", "EpisodeWeights", "TransitionBuffer", "eval_mode", "lora_targets", "make_adapter_factory",
-           "optimizer_step", "preset_patterns", "select_parameters"]
+__all__ = ["ADAM_BETAS", "ADAM_EPS", "ADAPT_RANGES", "BUFFERS", "GATE_SIGNALS", "NORM_MODES", "OPTIMIZERS", "PRESETS",
+           "AdaptConfig", "AdaptedModel", "Adapter", "EpisodeStatistics", "EpisodeWeights", "TransitionBuffer",
+           "batchnorm_layers", "eval_mode", "lora_targets", "make_adapter_factory", "optimizer_step", "preset_patterns",
+           "select_parameters", "stream_statistics"]

@@ -21,6 +21,7 @@ from torch.func import grad_and_value
 
 from .buffer import TransitionBuffer
 from .config import AdaptConfig
+from .norm import EpisodeStatistics, stream_statistics
 from .store import EpisodeWeights, eval_mode, index_copy_tree
 from .update import Scratch, optimizer_step
 
@@ -91,6 +92,13 @@ class Adapter:
         self.enc_keys = [k for k in init if k.startswith(("encoder.", "proprio_encoder."))]
         self.dyn_keys = [k for k in init if k not in self.enc_keys]
         self.trunk_adapted = any(k.startswith("encoder.") and not k.startswith("encoder.proj.") for k in init)
+        self.norms = (EpisodeStatistics(model.encoder, self.n, cfg.norm_momentum, cfg.norm_prior)
+                      if cfg.norm_mode == "train" else None)
+        """each episode's BatchNorm running statistics (norm_mode train), else None (the source's, fixed)"""
+        if self.norms is not None and self.trunk_adapted:
+            raise ValueError(f"norm_mode 'train' needs a frozen trunk (rb1..rb5), but preset {cfg.preset!r} adapts "
+                             f"it; use norm_mode 'eval' or a preset that adapts at most encoder.proj")
+        self.dropout = cfg.norm_mode == "train" and cfg.train_dropout and model.cfg.dropout > 0
         self.buffers = [TransitionBuffer(cfg.buffer, cfg.buffer_size) for _ in range(self.n)]
         self.count, self.skips, self.updates = [0] * self.n, [0] * self.n, [0] * self.n
         """per episode: chunks buffered, updates skipped (non-finite), updates applied (> 0: its weights moved,
@@ -128,20 +136,36 @@ class Adapter:
         return self.weights.full_parameters(e)
 
     # -- encoding and imagination
-    def features(self, pixels: Any) -> Tensor:
-        """Trunk features (..., F) of uint8 frames (..., H, W, 3), cached by frame content."""
+    def features(self, pixels: Any, ids: list[int] | None = None) -> Tensor:
+        """Trunk features (..., F) of uint8 frames (..., H, W, 3), cached by frame content. With per-episode
+        statistics (norm_mode train), ``ids`` names the episode of each leading row: a frame is encoded with
+        its episode's current statistics and cached under them (a cached feature never outlives them)."""
         x = torch.as_tensor(pixels)
         if x.dtype != torch.uint8:
             with torch.no_grad(), eval_mode(self.model):
                 return self.model.trunk_features(x)
         flat = x.reshape(-1, *x.shape[-3:]).cpu().numpy()
-        keys = [hashlib.blake2b(f.tobytes(), digest_size=16).digest() for f in flat]
+        per = len(flat) // len(ids) if ids and self.norms is not None else 0
+        owner = [ids[i // per] if per and self.norms.version[ids[i // per]] else -1 for i in range(len(flat))]
+        keys = [hashlib.blake2b(f.tobytes(), digest_size=16).digest()
+                + (b"" if o < 0 else f"/{o}/{self.norms.version[o]}".encode()) for f, o in zip(flat, owner)]
         missing = list(dict.fromkeys(k for k in keys if k not in self._cache))
         if missing:
             first = {k: i for i, k in reversed(list(enumerate(keys)))}
+            rows = [first[k] for k in missing]
+            own = [i for i in rows if owner[i] >= 0]  # frames under an episode's moved statistics
+            src = [i for i in rows if owner[i] < 0]
             with torch.no_grad(), eval_mode(self.model):
-                new = self.model.trunk_features(torch.from_numpy(np.stack([flat[first[k]] for k in missing])))
-            self._cache.update(zip(missing, new))
+                for sel, stats in ((src, None), (own, own and self.norms.rows([owner[i] for i in own]))):
+                    if not sel:
+                        continue
+                    frames = torch.from_numpy(np.stack([flat[i] for i in sel]))
+                    if stats is None:
+                        new = self.model.trunk_features(frames)
+                    else:
+                        with stream_statistics(self.model.encoder, stats):
+                            new = self.model.trunk_features(frames)
+                    self._cache.update((keys[i], f) for i, f in zip(sel, new))
         out = torch.stack([self._cache[k] for k in keys]).reshape(*x.shape[:-3], -1)
         for k in keys:
             self._cache.move_to_end(k)
@@ -175,7 +199,7 @@ class Adapter:
                     ids, self.model.encode, lambda q, x, pr: self.weights.map(
                         lambda p, x, pr: self.weights.call(p, lambda m, x, pr: m.encode(x, pr), x, pr),
                         q, x, pr, rows=rows, batched=False), ep, pixels, proprio)
-            feats = self.features(pixels).to(dev)
+            feats = self.features(pixels, ids).to(dev)
             if not ep:
                 return _head(self.model, feats, proprio)
             return self._by_episode(ids, lambda f, pr: _head(self.model, f, pr), lambda q, f, pr: self.weights.map(
@@ -244,8 +268,8 @@ class Adapter:
     # -- adaptation
     def _push(self, e: int, tr: dict) -> None:
         """Add a transition to episode e's buffer (trunk features unless the trunk adapts)."""
-        pix = np.stack(tr["pixels"])
-        x = torch.from_numpy(pix) if self.trunk_adapted else self.features(pix)
+        pix = np.stack(tr["pixels"])  # frames when the trunk or its statistics adapt, else trunk features
+        x = torch.from_numpy(pix) if self.trunk_adapted or self.norms is not None else self.features(pix)
         self.buffers[e].push(x, torch.as_tensor(np.stack(tr["proprio"]), dtype=torch.float32),
                              torch.as_tensor(tr["action"], dtype=torch.float32).reshape(-1))
         self.count[e] += 1
@@ -256,13 +280,14 @@ class Adapter:
         recs: dict[int, dict] = {}
         with torch.no_grad(), eval_mode(self.model):
             self.weights.layout(episode_ids)
-            if not self.trunk_adapted:  # one trunk call for every episode's new frames fills the feature cache
+            if not self.trunk_adapted and self.norms is None:  # one trunk call for every episode's new frames
                 self.features(np.stack([np.stack(tr["pixels"]) for tr in transitions]))
             for e, tr in zip(episode_ids, transitions):
                 self._push(e, tr)
             groups: dict[tuple, list[int]] = {}
+            moves = (self.cfg.steps > 0 and bool(self.params)) or self.cfg.preset == "norm-only"
             for e in episode_ids:  # equal buffer shapes (episodes run in lockstep) share one vmapped call
-                adapt = self.cfg.steps > 0 and bool(self.params) and self.count[e] % self.cfg.every == 0
+                adapt = moves and self.count[e] % self.cfg.every == 0
                 groups.setdefault((len(self.buffers[e]), adapt), []).append(e)
             for (_, adapt), ids in groups.items():
                 recs.update(self._adapt(ids, adapt))
@@ -281,11 +306,14 @@ class Adapter:
         if ids != self.weights.rows:  # a subset (episodes whose buffers differ in shape): work on a copy
             params = {k: v.index_select(0, idx) for k, v in params.items()}
         x, p, a = (torch.stack(t).to(dev) for t in zip(*(self.buffers[e].segments() for e in ids)))
+        if self.norms is not None:  # train norm: each episode's buffer frames under their own batch statistics
+            with stream_statistics(self.model.encoder, None, groups=len(ids)) as stats:
+                x = self.model.trunk_features(x)
         cached, rows = not self.trunk_adapted, x.shape[1] * x.shape[2]
         terms = lambda q, x, p, a: self.weights.call(q, _loss_terms, x, p, a, cfg.stop_grad, cached)  # noqa: E731
         skipped = torch.zeros(len(ids), dtype=torch.bool)
         gated = torch.zeros(len(ids), dtype=torch.bool)
-        check = not adapt or cfg.gate > 0  # without a gate the first gradient call gives the loss before
+        check = not adapt or cfg.gate > 0 or not params  # without a gate the first gradient call gives it
         before = after = self.weights.map(terms, params, x, p, a, rows=rows, batched=cached) if check else None
         if adapt and cfg.gate > 0:  # not surprised: no update (NaN is never <= gate: it goes on and is skipped)
             gated = ((before[0] if cfg.gate_on == "buffer" else before[1][1]) <= cfg.gate).cpu()
@@ -300,8 +328,9 @@ class Adapter:
             state: dict[str, tuple[Tensor, Tensor]] = {}
             bad = torch.zeros(len(use), dtype=torch.bool)
             for u in range(cfg.steps):
-                grads, out = self.weights.map(grad_and_value(terms, has_aux=True), sub, xs, ps, as_,
-                                       rows=rows, batched=cached)
+                with eval_mode(self.model.predictor, train=self.dropout):  # the reference's dropout (train norm)
+                    grads, out = self.weights.map(grad_and_value(terms, has_aux=True), sub, xs, ps, as_,
+                                                  rows=rows, batched=cached)
                 before = out if before is None else before  # (gate 0: every row is in `use`)
                 ok = torch.isfinite(out[0]).cpu()
                 for g in grads.values():
@@ -318,6 +347,10 @@ class Adapter:
             if params is not self.params:  # write the copies back
                 for k, v in params.items():
                     self.params[k].index_copy_(0, idx, v)
+        moved = [False] * len(ids)
+        if self.norms is not None and adapt:  # the running statistics follow (once per train-mode forward)
+            moved = self.norms.update(ids, stats, times=cfg.steps if params and cfg.steps else 1)
+            skipped |= ~torch.tensor(moved) if not params else torch.zeros_like(skipped)
         change = [math.hypot(*(torch.linalg.vector_norm(torch.sub(v[i], self.init[k], out=self._scratch(k + "/1", v[i])))
                                .item() for k, v in params.items())) for i in range(len(ids))]  # no fresh temporaries
         recs = {}
@@ -330,7 +363,20 @@ class Adapter:
                        "skips": self.skips[e], "gated": bool(gated[i]),
                        "updated": adapt and not bool(skipped[i] or gated[i]),
                        "param_change": float(change[i]), "buffer": len(self.buffers[e])}
+            if self.norms is not None:
+                recs[e]["norm_moved"] = bool(moved[i])
         return recs
+
+    def start(self, episode_ids: list[int], frames: list[Any]) -> None:
+        """Before the first plan (``norm_init``): move each episode's statistics toward those of its first
+        frames (the first observation and the goal frame, (F, H, W, 3) uint8 per episode)."""
+        if self.norms is None or not self.cfg.norm_init:
+            return
+        x = torch.as_tensor(np.stack([np.asarray(f) for f in frames]), device=self.model.proprio_mean.device)
+        with torch.no_grad(), eval_mode(self.model), stream_statistics(self.model.encoder, None,
+                                                                       groups=len(episode_ids)) as stats:
+            self.model.trunk_features(x)
+        self.norms.update(list(episode_ids), stats)
 
 
 def make_adapter_factory(cfg: AdaptConfig) -> Callable[[nn.Module, int], Adapter] | None:

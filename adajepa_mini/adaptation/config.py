@@ -11,10 +11,16 @@ from fnmatch import fnmatch
 import torch.nn as nn
 
 PRESETS = ("frozen", "predlast+enclast", "predfirst+enclast", "predfirstlast+enclast", "predlast+encfirst",
-           "predlast+encfrozen", "predhead+encfrozen", "predhead+enclast", "lora", "custom")
+           "predlast+encfrozen", "predhead+encfrozen", "predhead+enclast", "lora", "norm-only", "custom")
 """named trainable sets. ``predhead`` (the predictor's output Linear only, not in the paper) is the set the
 adaptation diagnostic found to lower the next-chunk error in distribution and under the dark shift with SGD
-(docs/adaptation-diagnostic.md); the paper's sets adapt the last block + final norm (``predlast``)."""
+(docs/adaptation-diagnostic.md); the paper's sets adapt the last block + final norm (``predlast``).
+``norm-only`` adapts no weight: only the encoder's BatchNorm statistics follow the stream (needs norm_mode train)."""
+NORM_MODES = ("eval", "train")
+"""eval: BatchNorm keeps the source running statistics during planning and adaptation; train: as the
+reference, batch statistics inside the adaptation loss and per-episode running statistics that follow them"""
+WEIGHT_KNOBS = ("steps", "pred_lr", "enc_lr", "lr_scale", "lr_decay", "optimizer", "stop_grad", "gate", "gate_on")
+"""knobs of the weight update (no effect with preset norm-only)"""
 BUFFERS = ("recent", "hard", "none")
 OPTIMIZERS = ("adam", "sgd")
 GATE_SIGNALS = ("buffer", "newest")
@@ -22,7 +28,7 @@ ADAPT_RANGES: dict[str, tuple[float, float, bool]] = {
     "steps": (0, 100, False), "pred_lr": (0.0, 1.0, True), "enc_lr": (0.0, 1.0, True), "lr_scale": (0.0, 100.0, True),
     "lr_decay": (0.0, 1.0, True), "buffer_size": (1, 1000, False), "every": (1, 1000, False),
     "gate": (0.0, 1000.0, False), "lora_rank": (1, 256, False), "lora_alpha": (0.0, 10_000.0, True),
-    "chunk_rows": (1, 1_000_000, False)}
+    "chunk_rows": (1, 1_000_000, False), "norm_momentum": (0.0, 1.0, True), "norm_prior": (0.0, 1e6, False)}
 """(low, high, low end excluded) of each numeric knob: bounded work per MPC step (``steps`` gradient steps,
 ``buffer_size`` transitions, ``lora_rank``)"""
 
@@ -74,6 +80,22 @@ class AdaptConfig:
     """vmap over episodes (False: loop over episodes; same results, for checks)"""
     chunk_rows: int = 1024
     """rollout rows per vmapped call (episodes are chunked to about this many sample rows)"""
+    norm_mode: str = "eval"
+    """eval (the encoder's BatchNorm keeps the source statistics) or train (the reference: each adaptation
+    normalises the buffer's frames with their batch statistics, and each episode's running statistics
+    move toward them; planning uses the episode's moved statistics)"""
+    norm_momentum: float = 0.1
+    """train norm: running = (1 - m) running + m batch after each adaptation step (0.1: PyTorch's and the
+    reference's; 1: the buffer's own statistics)"""
+    norm_prior: float = 0.0
+    """train norm: > 0 replaces the momentum rule by Schneider et al.'s prior, source and buffer statistics
+    mixed with weight N / (N + n) for a buffer of n frames (N = this value)"""
+    norm_init: bool = False
+    """train norm: also move the statistics toward those of the first observation and the goal frame
+    before the first plan (not in the reference)"""
+    train_dropout: bool = True
+    """train norm: the predictor is in train mode during the step too (its dropout active, as the
+    reference; the shipped models are trained with dropout 0, so for them it changes nothing)"""
 
     def __post_init__(self) -> None:
         m = re.fullmatch(r"(recent|hard)(\d+)", str(self.buffer))
@@ -86,7 +108,7 @@ class AdaptConfig:
         and for a knob the preset or another knob makes ineffective (e.g. ``steps`` with preset frozen);
         returns self."""
         choices = (("preset", PRESETS, "adaptation preset", "presets"), ("optimizer", OPTIMIZERS, "optimizer", "optimizers"),
-                   ("gate_on", GATE_SIGNALS, "gate signal", "choices"))
+                   ("gate_on", GATE_SIGNALS, "gate signal", "choices"), ("norm_mode", NORM_MODES, "norm mode", "norm modes"))
         for name, valid, kind, kinds in choices:
             if getattr(self, name) not in valid:
                 raise ValueError(f"{prefix}{name}: unknown {kind} {getattr(self, name)!r}; valid {kinds}: "
@@ -114,6 +136,17 @@ class AdaptConfig:
             self._refuse_changed(["buffer_size"], prefix, "with buffer 'none'")
         if self.gate == 0:
             self._refuse_changed(["gate_on"], prefix, "with gate 0 (no gate)")
+        if self.norm_mode == "eval":
+            if self.preset == "norm-only":
+                raise ValueError(f"{prefix}preset 'norm-only' adapts only the normalisation statistics: it needs "
+                                 f"norm_mode 'train' (--norm-mode train)")
+            self._refuse_changed(["norm_momentum", "norm_prior", "norm_init", "train_dropout"], prefix,
+                                 "with norm_mode 'eval' (the statistics stay the source's)")
+        if self.norm_prior > 0:
+            self._refuse_changed(["norm_momentum"], prefix, "with norm_prior > 0 (the prior replaces the momentum)")
+        if self.preset == "norm-only":
+            self._refuse_changed(list(WEIGHT_KNOBS) + ["train_dropout"], prefix,
+                                 "with preset 'norm-only' (no weight is adapted)")
         return self
 
     def _refuse_changed(self, names: list[str], prefix: str, why: str) -> None:
@@ -134,7 +167,7 @@ class AdaptConfig:
 
 def preset_patterns(preset: str, depth: int) -> list[str]:
     """Parameter-name patterns of a named preset (predictor with ``depth`` blocks); [] for frozen/lora."""
-    if preset in ("frozen", "lora", "custom"):
+    if preset in ("frozen", "lora", "custom", "norm-only"):
         return []
     last, first, norm = f"predictor.blocks.{depth - 1}.*", "predictor.blocks.0.*", "predictor.norm.*"
     pred, enc = preset.split("+")
@@ -144,7 +177,8 @@ def preset_patterns(preset: str, depth: int) -> list[str]:
 
 
 def select_parameters(model: nn.Module, cfg: AdaptConfig) -> list[str]:
-    """Names of the base parameters a (non-LoRA) preset adapts; a pattern matching nothing raises."""
+    """Names of the base parameters a (non-LoRA) preset adapts ([] for norm-only); a pattern matching nothing
+    raises."""
     cfg.validate()
     pats = list(cfg.custom) if cfg.preset == "custom" else preset_patterns(cfg.preset, len(model.predictor.blocks))
     names = [n for n, _ in model.named_parameters()]

@@ -23,16 +23,16 @@ from .config import AdaptConfig, lora_targets, select_parameters
 
 
 @contextmanager
-def eval_mode(model: nn.Module) -> Iterator[None]:
-    """Run with every submodule in eval mode; restore the training flags afterwards."""
-    training = [m for m in model.modules() if m.training]
+def eval_mode(model: nn.Module, train: bool = False) -> Iterator[None]:
+    """Run with every submodule in eval mode (``train``: in train mode); restore the flags afterwards."""
+    flipped = [m for m in model.modules() if m.training != train]
     try:
-        for m in training:
-            m.training = False
+        for m in flipped:
+            m.training = train
         yield
     finally:
-        for m in training:
-            m.training = True
+        for m in flipped:
+            m.training = not train
 
 
 class _Apply(nn.Module):
@@ -132,7 +132,7 @@ class EpisodeWeights:
                     # sequence_loss's unfold has no vmap backward rule: torch loops over the (tiny) episode batch
                     warnings.filterwarnings("ignore", message=r".*batching rule for aten::unfold_backward")
                     chunk = max(1, self.cfg.chunk_rows // max(rows, 1))
-                    return vmap(fn, chunk_size=chunk if chunk < n else None)(params, *data)
+                    return vmap(fn, chunk_size=chunk if chunk < n else None, randomness="different")(params, *data)
             except (RuntimeError, NotImplementedError) as e:  # an op without a batching rule
                 self.fallback = f"{type(e).__name__}: {e}"
                 warnings.warn(f"adaptation: vmap failed, looping over episodes instead ({self.fallback})")
