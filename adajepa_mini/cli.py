@@ -93,6 +93,10 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     print(json.dumps({k: v for k, v in r.items() if k not in ("episodes", "config")}, indent=2))
 
 
+COMPARE_SKIP = ("overwrite",)
+"""EvalConfig fields compare has no flag for (``compare.compare`` checks its output without ``overwrite``)"""
+
+
 def cmd_compare(args: argparse.Namespace) -> None:
     from dataclasses import asdict
 
@@ -101,7 +105,7 @@ def cmd_compare(args: argparse.Namespace) -> None:
     overrides = {k: v for k, v in asdict(_adapt_config(args, preset=AdaptConfig.preset)).items() if k != "preset"}
     grid = parse_grid(args.grid or [])
     variants(list(args.presets), overrides, grid, prefix=ADAPT_PREFIX)  # every knob is checked before anything runs
-    cfg = config_from_args(EvalConfig, args)
+    cfg = config_from_args(EvalConfig, args, skip=COMPARE_SKIP)
     out = compare(cfg, list(args.presets), adapt_overrides=overrides, progress=not args.quiet,
                   command=_command_line(args), grid=grid)
     print(json.dumps({"methods": {k: {kk: v[kk] for kk in ("success_rate", "success_ci95", "per_seed")}
@@ -136,8 +140,9 @@ def _config_args(p: argparse.ArgumentParser, cls: type, **kw: Any) -> None:
     p.get_default("flags").update(add_config_args(p, cls, choices=CHOICES, **kw))
 
 
-def _eval_args(p: argparse.ArgumentParser, adapt_skip: tuple[str, ...] = (), **adapt_kw: Any) -> None:
-    _config_args(p, EvalConfig, rename=EVAL_RENAMES)
+def _eval_args(p: argparse.ArgumentParser, adapt_skip: tuple[str, ...] = (), eval_skip: tuple[str, ...] = (),
+               **adapt_kw: Any) -> None:
+    _config_args(p, EvalConfig, rename=EVAL_RENAMES, skip=eval_skip)
     _config_args(p, AdaptConfig, prefix=ADAPT_PREFIX, rename=ADAPT_RENAMES, skip=ADAPT_SKIP + adapt_skip, **adapt_kw)
     p.get_default("flags")[ADAPT_PREFIX + "buffer_size"] = "--buffer"
 
@@ -169,7 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
     m = _command(sub, "compare", cmd_compare, help="frozen vs adaptation presets on the same start/goal pairs",
                  description="Evaluate frozen and each preset on identical episodes; write a summary JSON, "
                              "episode records, a markdown table and a PNG.")
-    _eval_args(m, adapt_skip=(ADAPT_PREFIX + "preset",))
+    _eval_args(m, adapt_skip=(ADAPT_PREFIX + "preset",), eval_skip=COMPARE_SKIP)
     m.add_argument("--presets", type=value_parser(tuple[str, ...]), default=(AdaptConfig.preset,),
                    help="comma-separated adaptation presets, each compared with frozen: "
                         f"{', '.join(x for x in PRESETS if x != 'frozen')} (default: {AdaptConfig.preset})")

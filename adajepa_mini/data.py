@@ -28,6 +28,8 @@ from .dataset_files import (ARRAYS, FORMAT, SPLITS, VERSION, DatasetError, Offli
 from .goals import (GOAL_FILTER_RANGES, Goal, TooFewGoals, block_motion, goal_candidates,  # noqa: F401
                     goal_pool_stats, sample_goals)
 from .envs import IMAGE_SIZE_RANGE, MEDIUM_MAZE, PHYSICS_DEFAULTS, SHAPES, PushObjEnv, check_physics, diverse_layouts
+from .memory import check_memory
+from .model import MODEL_PRESETS
 from .storage import atomic_directory, atomic_write_json, check_writable_output
 from .validation import check_choice, check_names, check_number, check_unused
 
@@ -45,6 +47,22 @@ trajectory; the frames must also fit in :data:`MAX_FRAME_BYTES`)"""
 MAX_FRAME_BYTES = 8 * 2**30
 """largest trajectories x (steps + 1) x image_size^2 x 3 bytes of frames a collection may hold (collect keeps
 them in memory, about twice over while writing; the largest recipe needs 2.5 GB)"""
+IMAGE_STRIDE = math.lcm(*(math.prod(c.strides) for c in MODEL_PRESETS.values()))
+"""collected frame sizes must be multiples of this: the total stride of every model preset's encoder"""
+
+
+def held_out_count(test_fraction: float, trajectories: int) -> int:
+    """How many of ``trajectories`` a collection holds out for its test split."""
+    return int(round(test_fraction * trajectories))
+
+
+def collect_peak_bytes(trajectories: int, steps: int, image_size: int) -> int:
+    """Peak memory of a collection: its frames twice (the per-trajectory frames and the stacked array, then the
+    stacked array and the split being written) plus states, actions and contacts."""
+    per_traj = (steps + 1) * image_size ** 2 * 3 + (steps + 1) * 7 * 8 + steps * (2 * 4 + 1)
+    return 2 * trajectories * per_traj
+
+
 POLICY_RANGES = {"push_prob": (0.0, 1.0), "push_speed": (0.0, 1.0), "wander_std": (0.0, 1.0),
                  "noise": (0.0, 1.0), "segment": (1, 10_000)}
 """closed ranges of the exploration policy's knobs (``push_speed``, ``segment``: both ends of a (lo, hi) pair)"""
@@ -167,14 +185,29 @@ class CollectConfig:
         check_names("shapes", self.shapes, SHAPES, kind="shape")
         for name, (lo, hi) in COLLECT_RANGES.items():
             check_number(name, getattr(self, name), lo, hi, integer=True)
+        if self.image_size % IMAGE_STRIDE:
+            lo = self.image_size // IMAGE_STRIDE * IMAGE_STRIDE
+            near = " or ".join(str(v) for v in (lo, lo + IMAGE_STRIDE) if IMAGE_SIZE_RANGE[0] <= v <= IMAGE_SIZE_RANGE[1])
+            raise ValueError(f"image_size {self.image_size} cannot be trained on: the world model's encoder needs a "
+                             f"multiple of its total stride {IMAGE_STRIDE} ({IMAGE_STRIDE}, {2 * IMAGE_STRIDE}, ..., "
+                             f"{IMAGE_SIZE_RANGE[1]}); e.g. {near}")
         check_number("test_fraction", self.test_fraction, 0.0, 1.0, hi_open=True)
-        if int(round(self.test_fraction * self.trajectories)) >= self.trajectories:
+        n_test = held_out_count(self.test_fraction, self.trajectories)
+        if n_test >= self.trajectories:
             raise ValueError(f"test_fraction {self.test_fraction} holds out all {self.trajectories} trajectories; "
                              "lower it or collect more (at least one must remain for training)")
+        if self.test_fraction > 0 and n_test == 0:
+            raise ValueError(f"test_fraction {self.test_fraction} of {self.trajectories} trajectories holds out none, "
+                             "so the test split (validation and evaluation goals) would be empty; collect at least "
+                             f"{math.ceil(0.5 / self.test_fraction)} trajectories or raise test_fraction "
+                             "(0 asks for no test split)")
         frame_bytes = self.trajectories * (self.steps + 1) * self.image_size ** 2 * 3
         if frame_bytes > MAX_FRAME_BYTES:
             raise ValueError(f"trajectories x (steps + 1) x image_size^2 x 3 = {frame_bytes / 2**30:.1f} GiB of "
                              f"frames exceeds the {MAX_FRAME_BYTES / 2**30:g} GiB limit; collect fewer or smaller")
+        check_memory("trajectories", self.trajectories, lambda n: collect_peak_bytes(n, self.steps, self.image_size),
+                     1, f"{self.steps + 1} frames of {self.image_size} px per trajectory, held twice while stacking "
+                        "and writing")
         if not isinstance(self.policy, PolicyConfig):
             raise ValueError(f"policy must be a PolicyConfig, got {self.policy!r}")
         self.policy.validate()
@@ -276,7 +309,7 @@ def collect(cfg: CollectConfig, progress: bool = True) -> Path:
         arrays, labels = _collect_pushobj(cfg, progress)
         touched = arrays["contacts"].sum(1) > 0
         env_config.update(shapes=list(cfg.shapes), **cfg.physics())
-    n_test = int(round(cfg.test_fraction * cfg.trajectories))
+    n_test = held_out_count(cfg.test_fraction, cfg.trajectories)
     is_test = np.zeros(cfg.trajectories, bool)
     if n_test:
         is_test[np.random.default_rng(cfg.seed).choice(cfg.trajectories, n_test, replace=False)] = True
@@ -397,3 +430,24 @@ class WindowDataset(torch.utils.data.Dataset):
         order = rng.permutation(len(self)) if shuffle else np.arange(len(self))
         for i in range(0, len(order), batch_size):
             yield self.batch(order[i:i + batch_size])
+
+
+def split_windows(ds: OfflineDataset, split: str, history: int, fix: str) -> WindowDataset:
+    """The ``history``-frame windows of a dataset's split; refused (a DatasetError naming the split, its
+    trajectories and ``fix``) when it holds none: an empty split, or trajectories shorter than one window."""
+    windows = WindowDataset(ds[split], history=history)
+    if len(windows) == 0:
+        n, t1 = ds[split].states.shape[:2]
+        what = "is empty (0 trajectories)" if n == 0 else (
+            f"has {n} trajectories of {t1 - 1} steps, shorter than one window of {history} + 1 frames "
+            f"({history * FRAMESKIP} steps)")
+        raise DatasetError(f"data: the {split} split of {ds.path} {what}; {fix}")
+    return windows
+
+
+def check_dataset_fits(ds: OfflineDataset, image_size: int, who: str) -> None:
+    """Refuse a dataset whose frames are not the ``image_size`` px a model (``who``) encodes."""
+    if ds.image_size != image_size:
+        raise DatasetError(f"data: {ds.path} holds {ds.image_size} px frames but {who} encodes {image_size} px "
+                           f"frames; pass --data with a {image_size} px dataset (collect --image-size {image_size}), "
+                           "e.g. the one it was trained on")

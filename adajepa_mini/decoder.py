@@ -19,7 +19,7 @@ import torch.nn.functional as F
 from tqdm.auto import tqdm
 
 from .checkpoint import CheckpointError, load_checkpoint, load_verified, torch_file_format
-from .data import load_dataset
+from .data import check_dataset_fits, load_dataset, split_windows
 from .model import Decoder, ModelConfig, WorldModel
 from .settings import resolve_device
 from .storage import atomic_write_bytes, check_writable_output
@@ -108,7 +108,11 @@ def train_decoder(cfg: DecoderConfig | str, progress: bool = True, **options) ->
     cfg.validate()
     path = check_writable_output(cfg.output(), "file", cfg.overwrite, is_ours=is_decoder_file, what="decoder")
     model, payload = load_checkpoint(cfg.checkpoint)
-    ds = load_dataset(cfg.data or payload["dataset"]["path"])
+    data = cfg.data or payload["dataset"]["path"]
+    ds = load_dataset(data)
+    check_dataset_fits(ds, model.cfg.image_size, f"checkpoint {cfg.checkpoint}")
+    for split in ("train", "test"):  # training frames, and held-out frames for the decoder's quality
+        split_windows(ds, split, 0, "collect with --test-fraction > 0 and enough trajectories to hold one out")
     device = resolve_device(cfg.device)
     torch.manual_seed(cfg.seed)
     dec = Decoder(model.cfg)

@@ -39,6 +39,8 @@ GOAL_FILTERS = {"goal_min_block_move": "min_block_move", "goal_min_block_turn": 
 ranges: ``data.GOAL_FILTER_RANGES``)"""
 MAX_SEEDS = 100
 """most evaluation seeds in one run"""
+DEFAULT_IMAGE_SIZE = 64
+"""the frame size of episode envs without a world model (the oracle's)"""
 MAX_PLAN_ROWS = 100_000
 """largest batch x CEM samples, the rollouts of one CEM iteration: the default 50 x 200 = 10,000 rows take about
 0.25 GB at peak on the default model (measured), so planning stays within a few GB"""
@@ -113,6 +115,9 @@ class EvalConfig:
     """output JSON path (a summary; the episode records and a PNG of cumulative success go beside it)"""
     device: str = "cpu"
     """torch device of the world model and the planning (cpu, cuda or cuda:N); the simulators stay on the CPU"""
+    overwrite: bool = False
+    """replace a result at out that the other command made (a compare result for evaluate); a result of the
+    same command is replaced without it, anything else never"""
 
     def validate(self) -> "EvalConfig":
         """Check every option before any work (one ValueError naming the option, the value and what is
@@ -172,7 +177,8 @@ class EvalConfig:
         out: dict[str, Any] = {}
         key = "pushobj" if self.env == "pushobj" else ("medium" if self.maze == "medium" else "diverse")
         for k, v in asdict(replace(self, mpc=self.mpc.with_objective(PLANNING_OBJECTIVES[key]))).items():
-            out.update(v if k == "mpc" else {k: v})
+            if k != "overwrite":  # how the file was written, not what the episodes were
+                out.update(v if k == "mpc" else {k: v})
         return out
 
 
@@ -196,13 +202,21 @@ def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return (max(0.0, c - h), min(1.0, c + h))
 
 
-def make_problems(cfg: EvalConfig, data: str | None, physics: dict[str, Any] | None = None) -> list[Problem]:
+def model_image_size(model: Any) -> int:
+    """The frame size a world model encodes (``model.cfg.image_size``); the envs' default without a model (the
+    oracle plans with the simulator). Episode envs render at this size, so any trained size plans."""
+    return int(model.cfg.image_size) if model is not None else DEFAULT_IMAGE_SIZE
+
+
+def make_problems(cfg: EvalConfig, data: str | None, physics: dict[str, Any] | None = None,
+                  image_size: int = DEFAULT_IMAGE_SIZE) -> list[Problem]:
     """The evaluation episodes for every seed (start/goal pairs fixed by the seed). PointMaze goals come
     from :func:`adajepa_mini.envs.layouts.evaluation_tasks` (``data`` is not used). PushObj envs get
     ``physics`` (default: :func:`~adajepa_mini.shipped.episode_physics` of ``cfg.checkpoint``, so the physics
-    of the checkpoint's training data; without a checkpoint, that of ``data``)."""
+    of the checkpoint's training data; without a checkpoint, that of ``data``). Every env renders
+    ``image_size`` px frames: the world model's (:func:`model_image_size`)."""
     if cfg.env == "pointmaze":
-        return maze_problems(cfg)
+        return maze_problems(cfg, image_size=image_size)
     test = load_goal_split(data)
     physics = episode_physics(cfg.checkpoint, data=data) if physics is None else physics
     filters = {arg: getattr(cfg, name) for name, arg in GOAL_FILTERS.items()}
@@ -216,16 +230,18 @@ def make_problems(cfg: EvalConfig, data: str | None, physics: dict[str, Any] | N
             option = next(name for name, arg in GOAL_FILTERS.items() if filters[arg])
             raise TooFewGoals(f"{option}: {e} (goals from {data})") from e
         for i, g in enumerate(goals):
-            env = PushObjEnv(shape=g.shape, shift=cfg.shift, shift_level=cfg.shift_level, **physics)
+            env = PushObjEnv(shape=g.shape, shift=cfg.shift, shift_level=cfg.shift_level, image_size=image_size,
+                             **physics)
             problems.append(Problem(seed=seed, index=i, goal=g, env=env))
     return problems
 
 
-def maze_problems(cfg: EvalConfig, indices: Sequence[int] | None = None) -> list[Problem]:
+def maze_problems(cfg: EvalConfig, indices: Sequence[int] | None = None,
+                  image_size: int = DEFAULT_IMAGE_SIZE) -> list[Problem]:
     """PointMaze episodes: per seed, ``cfg.episodes`` tasks of ``cfg.maze``, each in its own env under the
-    config's mass and damping scales (the goal frame is rendered from the goal state). ``indices``: only
-    these episodes of each seed (the tasks are still drawn for all ``cfg.episodes``, so an index names the
-    same episode; the viewer builds one env instead of a seed's 50)."""
+    config's mass and damping scales, rendering ``image_size`` px frames (the goal frame is rendered from the
+    goal state). ``indices``: only these episodes of each seed (the tasks are still drawn for all
+    ``cfg.episodes``, so an index names the same episode; the viewer builds one env instead of a seed's 50)."""
     from .envs.pointmaze import PointMazeEnv
 
     keep = None if indices is None else {check_number("indices", i, 0, cfg.episodes - 1, integer=True)
@@ -235,7 +251,8 @@ def maze_problems(cfg: EvalConfig, indices: Sequence[int] | None = None) -> list
         for i, (label, task) in enumerate(evaluation_tasks(cfg.maze, cfg.episodes, seed)):
             if keep is not None and i not in keep:
                 continue
-            env = PointMazeEnv(maze=task.layout, mass_scale=cfg.mass_scale, damping_scale=cfg.damping_scale)
+            env = PointMazeEnv(maze=task.layout, mass_scale=cfg.mass_scale, damping_scale=cfg.damping_scale,
+                               image_size=image_size)
             goal = Goal(traj=-1, t=-1, shape=label, start_state=task.start_state, goal_state=task.goal_state,
                         goal_pixels=env.render_state(task.goal_state))
             problems.append(Problem(seed=seed, index=i, goal=goal, env=env))
@@ -326,7 +343,7 @@ def evaluate(cfg: EvalConfig, model: Any = None, adapter_factory: Any = None, la
         raise ValueError("adapt.preset: test-time adaptation needs a world-model planner (cem or gd); the oracle "
                          "plans with the simulator")
     if cfg.out:
-        check_result_output(cfg.out, companions=(".png",))
+        check_result_output(cfg.out, companions=(".png",), kind="evaluate", overwrite=cfg.overwrite)
     label = label or ("oracle" if planner == "oracle" else "frozen")
     t0 = time.perf_counter()
     payload = None
@@ -334,7 +351,7 @@ def evaluate(cfg: EvalConfig, model: Any = None, adapter_factory: Any = None, la
         model, payload = load_checkpoint(cfg.checkpoint, device=cfg.device)
     data = goal_source(cfg, payload)
     physics = episode_physics(cfg.checkpoint, payload, data) if cfg.env == "pushobj" else None
-    problems = make_problems(cfg, data, physics)
+    problems = make_problems(cfg, data, physics, image_size=model_image_size(model))
     bar = tqdm(total=len(problems), desc=f"evaluate {label}", unit="ep", disable=not progress)
     if planner == "oracle":
         records = []

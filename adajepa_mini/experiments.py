@@ -34,7 +34,7 @@ from .evaluation import cumulative_success, wilson_interval
 from .grid_figures import FIGURES, plot_data_scale
 from .shipped import shipped_dir
 from .storage import atomic_write_bytes, atomic_write_json
-from .sweep import Cell, open_sweep_dir, run_sweep, unfinished
+from .sweep import Cell, check_reuse, open_sweep_dir, run_sweep, unfinished
 from .validation import check_choice
 
 MAX_STEPS, REPORT_STEPS = 30, 20
@@ -337,6 +337,7 @@ def run_data_scale(quick: bool = False, out: str | Path | None = None, progress:
     """The data-scale study (``experiment data-scale``): trains the models the unfinished evaluation cells need,
     runs the evaluations as an experiment grid (per-shape rows, paired against frozen), then sums them up per
     model: the paper's claim to test is that a small-data adapted model beats the largest frozen one."""
+    check_reuse(sweep.get("reuse"))  # before anything is written
     out = open_sweep_dir(out or f"results/data-scale{'-quick' if quick else ''}")
     exp, models = data_scale_experiment(quick, goals), data_scale_models(quick, out)
     exp_cells = cells(exp, quick, out / "work")

@@ -59,6 +59,11 @@ def goal_candidates(split: Split, offset: int = 25, shape: str | None = None, mi
         raise ValueError(f"unknown shape {shape!r}; valid shapes: {', '.join(SHAPES)}")
     for name, value in (("min_block_move", min_block_move), ("min_block_turn", min_block_turn)):
         check_number(name, value, *GOAL_FILTER_RANGES[name])
+    steps = split.states.shape[1] - 1
+    if offset > steps:
+        raise ValueError(f"goal_offset {offset} is longer than the held-out trajectories' {steps} steps, so no goal "
+                         f"lies {offset} steps after a start; lower --goal-offset to at most {steps} or collect "
+                         f"longer trajectories (--steps)")
     trajs = np.array([i for i, s in enumerate(split.shapes) if shape is None or s == shape], int)
     if len(trajs) == 0:
         raise ValueError(f"no trajectories with shape {shape!r} in this split "

@@ -22,8 +22,12 @@ import json
 from pathlib import Path
 from typing import Any
 
-from .storage import atomic_write_bytes, atomic_write_json, check_writable_output, round_floats
+from .packs import packed_episodes
+from .storage import (OutputExistsError, atomic_write_bytes, atomic_write_json, check_writable_output, is_project_png,
+                      round_floats)
 
+RESULT_FORMAT = "adajepa_mini.result"
+"""the ``format`` field of every result summary (how a result is recognised as ours)"""
 EPISODES_SUFFIX = ".episodes.json.gz"
 DIGITS = 6
 """significant digits of the floats in result files"""
@@ -63,13 +67,53 @@ def split_result(result: dict) -> tuple[dict, dict[str, list] | None]:
     return summary, episodes
 
 
+class ResultFileError(ValueError):
+    """A file given as a result that is missing, unreadable or not an ``evaluate`` / ``compare`` result."""
+
+
+def result_kind(whole: Any) -> str | None:
+    """``"compare"`` or ``"evaluate"``: the command that made this parsed result summary; None for anything
+    else. A summary carries ``format`` :data:`RESULT_FORMAT`; one written before the field (no ``format``) is
+    recognised by what both commands always wrote: a ``config`` with the planner and the seeds, and the
+    ``methods`` of a compare or the ``label`` and ``success_rate`` of an evaluation."""
+    if not isinstance(whole, dict) or whole.get("format", RESULT_FORMAT) != RESULT_FORMAT:
+        return None
+    config = whole.get("config")
+    if not isinstance(config, dict) or not {"planner", "seeds"} <= set(config):
+        return None
+    if isinstance(whole.get("methods"), dict):
+        return "compare"
+    if isinstance(whole.get("label"), str) and "success_rate" in whole:
+        return "evaluate"
+    return None
+
+
+def load_summary(path: str | Path) -> dict:
+    """The parsed result at ``path`` (summary, or old single-file layout); a :class:`ResultFileError` naming the
+    file when it is missing, not UTF-8 JSON, or not a result of ``evaluate`` / ``compare``."""
+    path = Path(path)
+    if not path.is_file():
+        raise ResultFileError(f"result {path} " + ("is a directory" if path.is_dir() else "does not exist")
+                              + "; give the .json summary that evaluate or compare wrote")
+    try:
+        whole = json.loads(path.read_bytes().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise ResultFileError(f"result {path} is not a JSON text file ({type(e).__name__}: {e}); give the .json "
+                              "summary that evaluate or compare wrote") from e
+    if result_kind(whole) is None:
+        raise ResultFileError(f"result {path} is not an evaluate or compare result (no format {RESULT_FORMAT!r}, and "
+                              "not a 'config' with 'planner' and 'seeds' plus 'methods', or 'label' and "
+                              "'success_rate'); give the .json summary that evaluate or compare wrote")
+    return whole
+
+
 def is_result_file(path: str | Path) -> bool:
     """A result summary (or old single-file result) that ``evaluate`` or ``compare`` wrote."""
     try:
-        whole = json.loads(Path(path).read_text())
-    except (OSError, UnicodeDecodeError, ValueError):
+        load_summary(path)
+    except ResultFileError:
         return False
-    return isinstance(whole, dict) and isinstance(whole.get("config"), dict) and ("label" in whole or is_compare(whole))
+    return True
 
 
 def is_episodes_file(path: str | Path) -> bool:
@@ -80,21 +124,38 @@ def is_episodes_file(path: str | Path) -> bool:
         return False
 
 
-COMPANIONS = {".png": lambda p: Path(p).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n",
+def is_result_png(path: str | Path) -> bool:
+    """A result's plot: a PNG adajepa-mini wrote (:func:`~adajepa_mini.storage.is_project_png`), or one from
+    before that mark (made by matplotlib) beside a result summary of ours."""
+    path = Path(path)
+    return is_project_png(path) or (is_project_png(path, legacy=True) and is_result_file(path.with_suffix(".json")))
+
+
+COMPANIONS = {".png": is_result_png,
               ".md": lambda p: Path(p).read_text(errors="replace").startswith("| method |")}
 """files written beside a result (its plot; a compare's table) and how each is recognised as ours"""
 
 
-def check_result_output(path: str | Path, companions: tuple[str, ...] = (), option: str = "out") -> Path:
+def check_result_output(path: str | Path, companions: tuple[str, ...] = (), option: str = "out",
+                        kind: str | None = None, overwrite: bool = False) -> Path:
     """Refuse, before any episode runs, a result ``path`` that cannot be written or that would replace
-    something adajepa-mini did not write there; returns it as a Path.
+    something adajepa-mini did not write there, or a result another command made; returns it as a Path.
 
     Results are regenerated often (every committed result records the command that remakes it), so an
-    existing result summary, its episode sidecar and its ``companions`` (suffixes of :data:`COMPANIONS`)
-    are replaced, atomically, without asking; any other file at those paths, a directory, a path under a
-    plain file or in a read-only place is refused (:func:`~adajepa_mini.storage.check_writable_output`).
+    existing result summary of the same command (``kind``: ``"evaluate"`` or ``"compare"``; default: compare
+    when ``companions`` holds its ``.md`` table), its episode sidecar and its ``companions`` (suffixes of
+    :data:`COMPANIONS`) are replaced, atomically, without asking; a result of the other command only with
+    ``overwrite``; any other file at those paths, a directory, a path under a plain file or in a read-only
+    place is refused (:func:`~adajepa_mini.storage.check_writable_output`).
     """
+    kind = kind or ("compare" if ".md" in companions else "evaluate")
     path = check_writable_output(path, "file", True, is_ours=is_result_file, what="result summary", option=option)
+    if path.exists() and not overwrite:
+        made_by = result_kind(load_summary(path))
+        if made_by != kind:
+            raise OutputExistsError(f"{option} {path} is a result of {made_by}, not {kind}; {kind} replaces only its "
+                                    "own results: pass overwrite=True (CLI: --overwrite) to replace it, or choose "
+                                    "another path")
     check_writable_output(episodes_path(path), "file", True, is_ours=is_episodes_file, what="episode-record file",
                           option=option)
     for suffix in companions:
@@ -107,6 +168,7 @@ def write_result(path: str | Path, result: dict) -> None:
     """Write ``result`` as summary ``path`` + episode sidecar beside it (each atomically; sidecar first)."""
     path = Path(path)
     summary, episodes = split_result(result)
+    summary = {"format": RESULT_FORMAT, **summary}
     if episodes is not None:
         data = json.dumps(round_floats(episodes, DIGITS), separators=(",", ":")).encode()
         atomic_write_bytes(episodes_path(path), gzip.compress(data, compresslevel=9, mtime=0))
@@ -117,22 +179,29 @@ def write_result(path: str | Path, result: dict) -> None:
 def read_episodes(path: str | Path) -> dict[str, list]:
     """{method label: episode records} of the result ``path`` (from its sidecar, or from an old-layout file)."""
     path = Path(path)
-    whole = json.loads(path.read_text())
+    whole = load_summary(path)
     _, episodes = split_result(whole)
     if episodes is not None:
         return episodes
     side = path.with_name(whole["episodes_file"]) if "episodes_file" in whole else episodes_path(path)
     if not side.is_file():
+        packed = packed_episodes(side)  # the folder's episodes.json.xz, when the sidecar is packed there
+        if packed is not None:
+            return packed
         raise FileNotFoundError(f"{path} has no episode records ({side.name} is missing); regenerate them with "
                                 f"`{rerun_command(whole, path)}`")
     return json.loads(gzip.decompress(side.read_bytes()))
 
 
-def read_result(path: str | Path, episodes: bool = False) -> dict[str, Any]:
+def read_result(path: str | Path, episodes: bool = False, kind: str | None = None) -> dict[str, Any]:
     """The result at ``path``: its summary, or with ``episodes`` the layout ``evaluate`` / ``compare``
-    return (``results[method]["episodes"]`` for a compare, ``episodes`` for one run), per-step traces aside."""
+    return (``results[method]["episodes"]`` for a compare, ``episodes`` for one run), per-step traces aside.
+    ``kind`` (``"compare"``, ``"evaluate"``): refuse a result of the other command (:class:`ResultFileError`)."""
     path = Path(path)
-    summary, _ = split_result(json.loads(path.read_text()))
+    whole = load_summary(path)
+    if kind is not None and result_kind(whole) != kind:
+        raise ResultFileError(f"result {path} is a result of {result_kind(whole)}; this needs a {kind} result")
+    summary, _ = split_result(whole)
     if not episodes:
         return summary
     eps = read_episodes(path)
@@ -164,8 +233,8 @@ def slim(path: str | Path) -> tuple[int, int]:
     """Rewrite an old single-file result as summary + episode sidecar; returns (bytes before, after).
     A file already in the summary layout is left as it is."""
     path = Path(path)
+    result = load_summary(path)
     before = path.stat().st_size
-    result = json.loads(path.read_text())
     if split_result(result)[1] is not None:
         write_result(path, result)
     after = path.stat().st_size + (episodes_path(path).stat().st_size if episodes_path(path).exists() else 0)

@@ -227,5 +227,27 @@ def atomic_write_figure(fig: Any, path: str | Path, dpi: int = 110) -> None:
 
     fig.tight_layout()
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
+    fig.savefig(buf, format="png", dpi=dpi, metadata={"Software": PNG_SOFTWARE})
     atomic_write_bytes(path, buf.getvalue())
+
+
+PNG_SOFTWARE = "adajepa-mini (matplotlib)"
+"""the ``Software`` text of every PNG this project writes (:func:`atomic_write_figure`): how a figure is
+recognised as ours before it is replaced"""
+
+
+def is_project_png(path: str | Path, legacy: bool = False) -> bool:
+    """A PNG whose ``Software`` text is :data:`PNG_SOFTWARE`; with ``legacy``, also one that matplotlib wrote
+    (the project's figures before the mark, and any other matplotlib figure: callers add context)."""
+    path = Path(path)
+    try:
+        with path.open("rb") as f:
+            if f.read(8) != b"\x89PNG\r\n\x1a\n":
+                return False
+        from PIL import Image
+
+        with Image.open(path) as im:
+            software = str(im.info.get("Software", ""))
+    except (OSError, ValueError, SyntaxError):
+        return False
+    return software == PNG_SOFTWARE or (legacy and software.startswith("Matplotlib"))

@@ -53,6 +53,7 @@ from tqdm.auto import tqdm
 
 from . import settings
 from .config_cli import value_parser
+from .packs import is_archived, packed_record, packed_records
 from .storage import atomic_write_bytes, atomic_write_json, check_writable_output, round_floats
 from .validation import check_choice, check_number
 
@@ -229,7 +230,11 @@ def _is_sweep_dir(path: Path) -> bool:
 
 def _recorded(path: Path) -> dict | None:
     """A cell file's record (``cells/<id>.json`` or ``archive/<id>.json.gz``), or None when it cannot be read
-    (then the cell runs again)."""
+    (then the cell runs again). An archive record that is not loose is read from ``archive.json.xz``
+    (:mod:`adajepa_mini.packs`)."""
+    if path.suffix == ".gz" and not path.exists():
+        record = packed_record(path)
+        return record if isinstance(record, dict) and "result" in record else None
     try:
         data = path.read_bytes()
         record = json.loads(gzip.decompress(data) if path.suffix == ".gz" else data)
@@ -263,14 +268,25 @@ def _reusable(dirs: list[str | Path]) -> dict[str, tuple[Path, dict]]:
     (``cells/`` first, then ``archive/``; the first one found wins); a directory that does not exist is a
     ValueError, one without either gives none."""
     found: dict[str, tuple[Path, dict]] = {}
-    for d in dirs:
-        if not Path(d).is_dir():
-            raise ValueError(f"reuse: {str(d)!r} is not a directory (give sweep directories such as results/NAME)")
+    for d in check_reuse(dirs):
         for path in [*sorted((Path(d) / "cells").glob("*.json")), *sorted((Path(d) / "archive").glob("*.json.gz"))]:
             record = None if path.name.endswith(".error.json") else _recorded(path)
             if record is not None and isinstance(record.get("fn"), str):
                 found.setdefault(json.dumps([record["fn"], record.get("spec")], sort_keys=True), (path, record))
+        for cid, record in sorted(packed_records(d).items()):  # then the archive pack, after the loose files
+            if isinstance(record, dict) and "result" in record and isinstance(record.get("fn"), str):
+                found.setdefault(json.dumps([record["fn"], record.get("spec")], sort_keys=True),
+                                 (Path(d) / "archive" / f"{cid}.json.gz", record))
     return found
+
+
+def check_reuse(dirs: list[str | Path] | None) -> list[Path]:
+    """The ``reuse`` sweep directories as Paths; a ValueError for one that is not a directory (checked before
+    anything is written, so a refused run leaves nothing behind)."""
+    for d in dirs or []:
+        if not Path(d).is_dir():
+            raise ValueError(f"reuse: {str(d)!r} is not a directory (give sweep directories such as results/NAME)")
+    return [Path(d) for d in dirs or []]
 
 
 def open_sweep_dir(out_dir: str | Path) -> Path:
@@ -344,16 +360,16 @@ def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", w
                          f"{', '.join(c.id for c in cells[:3])}); use a glob pattern such as '*-gd-*'")
     if executor == "ray":
         _import_ray()  # the missing extra fails before any work
+    elsewhere = _reusable([d for d in reuse or [] if Path(d).resolve() != Path(out_dir).resolve()])
     out = open_sweep_dir(out_dir)
     cell_dir = out / "cells"
     archive_dir = out / "archive" if archive else None
-    elsewhere = _reusable([d for d in reuse or [] if Path(d).resolve() != out.resolve()])
     t0 = time.perf_counter()
     results, skipped, reused, changed, todo, not_run, wall, origin, restored = {}, [], [], [], [], [], {}, {}, []
     for c in cells:
         record = _recorded(cell_dir / f"{c.id}.json")
         finished = _record_of(record, c)
-        if archive_dir is not None and finished and not (archive_dir / f"{c.id}.json.gz").exists():
+        if archive_dir is not None and finished and not is_archived(archive_dir / f"{c.id}.json.gz"):
             _write_archive(archive_dir / f"{c.id}.json.gz", record)
         elif archive_dir is not None and not finished:
             archived = _recorded(archive_dir / f"{c.id}.json.gz")

@@ -37,7 +37,7 @@ from .envs import UNSEEN_SHAPES
 from .evaluation import GOAL_FILTERS, EvalConfig, goal_statistics, make_problems, maze_setting
 from .reports import ADAPTED_COLOUR, FROZEN_COLOUR
 from .result_files import read_result, rerun_command, slim
-from .storage import atomic_write_bytes, atomic_write_figure
+from .storage import atomic_write_bytes, atomic_write_figure, check_writable_output, is_project_png
 
 STRONG_SHIFTS = ("blur", "snp1", "snp5", "dark")
 """shifts where the adaptation issue asks for +10 points"""
@@ -250,7 +250,7 @@ def models_table(paths: Sequence[str]) -> list[str]:
     lines = ["| setting | planner | method | base % | new % | delta | only new / only base (McNemar p) |",
              "|---|---|---|---|---|---|---|"]
     for base_path, new_path in zip(paths[::2], paths[1::2]):
-        base, new = (read_result(p, episodes=True) for p in (base_path, new_path))
+        base, new = (read_result(p, episodes=True, kind="compare") for p in (base_path, new_path))
         differ = sorted(k for k in set(base["config"]) & set(new["config"])   # (fields newer than a file: skipped)
                         if k not in ("checkpoint", "data", "out", "device") and base["config"][k] != new["config"][k])
         if differ:
@@ -287,9 +287,39 @@ def maze_panels(result: dict, method: str | None, n: int) -> tuple[list[dict], s
     return maze_episode_panels(*episodes, method, n), method
 
 
+def is_table_file(path: str | Path) -> bool:
+    """A markdown table this module wrote: a text file with its :func:`made_by` line."""
+    try:
+        text = Path(path).read_bytes().decode("utf-8")
+    except (OSError, UnicodeDecodeError):
+        return False
+    return any(line.startswith(MADE_BY) for line in text.splitlines())
+
+
+def is_table_figure(path: str | Path) -> bool:
+    """A figure a table command may replace: a PNG adajepa-mini wrote, or one matplotlib wrote (the project's
+    figures before that mark)."""
+    return is_project_png(path, legacy=True)
+
+
+def check_outputs(args: argparse.Namespace) -> None:
+    """Refuse, before any result is read, an output of ``args`` that is not a table (or figure) of ours: tables
+    and figures are regenerated in place, anything else at those paths is never replaced."""
+    if args.what in ("slim", "command"):
+        return
+    if args.what == "maze-paths":
+        check_writable_output(args.out, "file", True, is_ours=is_table_figure, what="figure (PNG)")
+        return
+    check_writable_output(args.out, "file", True, is_ours=is_table_file, what="markdown table")
+    if args.what == "adaptation":
+        check_writable_output(Path(args.out).with_suffix(".png"), "file", True, is_ours=is_table_figure,
+                              what="figure (PNG)")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser().parse_args(argv)
+    check_outputs(args)
     if args.what == "slim":
         for f in args.results:
             before, after = slim(f)
@@ -301,7 +331,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.what == "maze-paths":
         from .figures import plot_maze_episode_panels
 
-        result = read_result(args.result, episodes=True)
+        result = read_result(args.result, episodes=True, kind="compare")
         panels, method = maze_panels(result, args.method, args.panels)
         fig = plot_maze_episode_panels(panels, f"{maze_setting(result['config'])}, "
                                                f"{result['config']['planner'].upper()}: frozen vs {method}")
@@ -313,8 +343,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     elif args.what == "models":
         lines = models_table(args.results)
     else:
-        summaries = [read_result(f) for f in args.results]
-        lines = adaptation_table(summaries, read_result(args.clean) if args.clean else None)
+        summaries = [read_result(f, kind="compare") for f in args.results]
+        lines = adaptation_table(summaries, read_result(args.clean, kind="compare") if args.clean else None)
         plot_adaptation(summaries, Path(args.out).with_suffix(".png"))
     text = "\n".join(lines + ["", made_by(argv)]) + "\n"
     atomic_write_bytes(args.out, text.encode())

@@ -8,6 +8,7 @@ the visualisation decoder is trained afterwards (:mod:`adajepa_mini.decoder`).
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -20,8 +21,9 @@ from tqdm.auto import tqdm
 from .checkpoint import FORMAT as CHECKPOINT_FORMAT
 from .checkpoint import (CheckpointError, config_mismatch, load_checkpoint, read_checkpoint, save_checkpoint,
                          torch_file_format)
-from .data import OfflineDataset, WindowDataset, load_dataset
+from .data import FRAMESKIP, OfflineDataset, WindowDataset, load_dataset, split_windows
 from .decoder import init_decoder_bias
+from .memory import check_memory
 from .model import Decoder, ModelConfig, WorldModel, model_preset, parameter_groups
 from .objectives import LOSS_WEIGHTS, MOMENT_ORDERS, ShapeHead, curvature, jepa_loss, latent_std
 from .probe import linear_probe, shape_probe
@@ -127,6 +129,23 @@ class TrainConfig:
         return {name: getattr(self, name) for name in LOSS_WEIGHTS}
 
 
+ROLLOUT_STEPS = 5
+"""model steps of the open-loop validation rollout (``val_rollout5``)"""
+ACTIVATION_BYTES = 24
+"""bytes a training step keeps per encoder activation element (the float input and every block's output,
+with the copies the backward pass saves): measured 18-24 on the default and tiny presets at 64 and 128 px"""
+
+
+def step_peak_bytes(mcfg: ModelConfig, batch_size: int, frames: int) -> float:
+    """Memory of one training step's encoder activations: ``batch_size`` windows of ``frames`` frames, each the
+    float input plus every residual block's output map, at :data:`ACTIVATION_BYTES` per element."""
+    side, elements = mcfg.image_size, 3 * mcfg.image_size ** 2
+    for channels, stride in zip(mcfg.channels, mcfg.strides):
+        side = max(1, side // stride)
+        elements += channels * side * side
+    return float(batch_size) * frames * elements * ACTIVATION_BYTES
+
+
 ROPE_EXTRA_FRAMES = 4
 """a rope model's default training window is history + this (the planner's 5-step rollout past the history)"""
 
@@ -161,10 +180,21 @@ def lr_factor(cfg: TrainConfig, step: int, progress: float, warmup: int | None =
     return warm * (cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * cos)
 
 
+SELECTION_METRICS = {"val_rollout5": "val_rollout5_copy", "val_pred": "val_copy_last"}
+"""model selection's metric and its copy baseline, in order of preference: the 5-step open-loop error, else
+(test trajectories too short for a 5-step rollout) the teacher-forced one"""
+
+
+def selection_metric(record: dict) -> str:
+    """The first metric of :data:`SELECTION_METRICS` that this validation record holds (not None)."""
+    return next(k for k in SELECTION_METRICS if record.get(k) is not None)
+
+
 def selection_score(record: dict) -> float:
-    """Which epoch's weights to keep: 5-step open-loop error relative to copying the first latent
-    (scale-free, so epochs with different latent scales compare fairly; lower is better)."""
-    return record["val_rollout5"] / max(record["val_rollout5_copy"], 1e-12)
+    """Which epoch's weights to keep: the open-loop error (:func:`selection_metric`) relative to its copy
+    baseline (scale-free, so epochs with different latent scales compare fairly; lower is better)."""
+    key = selection_metric(record)
+    return record[key] / max(record[SELECTION_METRICS[key]], 1e-12)
 
 
 def best_record(metrics: dict) -> dict:
@@ -190,7 +220,8 @@ def make_optimizer(model: WorldModel, cfg: TrainConfig, aux: Decoder | None = No
 @torch.no_grad()
 def validate(model: WorldModel, windows: WindowDataset, rollouts: WindowDataset, n: int,
              chunk: int = 256) -> dict[str, float]:
-    """Teacher-forced loss, copy-last baseline, 5-step open-loop error and latent spread on held-out data."""
+    """Teacher-forced loss, copy-last baseline, 5-step open-loop error and latent spread on held-out data.
+    Without ``rollouts`` windows (trajectories shorter than the rollout) the open-loop errors are None."""
     model.eval()
     rng = np.random.default_rng(1234)
     idx = rng.choice(len(windows), min(n, len(windows)), replace=False)
@@ -217,6 +248,8 @@ def validate(model: WorldModel, windows: WindowDataset, rollouts: WindowDataset,
         roll += w * float(F.mse_loss(pred[:, 1:], z[:, 1:]))
         roll_copy += w * float(F.mse_loss(z[:, :1].expand_as(z[:, 1:]), z[:, 1:]))
     model.train()
+    if len(ridx) == 0:
+        roll = roll_copy = None
     return {"val_pred": sums["pred"], "val_copy_last": sums["copy_last"], "val_curvature": sums["curvature"],
             "val_rollout5": roll, "val_rollout5_copy": roll_copy,
             "latent_std_mean": float(std.mean()), "latent_std_min": float(std.min())}
@@ -320,8 +353,20 @@ def _train(cfg: TrainConfig, out: Path, progress: bool) -> dict:
         step, epoch, metrics = payload["step"], payload["epoch"], payload["metrics"]
         if (out / "model.pt").is_file():  # resuming in place: beat the best epoch so far to replace it
             best = min((selection_score(r) for r in metrics["epochs"]), default=math.inf)
-    train_w = WindowDataset(ds["train"], history=training_window(cfg, mcfg))
-    val_w, roll_w = WindowDataset(ds["test"]), WindowDataset(ds["test"], history=5)
+    train_w = split_windows(ds, "train", training_window(cfg, mcfg), "lower --window or collect longer "
+                            "trajectories (--steps)")
+    val_w = split_windows(ds, "test", mcfg.history, "collect with a --test-fraction that holds out at least one "
+                          "trajectory, and --steps of at least "
+                          f"{mcfg.history * FRAMESKIP}")
+    roll_w = WindowDataset(ds["test"], history=ROLLOUT_STEPS)
+    check_memory("batch_size", cfg.batch_size, lambda b: step_peak_bytes(mcfg, b, train_w.history + 1), 2,
+                 f"the activations of {train_w.history + 1} frames of {mcfg.image_size} px per window kept for the "
+                 "backward pass")
+    if len(roll_w) == 0:
+        metrics["selection_metric"] = (f"val_pred (the test trajectories' {ds['test'].states.shape[1] - 1} steps are "
+                                       f"shorter than the {ROLLOUT_STEPS * FRAMESKIP} of the {ROLLOUT_STEPS}-step "
+                                       "validation rollout: val_rollout5 is None)")
+        tqdm.write(f"note: model selection uses {metrics['selection_metric']}", file=sys.stderr)
     steps_per_epoch = math.ceil(len(train_w) / cfg.batch_size)
     if cfg.steps is not None:
         total_steps = cfg.steps
@@ -379,8 +424,9 @@ def _train(cfg: TrainConfig, out: Path, progress: bool) -> dict:
         record["score"] = round(selection_score(record), 5)
         metrics["epochs"].append(record)
         improved = record["score"] < best
+        rollout = "n/a" if record["val_rollout5"] is None else f"{record['val_rollout5']:.4f}"
         bar.write(f"epoch {epoch}: val_pred {record['val_pred']:.4f} (copy-last {record['val_copy_last']:.4f}), "
-                  f"rollout5 {record['val_rollout5']:.4f} (x{record['score']:.3f} of copy), "
+                  f"rollout5 {rollout} (x{record['score']:.3f} of copy, {selection_metric(record)}), "
                   f"latent std {record['latent_std_mean']:.3f}" + ("  [best]" if improved else ""))
         save_checkpoint(out / "last.pt", model, optimizer=opt.state_dict(), step=step, epoch=epoch,
                         metrics=metrics, aux_decoder=None if aux is None else aux.state_dict(),

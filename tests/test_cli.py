@@ -234,7 +234,7 @@ COMMAND_CONFIGS = {  # command -> (config class, path prefix, skipped paths)
     "train-decoder": [(DecoderConfig, "", ())],
     "evaluate": [(EvalConfig, "", ("mpc",)), (MPCConfig, "mpc.", ("cem", "gd")), (CEMConfig, "mpc.cem.", ()),
                  (GDConfig, "mpc.gd.", ()), (AdaptConfig, "adapt.", ("buffer_size",))],
-    "compare": [(EvalConfig, "", ("mpc",)), (MPCConfig, "mpc.", ("cem", "gd")), (AdaptConfig, "adapt.",
+    "compare": [(EvalConfig, "", ("mpc", "overwrite")), (MPCConfig, "mpc.", ("cem", "gd")), (AdaptConfig, "adapt.",
                                                                                ("buffer_size", "preset"))],
     "recipe": [(RecipeRun, "", ("name",))],
 }
@@ -345,7 +345,7 @@ def test_documented_commands_still_parse_and_validate(command):
     args = cli.build_parser().parse_args(shlex.split(command))
     name = args.command
     if name in ("evaluate", "compare"):
-        cfg = config_from_args(EvalConfig, args)
+        cfg = config_from_args(EvalConfig, args, skip=cli.COMPARE_SKIP if name == "compare" else ())
         cfg.validate()
         if name == "evaluate":
             cli._adapt_config(args).validate()

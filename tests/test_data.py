@@ -162,14 +162,14 @@ def test_interrupted_write_leaves_no_loadable_dataset(tmp_path, monkeypatch, dat
 
     monkeypatch.setattr(D.np, "save", failing_save)
     with pytest.raises(KeyboardInterrupt):
-        D.collect(D.CollectConfig(out=str(out), trajectories=4, steps=20), progress=False)
+        D.collect(D.CollectConfig(out=str(out), trajectories=4, steps=20, test_fraction=0.0), progress=False)
     assert not out.exists() and not list(tmp_path.glob(".broken*"))
     with pytest.raises(D.DatasetError, match="not a directory"):
         D.load_dataset(out)
     # an existing dataset survives a failed overwrite untouched
     calls.clear()
     with pytest.raises(KeyboardInterrupt):
-        D.collect(D.CollectConfig(out=str(dataset.path), trajectories=4, steps=20, overwrite=True), progress=False)
+        D.collect(D.CollectConfig(out=str(dataset.path), trajectories=4, steps=20, test_fraction=0.0, overwrite=True), progress=False)
     monkeypatch.setattr(D.np, "save", real_save)
     assert len(D.load_dataset(dataset.path)["train"]) == 18
 
@@ -191,9 +191,9 @@ def test_partial_or_corrupt_dataset_raises_clear_error(tmp_path, dataset):
 
 def test_existing_output_is_not_overwritten_by_default(tmp_path):
     out = tmp_path / "d"
-    assert cli_main(["collect", "--trajectories", "2", "--steps", "20", "--out", str(out), "--quiet"]) == 0
+    assert cli_main(["collect", "--trajectories", "2", "--steps", "20", "--test-fraction", "0", "--out", str(out), "--quiet"]) == 0
     before = (out / "meta.json").read_text()
-    assert cli_main(["collect", "--trajectories", "3", "--steps", "20", "--out", str(out), "--quiet"]) == 2
+    assert cli_main(["collect", "--trajectories", "3", "--steps", "20", "--test-fraction", "0", "--out", str(out), "--quiet"]) == 2
     assert (out / "meta.json").read_text() == before
     assert json.loads(before)["summary"]["trajectories"] == 2
 

@@ -103,6 +103,7 @@ def test_slim_turns_a_single_file_result_into_summary_and_sidecar(small_compare,
     assert after < before and episodes_path(fat).is_file()
     restored = read_result(fat, episodes=True)
     assert restored.pop("episodes_file") == "fat.episodes.json.gz"
+    assert restored.pop("format") == "adajepa_mini.result" and "format" not in as_written  # the rewrite marks it ours
     assert restored == as_written
     assert slim(fat)[0] == fat.stat().st_size  # a summary stays as it is
     episodes_path(fat).unlink()

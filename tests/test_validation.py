@@ -481,7 +481,7 @@ COLLECT_BAD = [
 
 
 def _bad_config(tmp_path: Path, option: str, value) -> D.CollectConfig:
-    cfg = D.CollectConfig(out=str(tmp_path / "ds"), trajectories=4, steps=20)
+    cfg = D.CollectConfig(out=str(tmp_path / "ds"), trajectories=4, steps=20, test_fraction=0.25)
     if option == "frames":
         cfg.trajectories, cfg.steps, cfg.image_size = 100_000, 100, 64
     elif option.startswith("policy."):
@@ -548,9 +548,9 @@ def test_collect_overwrite_replaces_only_datasets_and_refuses_before_work(tmp_pa
     refusal = "is a file, not a dataset directory" if what == "plain file" else "was not written by adajepa-mini"
     if entry == "collect":
         with pytest.raises(ValueError, match=refusal):
-            D.collect(D.CollectConfig(out=str(out), trajectories=4, steps=20, overwrite=True), progress=False)
+            D.collect(D.CollectConfig(out=str(out), trajectories=4, steps=20, test_fraction=0.0, overwrite=True), progress=False)
     else:
-        argv = ["collect", "--out", str(out), "--trajectories", "4", "--steps", "20", "--overwrite", "--quiet"]
+        argv = ["collect", "--out", str(out), "--trajectories", "4", "--steps", "20", "--test-fraction", "0", "--overwrite", "--quiet"]
         assert cli_main(argv) == 2
         assert re.search(refusal, capsys.readouterr().err)
     assert rollouts == []
@@ -559,12 +559,12 @@ def test_collect_overwrite_replaces_only_datasets_and_refuses_before_work(tmp_pa
 
 def test_collect_refuses_an_existing_dataset_before_collecting_and_replaces_it_when_asked(tmp_path, rollouts):
     out = tmp_path / "ds"
-    D.collect(D.CollectConfig(out=str(out), trajectories=3, steps=20, seed=1), progress=False)
+    D.collect(D.CollectConfig(out=str(out), trajectories=3, steps=20, test_fraction=0.0, seed=1), progress=False)
     assert len(rollouts) == 3
     with pytest.raises(FileExistsError, match="already exists"):
-        D.collect(D.CollectConfig(out=str(out), trajectories=5, steps=20), progress=False)
+        D.collect(D.CollectConfig(out=str(out), trajectories=5, steps=20, test_fraction=0.0), progress=False)
     assert len(rollouts) == 3                                   # refused before any trajectory
-    D.collect(D.CollectConfig(out=str(out), trajectories=5, steps=20, overwrite=True), progress=False)
+    D.collect(D.CollectConfig(out=str(out), trajectories=5, steps=20, test_fraction=0.0, overwrite=True), progress=False)
     assert D.load_dataset(out).meta["summary"]["trajectories"] == 5
     assert [p.name for p in tmp_path.iterdir()] == ["ds"]         # no partial or old copy left behind
 
@@ -595,7 +595,7 @@ def test_stale_partials_of_dead_writers_are_cleaned_and_others_kept(tmp_path, ro
             _partial(tmp_path, "ds", S.PARTIAL_TAG, dead, host="elsewhere"),         # another machine's
             tmp_path / ".ds.partial-legacy1"]                                        # no PID: cannot judge
     kept[-1].mkdir()
-    D.collect(D.CollectConfig(out=str(tmp_path / "ds"), trajectories=2, steps=20), progress=False)
+    D.collect(D.CollectConfig(out=str(tmp_path / "ds"), trajectories=2, steps=20, test_fraction=0.0), progress=False)
     assert not any(p.exists() for p in stale)
     assert all(p.exists() for p in kept)
 
@@ -628,7 +628,7 @@ def test_a_hard_kill_leaves_a_recognisable_partial_that_the_next_run_removes(tmp
     assert partial.exists() and partial.parent == tmp_path
     assert partial.name.startswith(f".ds.{S.PARTIAL_TAG}.{S._host()}.{child.pid}.")
     if then == "collect":
-        D.collect(D.CollectConfig(out=str(out), trajectories=2, steps=20), progress=False)
+        D.collect(D.CollectConfig(out=str(out), trajectories=2, steps=20, test_fraction=0.0), progress=False)
     else:
         S.atomic_write_bytes(tmp_path / "x.json", b"{}")
     assert not partial.exists()

@@ -19,7 +19,7 @@ import torch
 from adajepa_mini.adaptation import Adapter
 from adajepa_mini.data import sample_goals
 from adajepa_mini.envs import PushObjEnv
-from adajepa_mini.evaluation import EvalConfig, maze_problems
+from adajepa_mini.evaluation import EvalConfig, maze_problems, model_image_size
 from adajepa_mini.model import to_uint8_image
 from adajepa_mini.mpc import Problem, run_episodes
 from adajepa_mini.oracle import simulator
@@ -57,9 +57,10 @@ class EpisodeRunner:
         if b.env == "pointmaze":
             cfg = EvalConfig(checkpoint=str(b.checkpoint), env="pointmaze", maze=spec.maze, mass_scale=spec.mass_scale,
                              damping_scale=spec.damping_scale, episodes=n, seeds=(spec.seed,))
-            return maze_problems(cfg.validate(), indices=[spec.index])[0]
+            return maze_problems(cfg.validate(), indices=[spec.index], image_size=model_image_size(b.model))[0]
         goal = sample_goals(b.goal_split, n, seed=spec.seed, offset=GOAL_OFFSET, shape=spec.shape)[spec.index]
-        env = PushObjEnv(shape=goal.shape, shift=spec.shift, shift_level=spec.shift_level, **b.physics)
+        env = PushObjEnv(shape=goal.shape, shift=spec.shift, shift_level=spec.shift_level,
+                         image_size=model_image_size(b.model), **b.physics)
         return Problem(seed=spec.seed, index=spec.index, goal=goal, env=env)
 
     @staticmethod
