@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import gzip
 import json
+import os
 import shutil
+import signal
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -107,6 +111,63 @@ def test_the_same_grid_through_ray_gives_the_same_results(eval_grid, one_worker,
         ray.shutdown()
     assert set(out["done"]) == {c.id for c in eval_grid} and not out["failed"]
     assert without_timings(out["results"]) == without_timings(one_worker["results"])
+
+
+def blocking_cell(spec: dict) -> dict:
+    """A test cell that logs its start and, while the file ``spec["block_if"]`` exists, waits (at most a minute):
+    the cell still running when its sweep is killed."""
+    with open(spec["log"], "a") as f:
+        f.write(spec["name"] + "\n")
+    deadline = time.monotonic() + 60
+    while spec.get("block_if") and Path(spec["block_if"]).exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return {"x2": 2 * spec["x"]}
+
+
+RAY_KILL_SCRIPT = """
+import json, sys
+import ray
+from adajepa_mini.sweep import Cell, run_sweep
+cells, out, env = json.loads(sys.argv[1]), sys.argv[2], json.loads(sys.argv[3])
+ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, runtime_env={"env_vars": env})
+run_sweep([Cell(**c) for c in cells], out, executor="ray", progress=False)
+"""
+
+
+def test_a_ray_sweep_killed_midway_resumes_without_recomputing_finished_cells(tmp_path):
+    """A real local Ray: the driver is SIGKILLed while one cell runs; the resumed sweep (on Ray again) runs only
+    that cell, and the finished ones are neither recomputed nor rewritten."""
+    ray = pytest.importorskip("ray", reason="ray is not installed (pip install 'adajepa-mini[ray]')")
+    log, block, out = tmp_path / "runs.log", tmp_path / "block", tmp_path / "sweep"
+    block.touch()
+    fn = f"{__name__}:blocking_cell"
+    cells = [Cell(n, fn, {"name": n, "x": i, "log": str(log), "block_if": str(block) if n == "c" else None})
+             for i, n in enumerate("abcd")]
+    here = str(Path(__file__).parent)
+    env = {"PYTHONPATH": os.pathsep.join([here, str(Path(__file__).parents[1])])}  # the workers import this module
+    child = subprocess.Popen([sys.executable, "-c", RAY_KILL_SCRIPT, json.dumps([vars(c) for c in cells]), str(out),
+                              json.dumps(env)], env={**os.environ, **env}, start_new_session=True,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while not (all((out / "cells" / f"{n}.json").exists() for n in "abd") and "c" in runs(log)):
+            assert child.poll() is None and time.monotonic() < deadline, "the Ray sweep ended or stalled"
+            time.sleep(0.2)
+    finally:
+        os.killpg(child.pid, signal.SIGKILL)  # the driver and every process it started
+        child.wait()
+    assert not (out / "cells" / "c.json").exists()
+    finished = {n: (out / "cells" / f"{n}.json").stat().st_mtime_ns for n in "abd"}
+    block.unlink()
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, runtime_env={"env_vars": env})
+    try:
+        resumed = run_sweep(cells, out, executor="ray", progress=False)
+    finally:
+        ray.shutdown()
+    assert sorted(resumed["skipped"]) == ["a", "b", "d"] and resumed["done"] == ["c"] and not resumed["failed"]
+    assert resumed["results"]["c"] == {"x2": 4}
+    assert {n: (out / "cells" / f"{n}.json").stat().st_mtime_ns for n in "abd"} == finished
+    assert runs(log) == {"a": 1, "b": 1, "c": 2, "d": 1}
 
 
 def test_an_interrupted_sweep_resumes_without_recomputing_finished_cells(tmp_path, capsys):
@@ -262,3 +323,21 @@ def test_the_archive_restores_finished_cells_on_a_fresh_checkout(tmp_path):
     third = run_sweep(cells, out, workers=1, progress=False, archive=True)
     assert third["done"] == ["a"] and third["restored"] == ["b", "c"] and runs(log)["a"] == 2
     assert third["results"]["a"]["value"] == 10 / 3
+
+
+def test_the_archive_pack_restores_and_is_reused_like_the_archive(tmp_path):
+    from adajepa_mini.packs import ARCHIVE_PACK, pack_archive
+
+    log, out = tmp_path / "runs.log", tmp_path / "sweep"
+    cells = [Cell(n, TRACED, {"name": n, "x": i + 1, "log": str(log)}) for i, n in enumerate("ab")]
+    first = run_sweep(cells, out, workers=1, progress=False, archive=True)
+    assert pack_archive(out)[0] == 2 and not (out / "archive").exists() and (out / ARCHIVE_PACK).is_file()
+    shutil.rmtree(out / "cells")  # a clone: summary.json and the pack
+    second = run_sweep(cells, out, workers=1, progress=False, archive=True)
+    assert second["restored"] == ["a", "b"] and not second["done"] and runs(log) == {"a": 1, "b": 1}
+    assert second["results"]["a"]["episodes"] == [{"success": True, "mpc_steps": 7, "steps": [{"plan_ms": 12.35}]}]
+    assert not (out / "archive").exists()  # a packed cell is not written loose again
+    other = run_sweep([Cell("b2", TRACED, cells[1].spec)], tmp_path / "other", workers=1, progress=False,
+                      reuse=[str(out)])
+    assert other["reused"] == ["b2"] and runs(log) == {"a": 1, "b": 1}
+    assert first["results"]["b"]["value"] == 2 / 3 and other["results"]["b2"]["value"] == 0.6667
