@@ -17,16 +17,19 @@ from adajepa_mini import tables
 from adajepa_mini.compare import compare
 from adajepa_mini.evaluation import EvalConfig
 from adajepa_mini.mpc import MPCConfig
+from adajepa_mini.packs import EPISODES_PACK, pack_episodes, read_pack
 from adajepa_mini.reports import comparison_table
-from adajepa_mini.result_files import (EPISODES_SUFFIX, episodes_path, read_episodes, read_result, rerun_command,
-                                       slim, write_result)
+from adajepa_mini.result_files import (EPISODES_SUFFIX, episodes_path, is_result_file, read_episodes, read_result,
+                                       rerun_command, slim, write_result)
 from adajepa_mini.storage import atomic_write_json, round_floats
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "results"
 SHIPPED_PUSHT = REPO / "adajepa_mini" / "checkpoints" / "pusht.pt"
-TABLE_DIRS = (RESULTS, RESULTS / "v1", RESULTS / "pusht", RESULTS / "pushobj", RESULTS / "pushobj_small")
-"""folders of compare summaries and the tables made from them (v1: the previous shipped checkpoints)"""
+TABLE_DIRS = (RESULTS, RESULTS / "pusht", RESULTS / "pushobj", RESULTS / "pushobj_small")
+"""folders of compare summaries and the tables made from them"""
+EPISODE_DIRS = sorted(p.parent for p in RESULTS.glob("*/" + EPISODES_PACK))
+"""folders whose summaries' episode records are packed (``episodes.json.xz``: the tables and figures read them)"""
 MADE_TABLES = sorted(p for d in TABLE_DIRS for p in d.glob("*.md") if tables.MADE_BY in p.read_text())
 SUMMARIES = sorted(p for d in TABLE_DIRS for p in d.glob("*.json"))
 
@@ -39,14 +42,45 @@ def small_compare(tmp_path_factory) -> dict:
 
 
 def test_committed_results_are_summaries_with_their_episode_records():
-    assert SUMMARIES, "no result summaries under results/"
-    for path in SUMMARIES:
+    """Summaries name their sidecar; a sidecar lies beside its summary, in its folder's episodes pack, or
+    nowhere (then :func:`read_episodes` names the command that regenerates it); none without its summary."""
+    summaries = SUMMARIES + [p for d in EPISODE_DIRS for p in sorted(d.glob("*.json")) if is_result_file(p)]
+    assert SUMMARIES and EPISODE_DIRS, "no result summaries or episode packs under results/"
+    for path in summaries:
         s = json.loads(path.read_text())
         assert "results" not in s and not isinstance(s.get("episodes"), list), f"{path.name} holds episode traces"
         assert path.stat().st_size < 100_000, f"{path.name} is {path.stat().st_size} bytes: not a summary"
-        assert s["episodes_file"] == path.stem + EPISODES_SUFFIX and episodes_path(path).is_file()
-    sidecars = {p for d in TABLE_DIRS for p in d.glob("*" + EPISODES_SUFFIX)}
-    assert sidecars == {episodes_path(p) for p in SUMMARIES}, "a sidecar without its summary"
+        assert s["episodes_file"] == path.stem + EPISODES_SUFFIX
+    sidecars = {p for d in {*TABLE_DIRS, *EPISODE_DIRS} for p in d.glob("*" + EPISODES_SUFFIX)}
+    sidecars |= {d / name for d in EPISODE_DIRS for name in read_pack(d / EPISODES_PACK)}
+    assert sidecars <= {episodes_path(p) for p in summaries}, "a sidecar without its summary"
+    for d in EPISODE_DIRS:  # a packed folder holds every summary's records
+        assert all(read_episodes(p) for p in sorted(d.glob("*.json")) if is_result_file(p)), d
+
+
+def test_tables_and_figures_that_read_episode_records_regenerate_from_the_packs(tmp_path, monkeypatch):
+    """The model-pair table (per-episode pairs) and the README's maze-paths figure read packed records."""
+    monkeypatch.chdir(REPO)
+    committed = RESULTS / "pointmaze_rope" / "models.md"
+    text = committed.read_text()
+    argv = shlex.split(text.rsplit(tables.MADE_BY, 1)[1].strip().strip("`"))[3:]
+    argv[1] = str(tmp_path / "models.md")
+    assert tables.main(argv) == 0
+    assert (tmp_path / "models.md").read_text().replace(argv[1], str(committed.relative_to(REPO))) == text
+    png = tmp_path / "paths.png"
+    assert tables.main(["maze-paths", str(png), "results/pointmaze/medium_damping50_gd.json",
+                        "--method", "predlast+enclast"]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_sidecar_beside_its_summary_wins_over_the_pack(small_compare, tmp_path):
+    path = tmp_path / "cmp.json"
+    write_result(path, small_compare)
+    records = read_episodes(path)
+    pack_episodes(tmp_path)
+    assert not episodes_path(path).exists() and read_episodes(path) == records  # read from the pack
+    write_result(path, {**small_compare, "results": {"frozen": small_compare["results"]["frozen"]}})
+    assert set(read_episodes(path)) == {"frozen"}  # the loose sidecar, newer than the pack
 
 
 @pytest.mark.parametrize("path", MADE_TABLES, ids=lambda p: str(p.relative_to(RESULTS)))
