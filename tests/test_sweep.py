@@ -102,8 +102,17 @@ def test_one_and_two_local_workers_give_the_same_results(eval_grid, one_worker, 
     assert summary["cells"] == 4 and set(summary["cell_wall_s"]) == set(ids) and summary["interrupted"] is False
 
 
+def require_ray():
+    """The ray module: skipped where it is not installed, but in CI (``$CI`` set, as ``.ci/run`` does, which installs
+    environment-ray.txt) a missing ray fails, so the Ray path is never silently untested there."""
+    if os.environ.get("CI"):
+        import ray
+        return ray
+    return pytest.importorskip("ray", reason="ray is not installed (pip install -r environment-ray.txt)")
+
+
 def test_the_same_grid_through_ray_gives_the_same_results(eval_grid, one_worker, tmp_path):
-    ray = pytest.importorskip("ray", reason="ray is not installed (pip install 'adajepa-mini[ray]')")
+    ray = require_ray()
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         out = run_sweep(eval_grid, tmp_path / "ray", executor="ray", progress=False)
@@ -137,7 +146,7 @@ run_sweep([Cell(**c) for c in cells], out, executor="ray", progress=False)
 def test_a_ray_sweep_killed_midway_resumes_without_recomputing_finished_cells(tmp_path):
     """A real local Ray: the driver is SIGKILLed while one cell runs; the resumed sweep (on Ray again) runs only
     that cell, and the finished ones are neither recomputed nor rewritten."""
-    ray = pytest.importorskip("ray", reason="ray is not installed (pip install 'adajepa-mini[ray]')")
+    ray = require_ray()
     log, block, out = tmp_path / "runs.log", tmp_path / "block", tmp_path / "sweep"
     block.touch()
     fn = f"{__name__}:blocking_cell"
