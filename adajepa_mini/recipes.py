@@ -123,7 +123,7 @@ RECIPES["pointmaze_rope"] = replace(RECIPES["pointmaze"], preset="rope", batch_s
                                           "CEM) in <= 15 minutes on one CPU thread")
 RECIPES["pusht_rope"], RECIPES["pushobj_rope"] = RECIPES["pusht"], RECIPES["pushobj"]  # their names before promotion
 # the paper's predictor (learned absolute positions, batch 64 windows of 4 frames) on the same data: the
-# predictor of the previous shipped checkpoints (results/v1/, which were also trained with pusher-block friction 1)
+# predictor of the previous shipped checkpoints (results/v1/ at commit 050321c, which were also trained with pusher-block friction 1)
 RECIPES["pusht_absolute"] = replace(RECIPES["pusht"], preset="default", batch_size=64, ship_as=None,
                                     about="pusht with the paper's predictor (absolute positions; not shipped)")
 RECIPES["pushobj_absolute"] = replace(RECIPES["pushobj"], preset="default", batch_size=64, ship_as=None,
