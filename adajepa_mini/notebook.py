@@ -17,8 +17,22 @@ from . import settings
 from .decoder import DECODER_FILE
 from .shipped import DEFAULT_NAME, ShippedBundle
 
-REPO = Path(__file__).resolve().parents[1]
-"""the checkout the notebooks run in (``runs/`` and ``results/`` live there)"""
+def find_repo() -> Path:
+    """The checkout the notebooks run in (``runs/`` and ``results/`` live there): ``$ADAJEPA_REPO`` if set;
+    else the source tree this package lies in (a checkout or an editable install: the folder above the
+    package, holding ``pyproject.toml``); else, for an installed package (site-packages), the current
+    directory, which is where a notebook runs."""
+    env = os.environ.get("ADAJEPA_REPO")
+    if env:
+        return Path(env).expanduser().resolve()
+    source = Path(__file__).resolve().parents[1]
+    if (source / "pyproject.toml").is_file() and (source / "adajepa_mini").is_dir():
+        return source
+    return Path.cwd().resolve()
+
+
+REPO = find_repo()
+"""the checkout the notebooks run in (:func:`find_repo`, read at import)"""
 
 
 def setup() -> int:
@@ -51,7 +65,8 @@ class NotebookModel:
 
 
 def result_tables(pattern: str) -> list[Path]:
-    """Markdown tables under the repository's ``results/`` matching ``pattern`` (sorted; [] if none)."""
+    """Markdown tables under the repository's ``results/`` matching ``pattern`` (sorted; [] if none, as from an
+    installed package run outside a checkout: the results are not in the wheel)."""
     return sorted((REPO / "results").glob(pattern))
 
 

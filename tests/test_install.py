@@ -1,7 +1,9 @@
-"""A non-editable install (a wheel built from a copy of the sources) ships the default checkpoints and
-finds them through the package, from any working directory. Offline: no downloads, no build isolation."""
+"""A non-editable install (a wheel built from a copy of the sources) ships the manifested checkpoints and
+finds them through the package, from any working directory: the viewer's modules, the notebooks' helpers
+and ``evaluate`` with a shipped checkpoint work from it. Offline: no downloads, no build isolation."""
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -28,7 +30,20 @@ CHECK = textwrap.dedent("""
     from adajepa_mini.shipped import load_shipped
     model, payload, decoder, goals = load_shipped("pusht")  # the one owner of the bundle finds it too
     assert decoder is not None and Path(goals).resolve().is_relative_to(Path(sys.argv[1]).resolve()), goals
+    import json
+    manifest = json.loads((shipped / "MANIFEST.json").read_text())
+    assert all((shipped / e["file"]).is_file() for e in manifest["shipped"]), "a manifested file is not in the wheel"
+
+    import viewer.app, viewer.bundle  # the viewer's modules import from the install
+    assert Path(viewer.bundle.DEFAULT_CHECKPOINT).resolve().is_relative_to(Path(sys.argv[1]).resolve())
+    from adajepa_mini import notebook  # outside a checkout: the notebooks' root is the working directory
+    assert notebook.REPO == Path.cwd().resolve() and notebook.result_tables("*.md") == []
+    nm = notebook.notebook_model(False)
+    assert nm.source == "shipped checkpoint pusht.pt" and Path(nm.checkpoint).resolve().is_relative_to(
+        Path(sys.argv[1]).resolve()), nm
 """)
+EVALUATE = ["-m", "adajepa_mini", "--threads", "1", "evaluate", "--checkpoint", "CHECKPOINT", "--planner", "gd",
+            "--episodes", "1", "--seeds", "0", "--max-steps", "1", "--out", "ev.json", "--quiet"]
 
 
 def test_non_editable_install_ships_and_loads_the_default_checkpoints(tmp_path):
@@ -47,3 +62,8 @@ def test_non_editable_install_ships_and_loads_the_default_checkpoints(tmp_path):
                          text=True, timeout=120)
     assert run.returncode == 0, run.stderr
     assert "loaded WorldModel adajepa_mini.checkpoint" in run.stdout
+    checkpoint = str(site / "adajepa_mini" / "checkpoints" / "pusht.pt")  # evaluate with a shipped checkpoint
+    run = subprocess.run([sys.executable, *[checkpoint if a == "CHECKPOINT" else a for a in EVALUATE]],
+                         cwd=elsewhere, env=env, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert json.loads((elsewhere / "ev.json").read_text())["n_episodes"] == 1
