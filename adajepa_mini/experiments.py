@@ -10,7 +10,8 @@ process pool or a Ray cluster. Episodes run 30 MPC steps: success within 20 step
 report, is read from the same episodes, and the 30-step cumulative-success curves are the paper's plots.
 
 Writes under ``results/NAME/`` (``--quick``: ``results/NAME-quick/``): ``cells/`` (one JSON per cell),
-``archive/`` (their slim gzipped copies: committed, and restored from on a fresh checkout), ``summary.json``
+``archive/`` (their slim gzipped copies, restored from on a fresh checkout; committed packed as
+``archive.json.xz``: ``python -m adajepa_mini.packs archive results/NAME``), ``summary.json``
 (the sweep's), ``experiment.json`` (per setting, planner and method: success at 20 and 30 steps with Wilson
 intervals, paired counts against frozen with McNemar's p, the cumulative curve),
 ``table.md`` and the Experiment's ``figures`` (``curves.png``; ``heatmaps.png``, ``latency.png``). ``--quick``

@@ -25,9 +25,10 @@ equals one loaded from disk.
 
 ``cells/`` is working state (full traces, not committed). With ``archive=True`` each finished cell is also
 written to ``archive/<id>.json.gz``: the record with its result slimmed by :func:`slim_result` (floats to 4
-significant digits, no per-step ``state``), small enough to commit. A cell missing from ``cells/`` (a fresh
-checkout, another machine) whose archived fn and spec match is restored from there instead of computed, so a
-grid too big for one sitting accumulates across machines.
+significant digits, no per-step ``state``); committed folders fold ``archive/`` into one ``archive.json.xz``
+(:mod:`adajepa_mini.packs`), read the same way. A cell missing from ``cells/`` (a fresh checkout, another
+machine) whose archived fn and spec match is restored from there instead of computed, so a grid too big for
+one sitting accumulates across machines.
 """
 from __future__ import annotations
 
