@@ -129,11 +129,11 @@ class Encoder(nn.Module):
     """Images (N, 3, H, W) in [-1, 1] -> visual latents (N, D).
 
     Five strided residual blocks ``rb1..rb5``, ``pool`` (Identity + flatten, or global average), and
-    ``proj`` = Linear -> GELU -> Linear -> LayerNorm. Norm choice: BatchNorm2d by default. It is the
-    faster option on CPU, and at test time the model is adapted in eval mode from buffers of <= 6
-    frames, where BatchNorm is a fixed per-channel affine map (no statistics from tiny batches), so
-    nothing batch-dependent happens during planning or adaptation. GroupNorm ("group") is
-    batch-independent in train mode too, at a CPU cost (see benchmarks/train_speed.py).
+    ``proj`` = Linear -> GELU -> Linear -> LayerNorm. Norm choice: BatchNorm2d by default, the faster
+    option on CPU. In eval mode BatchNorm is a fixed per-channel affine map; its running statistics are
+    also what a visual shift breaks, and a few frames re-estimate them (a 64 px frame pools 4,096
+    positions per channel at rb1): ``AdaptConfig.norm_mode="train"`` lets them follow the test stream per
+    episode. GroupNorm ("group") is batch-independent, at a CPU cost (see benchmarks/train_speed.py).
     """
 
     def __init__(self, cfg: ModelConfig):

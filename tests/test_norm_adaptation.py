@@ -192,3 +192,25 @@ def test_cli_norm_flags(tmp_path):
     assert r.returncode != 0 and "norm_mode 'train'" in r.stderr
     r = run("--adapt", "norm-only", "--norm-mode", "train", "--norm-momentum", "2")
     assert r.returncode != 0 and "norm_momentum" in r.stderr
+
+
+def test_norm_blocks_limits_which_statistics_follow(setup):
+    _, _, model = setup
+    ad = Adapter(model, 1, AdaptConfig(preset="norm-only", norm_momentum=1.0, norm_blocks=1, **TRAIN))
+    assert set(ad.norms.layers) == {k for k in batchnorm_layers(model.encoder) if k.startswith("rb1.")}
+    ref = reference_copy(model, 1.0)
+    trs = transitions(2, shift="dark")
+    for t in trs:
+        ad.observe([0], [t])
+    for k, bn in batchnorm_layers(ref.encoder).items():  # the reference in train mode only in rb1
+        bn.train(k.startswith("rb1."))
+    with torch.no_grad():
+        ref.trunk_features(buffer_frames(trs))
+    ref.eval()
+    for k in ad.norms.layers:
+        torch.testing.assert_close(ad.norms.mean[k][0], batchnorm_layers(ref.encoder)[k].running_mean,
+                                   rtol=1e-4, atol=1e-5)
+    frame = trs[-1]["pixels"][1]
+    with torch.no_grad():
+        torch.testing.assert_close(ad.features(frame[None], [0])[0], ref.trunk_features(torch.from_numpy(frame)),
+                                   rtol=1e-4, atol=1e-4)

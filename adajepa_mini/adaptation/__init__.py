@@ -16,10 +16,15 @@ This package imports nothing from the rest of the project. Its rooms:
   if vmap fails and the path when a trunk stage adapts (``Encoder.trunk`` needs channels_last).
 - ``update``: a fresh Adam every MPC step (as official: the first step moves each weight by ~lr) or SGD;
   with ``lr_decay`` < 1 an episode's later updates shrink geometrically (not in the paper).
+- ``norm``: per-episode BatchNorm statistics and the context that makes the shared trunk use them.
 - ``adapter``: :class:`Adapter` and :class:`AdaptedModel`, the planner's view of the adapted weights.
-  Norm layers: eval mode during planning *and* adaptation (flags restored after): BatchNorm uses its
-  running statistics, never updated (batch statistics of <= 6 frames are noise); dropout is off.
-  (The official code adapts in train mode.) Caching: unless rb1..rb5 adapt, ``encoder.trunk`` features
+  Norm layers (``norm_mode``): ``eval`` keeps every BatchNorm on the source running statistics during
+  planning and adaptation, dropout off; ``train`` is the reference's: inside the adaptation loss each
+  episode's buffer frames are normalised with their own batch statistics, and each episode's running
+  statistics (:mod:`.norm`, stacked (E, C) like the weights, source values at its start) move toward them;
+  planning then runs in eval mode on the episode's moved statistics. One 64 px frame gives 4,096 samples
+  per channel at rb1, so a 6-frame buffer's statistics are not noise: under a dark shift they recover most
+  of what it costs. Preset ``norm-only`` adapts no weight, only the statistics (no backward). Caching: unless rb1..rb5 adapt, ``encoder.trunk`` features
   are cached per frame (content hash) when a frame first arrives, so planning and adaptation only run
   ``encoder.proj``. A non-finite loss or gradient skips that episode's update (counted); its weights are
   not written. Surprise gate (``gate``, not in the paper; 0 turns it off): an episode's update is

@@ -92,7 +92,7 @@ class Adapter:
         self.enc_keys = [k for k in init if k.startswith(("encoder.", "proprio_encoder."))]
         self.dyn_keys = [k for k in init if k not in self.enc_keys]
         self.trunk_adapted = any(k.startswith("encoder.") and not k.startswith("encoder.proj.") for k in init)
-        self.norms = (EpisodeStatistics(model.encoder, self.n, cfg.norm_momentum, cfg.norm_prior)
+        self.norms = (EpisodeStatistics(model.encoder, self.n, cfg.norm_momentum, cfg.norm_prior, cfg.norm_blocks)
                       if cfg.norm_mode == "train" else None)
         """each episode's BatchNorm running statistics (norm_mode train), else None (the source's, fixed)"""
         if self.norms is not None and self.trunk_adapted:
@@ -163,7 +163,7 @@ class Adapter:
                     if stats is None:
                         new = self.model.trunk_features(frames)
                     else:
-                        with stream_statistics(self.model.encoder, stats):
+                        with stream_statistics(self.model.encoder, stats, blocks=self.cfg.norm_blocks):
                             new = self.model.trunk_features(frames)
                     self._cache.update((keys[i], f) for i, f in zip(sel, new))
         out = torch.stack([self._cache[k] for k in keys]).reshape(*x.shape[:-3], -1)
@@ -208,7 +208,10 @@ class Adapter:
     def _rollout_from(self, params: dict[str, Tensor], z_hist: Tensor, a_hist: Tensor | None,
                       ids: list[int]) -> Callable[[Tensor], Tensor]:
         dp = {k: params[k] for k in self.dyn_keys}
-        if not dp or not any(self.updates[e] for e in ids) or not self.model.predictor.rope:
+        if not dp:  # the dynamics never adapt (norm-only, encoder-only sets): the base model's planning path
+            with eval_mode(self.model):
+                return self.model.rollout_from(z_hist, a_hist)
+        if not any(self.updates[e] for e in ids) or not self.model.predictor.rope:
             return lambda actions: self._rollout(params, z_hist, a_hist, actions, ids)
         blocks = self.model.predictor.blocks
         own = [i for i in range(len(blocks)) if any(k.startswith(f"predictor.blocks.{i}.attn.qkv.") for k in dp)]
@@ -307,7 +310,7 @@ class Adapter:
             params = {k: v.index_select(0, idx) for k, v in params.items()}
         x, p, a = (torch.stack(t).to(dev) for t in zip(*(self.buffers[e].segments() for e in ids)))
         if self.norms is not None:  # train norm: each episode's buffer frames under their own batch statistics
-            with stream_statistics(self.model.encoder, None, groups=len(ids)) as stats:
+            with stream_statistics(self.model.encoder, None, groups=len(ids), blocks=cfg.norm_blocks) as stats:
                 x = self.model.trunk_features(x)
         cached, rows = not self.trunk_adapted, x.shape[1] * x.shape[2]
         terms = lambda q, x, p, a: self.weights.call(q, _loss_terms, x, p, a, cfg.stop_grad, cached)  # noqa: E731
@@ -373,8 +376,8 @@ class Adapter:
         if self.norms is None or not self.cfg.norm_init:
             return
         x = torch.as_tensor(np.stack([np.asarray(f) for f in frames]), device=self.model.proprio_mean.device)
-        with torch.no_grad(), eval_mode(self.model), stream_statistics(self.model.encoder, None,
-                                                                       groups=len(episode_ids)) as stats:
+        with torch.no_grad(), eval_mode(self.model), stream_statistics(
+                self.model.encoder, None, groups=len(episode_ids), blocks=self.cfg.norm_blocks) as stats:
             self.model.trunk_features(x)
         self.norms.update(list(episode_ids), stats)
 

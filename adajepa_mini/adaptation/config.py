@@ -28,7 +28,8 @@ ADAPT_RANGES: dict[str, tuple[float, float, bool]] = {
     "steps": (0, 100, False), "pred_lr": (0.0, 1.0, True), "enc_lr": (0.0, 1.0, True), "lr_scale": (0.0, 100.0, True),
     "lr_decay": (0.0, 1.0, True), "buffer_size": (1, 1000, False), "every": (1, 1000, False),
     "gate": (0.0, 1000.0, False), "lora_rank": (1, 256, False), "lora_alpha": (0.0, 10_000.0, True),
-    "chunk_rows": (1, 1_000_000, False), "norm_momentum": (0.0, 1.0, True), "norm_prior": (0.0, 1e6, False)}
+    "chunk_rows": (1, 1_000_000, False), "norm_momentum": (0.0, 1.0, True), "norm_prior": (0.0, 1e6, False),
+    "norm_blocks": (1, 5, False)}
 """(low, high, low end excluded) of each numeric knob: bounded work per MPC step (``steps`` gradient steps,
 ``buffer_size`` transitions, ``lora_rank``)"""
 
@@ -90,6 +91,9 @@ class AdaptConfig:
     norm_prior: float = 0.0
     """train norm: > 0 replaces the momentum rule by Schneider et al.'s prior, source and buffer statistics
     mixed with weight N / (N + n) for a buffer of n frames (N = this value)"""
+    norm_blocks: int = 5
+    """train norm: the BatchNorm layers of encoder stages rb1..rbK follow the stream; deeper ones keep the
+    source statistics (5: all, as the reference; not in the paper)"""
     norm_init: bool = False
     """train norm: also move the statistics toward those of the first observation and the goal frame
     before the first plan (not in the reference)"""
@@ -140,7 +144,7 @@ class AdaptConfig:
             if self.preset == "norm-only":
                 raise ValueError(f"{prefix}preset 'norm-only' adapts only the normalisation statistics: it needs "
                                  f"norm_mode 'train' (--norm-mode train)")
-            self._refuse_changed(["norm_momentum", "norm_prior", "norm_init", "train_dropout"], prefix,
+            self._refuse_changed(["norm_momentum", "norm_prior", "norm_blocks", "norm_init", "train_dropout"], prefix,
                                  "with norm_mode 'eval' (the statistics stay the source's)")
         if self.norm_prior > 0:
             self._refuse_changed(["norm_momentum"], prefix, "with norm_prior > 0 (the prior replaces the momentum)")

@@ -27,10 +27,13 @@ import torch.nn as nn
 from torch import Tensor
 
 
-def batchnorm_layers(model: nn.Module) -> dict[str, nn.modules.batchnorm._BatchNorm]:
-    """Every BatchNorm layer of ``model`` that tracks running statistics, by module name."""
+def batchnorm_layers(model: nn.Module, blocks: int | None = None) -> dict[str, nn.modules.batchnorm._BatchNorm]:
+    """Every BatchNorm layer of ``model`` that tracks running statistics, by module name (``blocks`` K: only
+    those inside the encoder stages ``rb1..rbK``)."""
+    stages = None if blocks is None else tuple(f"rb{i}." for i in range(1, blocks + 1))
     return {n: m for n, m in model.named_modules()
-            if isinstance(m, nn.modules.batchnorm._BatchNorm) and m.track_running_stats}
+            if isinstance(m, nn.modules.batchnorm._BatchNorm) and m.track_running_stats
+            and (stages is None or n.startswith(stages))}
 
 
 def _row_affine(bn: nn.modules.batchnorm._BatchNorm, mean: Tensor, var: Tensor) -> tuple[Tensor, Tensor]:
@@ -60,12 +63,13 @@ def _grouped_forward(bn: nn.modules.batchnorm._BatchNorm, x: Tensor, rows: tuple
 
 @contextmanager
 def stream_statistics(model: nn.Module, rows: dict[str, tuple[Tensor, Tensor]] | None = None,
-                      groups: int = 1) -> Iterator[list]:
-    """Within the block, every BatchNorm layer of ``model`` normalises with per-row statistics ``rows``
-    (layer name -> (mean, var), each (N, C) for the N rows of the next call), or, with ``rows`` None, with
-    the batch statistics of each of ``groups`` equal blocks of rows. Yields the list the batch statistics
-    of each call are appended to, in layer call order. Nothing of the model is written."""
-    layers, record = batchnorm_layers(model), []
+                      groups: int = 1, blocks: int | None = None) -> Iterator[list]:
+    """Within the block, the BatchNorm layers of ``model`` (of ``rb1..rb{blocks}``; the others keep their
+    running statistics) normalise with per-row statistics ``rows`` (layer name -> (mean, var), each (N, C)
+    for the N rows of the next call), or, with ``rows`` None, with the batch statistics of each of
+    ``groups`` equal blocks of rows. Yields the list the batch statistics of each call are appended to, in
+    layer call order. Nothing of the model is written."""
+    layers, record = batchnorm_layers(model, blocks), []
     try:
         for name, bn in layers.items():
             r = None if rows is None else rows[name]
@@ -81,11 +85,14 @@ class EpisodeStatistics:
 
     ``mean[name]`` / ``var[name]`` are (E, C), starting at the source model's; ``version[e]`` counts the
     updates of episode e (0: it still has the source statistics), so a feature cache can key on it.
-    ``momentum`` and ``prior`` set the rule (see the module docstring; ``prior`` > 0 wins).
+    ``momentum`` and ``prior`` set the rule (see the module docstring; ``prior`` > 0 wins); ``blocks`` K:
+    only the layers of ``rb1..rbK`` follow the stream (None: all).
     """
 
-    def __init__(self, model: nn.Module, n_episodes: int, momentum: float = 0.1, prior: float = 0.0):
-        self.layers = batchnorm_layers(model)
+    def __init__(self, model: nn.Module, n_episodes: int, momentum: float = 0.1, prior: float = 0.0,
+                 blocks: int | None = None):
+        self.blocks = blocks
+        self.layers = batchnorm_layers(model, blocks)
         if not self.layers:
             raise ValueError("norm_mode 'train' needs an encoder with BatchNorm layers; this model has none "
                              "(use norm_mode 'eval')")
