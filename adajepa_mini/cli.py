@@ -93,10 +93,6 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     print(json.dumps({k: v for k, v in r.items() if k not in ("episodes", "config")}, indent=2))
 
 
-COMPARE_SKIP = ("overwrite",)
-"""EvalConfig fields compare has no flag for (``compare.compare`` checks its output without ``overwrite``)"""
-
-
 def cmd_compare(args: argparse.Namespace) -> None:
     from dataclasses import asdict
 
@@ -105,7 +101,7 @@ def cmd_compare(args: argparse.Namespace) -> None:
     overrides = {k: v for k, v in asdict(_adapt_config(args, preset=AdaptConfig.preset)).items() if k != "preset"}
     grid = parse_grid(args.grid or [])
     variants(list(args.presets), overrides, grid, prefix=ADAPT_PREFIX)  # every knob is checked before anything runs
-    cfg = config_from_args(EvalConfig, args, skip=COMPARE_SKIP)
+    cfg = config_from_args(EvalConfig, args)
     out = compare(cfg, list(args.presets), adapt_overrides=overrides, progress=not args.quiet,
                   command=_command_line(args), grid=grid)
     print(json.dumps({"methods": {k: {kk: v[kk] for kk in ("success_rate", "success_ci95", "per_seed")}
@@ -174,7 +170,7 @@ def build_parser() -> argparse.ArgumentParser:
     m = _command(sub, "compare", cmd_compare, help="frozen vs adaptation presets on the same start/goal pairs",
                  description="Evaluate frozen and each preset on identical episodes; write a summary JSON, "
                              "episode records, a markdown table and a PNG.")
-    _eval_args(m, adapt_skip=(ADAPT_PREFIX + "preset",), eval_skip=COMPARE_SKIP)
+    _eval_args(m, adapt_skip=(ADAPT_PREFIX + "preset",))
     m.add_argument("--presets", type=value_parser(tuple[str, ...]), default=(AdaptConfig.preset,),
                    help="comma-separated adaptation presets, each compared with frozen: "
                         f"{', '.join(x for x in PRESETS if x != 'frozen')} (default: {AdaptConfig.preset})")

@@ -148,7 +148,7 @@ def compare(cfg: EvalConfig, presets: list[str], adapt_overrides: dict | None = 
         raise ValueError("mpc.planner: compare needs a world-model planner (cem or gd); the oracle has nothing to "
                          "adapt")
     if out:
-        check_result_output(out, companions=(".md", ".png"))
+        check_result_output(out, companions=(".md", ".png"), kind="compare", overwrite=cfg.overwrite)
     model, payload = load_checkpoint(cfg.checkpoint, device=cfg.device)
     data = goal_source(cfg, payload)
     base = replace(cfg, out=None, data=data)

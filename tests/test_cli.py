@@ -345,7 +345,7 @@ def test_documented_commands_still_parse_and_validate(command):
     args = cli.build_parser().parse_args(shlex.split(command))
     name = args.command
     if name in ("evaluate", "compare"):
-        cfg = config_from_args(EvalConfig, args, skip=cli.COMPARE_SKIP if name == "compare" else ())
+        cfg = config_from_args(EvalConfig, args)
         cfg.validate()
         if name == "evaluate":
             cli._adapt_config(args).validate()
