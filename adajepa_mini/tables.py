@@ -149,8 +149,17 @@ def method_label(name: str, method: dict) -> str:
     if not ran:
         return name
     default = AdaptConfig(preset=ran["preset"]).to_dict()
+    skip = set(LABEL_SKIP)
+    if "norm_mode" in ran:  # the mode as it ran (auto resolved); the statistics knobs only where they act
+        mode = AdaptConfig(**{k: ran[k] for k in ("preset", "norm_mode")}).resolved_norm_mode()
+        ran = {**ran, "norm_mode": mode}
+        default["norm_mode"] = AdaptConfig(preset=ran["preset"]).resolved_norm_mode()
+        if mode == "eval":
+            skip |= {k for k in ran if k.startswith("norm_") and k != "norm_mode"} | {"train_dropout"}
+        if ran.get("norm_prior", 0) > 0:
+            skip.add("norm_momentum")
     changed = [f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}" for k, v in ran.items()
-               if k not in LABEL_SKIP and k in default and v != default[k]]
+               if k not in skip and k in default and v != default[k]]
     return f"{name} ({', '.join(changed)})" if changed else name
 
 

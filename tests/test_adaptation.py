@@ -123,20 +123,22 @@ def test_pretrained_weights_bit_identical_after_adapted_episodes(setup, preset):
     assert same_state(model, ref) and not model.training
 
 
-def test_stop_gradient(setup):
+@pytest.mark.parametrize("norm_mode", ["eval", "train"])
+def test_stop_gradient(setup, norm_mode):
     _, _, model = setup
-    tr = transitions(1)
+    tr = transitions(1, shift="dark")
     proj = [n for n, _ in model.named_parameters() if n.startswith("encoder.proj.")]
 
     def update(stop_grad):  # SGD at lr 1: the weight change is minus the gradient
         ad = Adapter(model, 1, AdaptConfig(preset="predlast+enclast", optimizer="sgd", pred_lr=1.0, enc_lr=1.0,
-                                           buffer="none", stop_grad=stop_grad))
+                                           buffer="none", stop_grad=stop_grad, norm_mode=norm_mode))
         ad.observe([0], tr)
         base = dict(model.named_parameters())
         return {n: base[n].detach() - ad.episode_parameters(0)[n] for n in proj}
 
-    def manual(detach):
+    def manual(detach):  # train norm: the encoder's BatchNorm on the buffer's batch statistics, as PyTorch's
         m = copy.deepcopy(model)
+        m.encoder.train(norm_mode == "train")
         pix = torch.from_numpy(np.stack(tr[0]["pixels"]))[None]
         z = m.encode(pix, torch.from_numpy(np.stack(tr[0]["proprio"]))[None])
         target = z[:, 1:].detach() if detach else z[:, 1:]
@@ -164,7 +166,7 @@ def test_recent_and_none_buffers_keep_their_segments(setup):
     _, _, model = setup
     trs = transitions(6)
     feats = lambda ad, ts: ad.features(np.stack([ts[0]["pixels"][0]] + [t["pixels"][1] for t in ts]))  # noqa: E731
-    ad = Adapter(model, 1, AdaptConfig(buffer="recent3", steps=0))
+    ad = Adapter(model, 1, AdaptConfig(buffer="recent3", steps=0, norm_mode="eval"))  # eval: buffers hold features
     for k, t in enumerate(trs):
         ad.observe([0], [t])
         x, p, a = ad.buffers[0].segments()
@@ -172,7 +174,7 @@ def test_recent_and_none_buffers_keep_their_segments(setup):
         assert x.shape[:2] == (1, len(kept) + 1) and torch.equal(x[0], feats(ad, kept))
         assert torch.equal(a[0], torch.stack([t["action"] for t in kept]))
         assert np.allclose(p[0, -1].numpy(), kept[-1]["proprio"][1])
-    ad = Adapter(model, 1, AdaptConfig(buffer="none"))
+    ad = Adapter(model, 1, AdaptConfig(buffer="none", norm_mode="eval"))
     for t in trs[:3]:
         rec = ad.observe([0], [t])[0]
         x, _, a = ad.buffers[0].segments()
@@ -182,7 +184,7 @@ def test_recent_and_none_buffers_keep_their_segments(setup):
 
 def test_hard_buffer_keeps_the_highest_loss_segments_and_the_newest(setup):
     _, _, model = setup
-    ad = Adapter(model, 1, AdaptConfig(buffer="hard3", **FAST))
+    ad = Adapter(model, 1, AdaptConfig(buffer="hard3", norm_mode="eval", **FAST))  # eval: buffers hold features
     for k, t in enumerate(transitions(7)):
         before = [(s["a"], s["score"]) for s in ad.buffers[0]]
         ad.observe([0], [t])

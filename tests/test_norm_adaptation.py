@@ -142,7 +142,7 @@ def test_norm_init_moves_statistics_before_the_first_plan(setup):
     recs = collect_records(model, problems(ds, n=2), SMALL, adapter=ad)
     assert len(recs) == 2 and all(s.adapt["norm_moved"] for r in recs for s in r.steps)
     assert all(v == len(r.steps) + 1 for v, r in zip(ad.norms.version, recs))  # + 1: the start
-    plain = Adapter(model, 2, AdaptConfig(preset="norm-only", **TRAIN))
+    plain = Adapter(model, 2, AdaptConfig(preset="norm-only", norm_init=False, **TRAIN))
     collect_records(model, problems(ds, n=2), SMALL, adapter=plain)
     assert all(v == len(r.steps) for v, r in zip(plain.norms.version, recs))
 
@@ -165,9 +165,11 @@ def test_train_norm_dropout_is_active_only_during_the_step(setup):
 
 
 @pytest.mark.parametrize("kw, message", [
-    (dict(preset="norm-only"), "needs norm_mode 'train'"),
-    (dict(norm_mode="batch"), "valid norm modes: eval, train"),
-    (dict(norm_momentum=0.3), "with norm_mode 'eval'"),
+    (dict(preset="norm-only", norm_mode="eval"), "needs norm_mode 'train'"),
+    (dict(norm_mode="batch"), "valid norm modes: auto, eval, train"),
+    (dict(norm_mode="eval", norm_momentum=0.3), "with norm_mode 'eval'"),
+    (dict(preset="predlast+encfirst", norm_momentum=0.3), "with norm_mode 'eval'"),
+    (dict(preset="frozen", norm_mode="train"), "has no effect with preset 'frozen'"),
     (dict(norm_mode="train", norm_momentum=0.0), "norm_momentum"),
     (dict(norm_mode="train", norm_prior=4.0, norm_momentum=0.3), "with norm_prior > 0"),
     (dict(preset="norm-only", norm_mode="train", pred_lr=1e-3), "with preset 'norm-only'"),
@@ -177,18 +179,24 @@ def test_bad_norm_settings_are_refused_clearly(kw, message):
         AdaptConfig(**kw).validate()
 
 
-def test_train_norm_refuses_an_adapted_trunk(setup):
+def test_train_norm_refuses_an_adapted_trunk_and_auto_resolves(setup):
     _, _, model = setup
     with pytest.raises(ValueError, match="needs a frozen trunk"):
         Adapter(model, 1, AdaptConfig(preset="predlast+encfirst", **TRAIN))
+    assert Adapter(model, 1, AdaptConfig(preset="predlast+encfirst")).norms is None  # auto: eval
+    assert Adapter(model, 1, AdaptConfig()).norms is not None  # auto: train for the default preset
+    group = WorldModel(replace(model.cfg, norm="group")).eval()
+    assert Adapter(group, 1, AdaptConfig()).norms is None  # auto: no BatchNorm, nothing to follow
+    with pytest.raises(ValueError, match="BatchNorm"):
+        Adapter(group, 1, AdaptConfig(**TRAIN))
 
 
 def test_cli_norm_flags(tmp_path):
     run = lambda *a: subprocess.run([sys.executable, "-m", "adajepa_mini", "evaluate", "--checkpoint",  # noqa: E731
                                      str(tmp_path / "missing.pt"), *a], capture_output=True, text=True)
     r = run("--norm-mode", "bogus")
-    assert r.returncode != 0 and "eval, train" in r.stderr
-    r = run("--adapt", "norm-only")
+    assert r.returncode != 0 and "auto, eval, train" in r.stderr
+    r = run("--adapt", "norm-only", "--norm-mode", "eval")
     assert r.returncode != 0 and "norm_mode 'train'" in r.stderr
     r = run("--adapt", "norm-only", "--norm-mode", "train", "--norm-momentum", "2")
     assert r.returncode != 0 and "norm_momentum" in r.stderr

@@ -21,7 +21,7 @@ from torch.func import grad_and_value
 
 from .buffer import TransitionBuffer
 from .config import AdaptConfig
-from .norm import EpisodeStatistics, stream_statistics
+from .norm import EpisodeStatistics, batchnorm_layers, stream_statistics
 from .store import EpisodeWeights, eval_mode, index_copy_tree
 from .update import Scratch, optimizer_step
 
@@ -92,13 +92,14 @@ class Adapter:
         self.enc_keys = [k for k in init if k.startswith(("encoder.", "proprio_encoder."))]
         self.dyn_keys = [k for k in init if k not in self.enc_keys]
         self.trunk_adapted = any(k.startswith("encoder.") and not k.startswith("encoder.proj.") for k in init)
+        self.norm_mode = cfg.resolved_norm_mode(bool(batchnorm_layers(model.encoder)))
         self.norms = (EpisodeStatistics(model.encoder, self.n, cfg.norm_momentum, cfg.norm_prior, cfg.norm_blocks)
-                      if cfg.norm_mode == "train" else None)
+                      if self.norm_mode == "train" else None)
         """each episode's BatchNorm running statistics (norm_mode train), else None (the source's, fixed)"""
         if self.norms is not None and self.trunk_adapted:
             raise ValueError(f"norm_mode 'train' needs a frozen trunk (rb1..rb5), but preset {cfg.preset!r} adapts "
                              f"it; use norm_mode 'eval' or a preset that adapts at most encoder.proj")
-        self.dropout = cfg.norm_mode == "train" and cfg.train_dropout and model.cfg.dropout > 0
+        self.dropout = self.norms is not None and cfg.train_dropout and model.cfg.dropout > 0
         self.buffers = [TransitionBuffer(cfg.buffer, cfg.buffer_size) for _ in range(self.n)]
         self.count, self.skips, self.updates = [0] * self.n, [0] * self.n, [0] * self.n
         """per episode: chunks buffered, updates skipped (non-finite), updates applied (> 0: its weights moved,

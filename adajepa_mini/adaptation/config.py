@@ -16,9 +16,13 @@ PRESETS = ("frozen", "predlast+enclast", "predfirst+enclast", "predfirstlast+enc
 adaptation diagnostic found to lower the next-chunk error in distribution and under the dark shift with SGD
 (docs/adaptation-diagnostic.md); the paper's sets adapt the last block + final norm (``predlast``).
 ``norm-only`` adapts no weight: only the encoder's BatchNorm statistics follow the stream (needs norm_mode train)."""
-NORM_MODES = ("eval", "train")
+NORM_MODES = ("auto", "eval", "train")
 """eval: BatchNorm keeps the source running statistics during planning and adaptation; train: as the
-reference, batch statistics inside the adaptation loss and per-episode running statistics that follow them"""
+reference, batch statistics inside the adaptation loss and per-episode running statistics that follow them;
+auto (the default): train unless the preset adapts no weight and no statistic (frozen) or may adapt the trunk
+(predlast+encfirst, custom), whose statistics stay the source's (eval). ``validate`` resolves it."""
+EVAL_NORM_PRESETS = ("frozen", "predlast+encfirst", "custom")
+"""presets that ``norm_mode`` auto runs in eval mode (train mode needs a frozen trunk, rb1..rb5)"""
 WEIGHT_KNOBS = ("steps", "pred_lr", "enc_lr", "lr_scale", "lr_decay", "optimizer", "stop_grad", "gate", "gate_on")
 """knobs of the weight update (no effect with preset norm-only)"""
 BUFFERS = ("recent", "hard", "none")
@@ -81,22 +85,25 @@ class AdaptConfig:
     """vmap over episodes (False: loop over episodes; same results, for checks)"""
     chunk_rows: int = 1024
     """rollout rows per vmapped call (episodes are chunked to about this many sample rows)"""
-    norm_mode: str = "eval"
-    """eval (the encoder's BatchNorm keeps the source statistics) or train (the reference: each adaptation
+    norm_mode: str = "auto"
+    """eval (the encoder's BatchNorm keeps the source statistics), train (the reference: each adaptation
     normalises the buffer's frames with their batch statistics, and each episode's running statistics
-    move toward them; planning uses the episode's moved statistics)"""
-    norm_momentum: float = 0.1
+    move toward them; planning uses the episode's moved statistics) or auto (train, except eval for
+    EVAL_NORM_PRESETS; chosen on tuning seeds, docs/normalisation.md)"""
+    norm_momentum: float = 1.0
     """train norm: running = (1 - m) running + m batch after each adaptation step (0.1: PyTorch's and the
-    reference's; 1: the buffer's own statistics)"""
+    reference's, too slow for a 20-step episode; 1, the default: the buffer's own statistics; tuning seeds
+    100-101, results/norm/README.md)"""
     norm_prior: float = 0.0
     """train norm: > 0 replaces the momentum rule by Schneider et al.'s prior, source and buffer statistics
     mixed with weight N / (N + n) for a buffer of n frames (N = this value)"""
     norm_blocks: int = 5
     """train norm: the BatchNorm layers of encoder stages rb1..rbK follow the stream; deeper ones keep the
     source statistics (5: all, as the reference; not in the paper)"""
-    norm_init: bool = False
+    norm_init: bool = True
     """train norm: also move the statistics toward those of the first observation and the goal frame
-    before the first plan (not in the reference)"""
+    before the first plan (not in the reference, which plans its first step on the source statistics;
+    on by default: tuning seed 100, dark 18 -> 22 of 50)"""
     train_dropout: bool = True
     """train norm: the predictor is in train mode during the step too (its dropout active, as the
     reference; the shipped models are trained with dropout 0, so for them it changes nothing)"""
@@ -129,8 +136,12 @@ class AdaptConfig:
                                  f"{'(' if lo_open else '['}{lo:g}, {hi:g}], got {v!r}")
         if self.preset == "custom" and not self.custom:
             raise ValueError(f"{prefix}preset 'custom' needs parameter-name patterns in `custom`")
+        mode = self.resolved_norm_mode()
         if self.preset == "frozen":
-            self._refuse_changed([f.name for f in fields(self) if f.name != "preset"], prefix,
+            if mode != "eval":
+                raise ValueError(f"{prefix}norm_mode={self.norm_mode!r} has no effect with preset 'frozen' "
+                                 "(it adapts nothing); leave it at its default ('auto')")
+            self._refuse_changed([f.name for f in fields(self) if f.name not in ("preset", "norm_mode")], prefix,
                                  "with preset 'frozen' (it adapts nothing)")
         if self.preset != "custom":
             self._refuse_changed(["custom"], prefix, f"with preset {self.preset!r} (patterns are for preset custom)")
@@ -140,7 +151,7 @@ class AdaptConfig:
             self._refuse_changed(["buffer_size"], prefix, "with buffer 'none'")
         if self.gate == 0:
             self._refuse_changed(["gate_on"], prefix, "with gate 0 (no gate)")
-        if self.norm_mode == "eval":
+        if mode == "eval":
             if self.preset == "norm-only":
                 raise ValueError(f"{prefix}preset 'norm-only' adapts only the normalisation statistics: it needs "
                                  f"norm_mode 'train' (--norm-mode train)")
@@ -152,6 +163,13 @@ class AdaptConfig:
             self._refuse_changed(list(WEIGHT_KNOBS) + ["train_dropout"], prefix,
                                  "with preset 'norm-only' (no weight is adapted)")
         return self
+
+    def resolved_norm_mode(self, has_batchnorm: bool = True) -> str:
+        """``norm_mode`` with auto resolved: train, except eval for EVAL_NORM_PRESETS or an encoder without
+        BatchNorm (``has_batchnorm`` False)."""
+        if self.norm_mode != "auto":
+            return self.norm_mode
+        return "eval" if self.preset in EVAL_NORM_PRESETS or not has_batchnorm else "train"
 
     def _refuse_changed(self, names: list[str], prefix: str, why: str) -> None:
         """A ValueError for the first of ``names`` whose value differs from its default (it would be ignored)."""
