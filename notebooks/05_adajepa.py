@@ -27,6 +27,12 @@
 # the conditions it meets. Each episode gets its own copy of the adapted weights; the base model is
 # never written.
 #
+# The encoder's BatchNorm statistics adapt too (`norm_mode`, as the reference code: its update runs the
+# encoder in train mode). Each episode keeps its own running mean and variance of every BatchNorm layer;
+# after each chunk they become those of the buffer's frames (and, before the first plan, of the first
+# frame and the goal). A darkened frame then looks normal to the encoder again: on its own (preset
+# `norm-only`, no weight changed) this recovers most of what the dark shift costs.
+#
 # Adaptation only makes sense when the model is *wrong*: on in-distribution goals an update mostly adds
 # noise. The library's default is the paper's loop (an update after every executed chunk); a *surprise
 # gate* is an option (`AdaptConfig(gate=0.05)`): the weights then move only when the prediction loss on
@@ -71,7 +77,8 @@ print("model:", nm.source)
 # %%
 adapt_cfg = AdaptConfig()
 knobs = adapt_cfg.to_dict()
-print({k: knobs[k] for k in ("preset", "pred_lr", "enc_lr", "optimizer", "steps", "buffer", "gate", "gate_on")})
+print({k: knobs[k] for k in ("preset", "pred_lr", "enc_lr", "optimizer", "steps", "buffer", "gate", "gate_on",
+                              "norm_mode", "norm_momentum", "norm_init")})
 print("\n".join(select_parameters(model, adapt_cfg)))
 
 # %% [markdown]

@@ -16,14 +16,16 @@
 # %% [markdown]
 # # 6. Distribution shifts: visual corruptions and unseen shapes
 #
-# **Time on a 2-core CPU:** full mode about 7 minutes with the shipped PushT checkpoint (4 visual
-# shifts x frozen/adapted x 10 problems of up to 20 CEM MPC steps, plus a small unseen-shape run); add
+# **Time on a 2-core CPU:** full mode about 10 minutes with the shipped PushT checkpoint (4 visual
+# shifts x frozen/adapted/norm-only x 10 problems of up to 20 CEM MPC steps, plus a small unseen-shape run); add
 # about 10 minutes the first time if no checkpoint is shipped (the `quick` recipe is trained). Quick mode
 # (`ADAJEPA_QUICK=1`): about 30 seconds (one shift, 2 problems, tiny CEM; the numbers mean nothing).
 #
 # The world model was trained on clean frames. At test time the camera changes (blur, noise, darkness,
 # colours) while the physics stays the same, so the frozen model's latents drift. AdaJEPA adapts on the
-# prediction loss of what it actually observes.
+# prediction loss of what it actually observes. Two arms adapt here: the default (`predlast+enclast`:
+# weights and the encoder's BatchNorm statistics) and `norm-only` (only the statistics follow the
+# stream), so you can see which part of a gain comes from which.
 
 # %%
 import os
@@ -50,7 +52,8 @@ notebook.setup()  # torch threads: $ADAJEPA_THREADS or 1, as the CLI sets them
 MAX_STEPS = 3 if QUICK else MPCConfig().max_steps   # quick mode: 3, enough to run the loop
 CEM = notebook.notebook_cem(QUICK)
 mpc = MPCConfig(planner="cem", max_steps=MAX_STEPS, cem=CEM)
-adapt_cfg = AdaptConfig()   # the library's default adaptation (preset predlast+enclast)
+adapt_cfg = AdaptConfig()   # the library's default adaptation (preset predlast+enclast, train norm)
+norm_cfg = AdaptConfig(preset="norm-only")   # no weight adapted: only the BatchNorm statistics follow
 nm = notebook.notebook_model(QUICK)
 model, _ = load_checkpoint(nm.checkpoint)
 print("model:", nm.source)
@@ -67,7 +70,8 @@ runs = {}
 for shift in SHIFT_LIST:
     problems = notebook.notebook_problems(nm, EPISODES, shift=shift)
     runs[shift] = {"frozen": collect_records(model, problems, mpc),
-                   "adapted": collect_records(model, problems, mpc, make_adapter_factory(adapt_cfg)(model, len(problems)))}
+                   "adapted": collect_records(model, problems, mpc, make_adapter_factory(adapt_cfg)(model, len(problems))),
+                   "norm-only": collect_records(model, problems, mpc, make_adapter_factory(norm_cfg)(model, len(problems)))}
 
 # %%
 rows = [{"shift": s, **r} for s, res in runs.items() for r in reports.summary_rows(res)]
@@ -114,7 +118,7 @@ figures.plot_cumulative(shape_runs, MAX_STEPS, "Unseen shape I: success vs MPC s
 # when they are in `results/`. The `target` column is the adaptation issue's target for that row.
 
 # %%
-for md in notebook.result_tables("adaptation_*.md"):
+for md in notebook.result_tables("norm/adaptation_*.md"):
     display(Markdown(f"**{md.stem}**\n\n" + md.read_text()))
     if md.with_suffix(".png").exists():
         display(Image(filename=str(md.with_suffix(".png"))))

@@ -3,7 +3,7 @@
 # (`predlast+enclast`, the project's defaults), seeds 0-2 x 50, 20 MPC steps, GD, shipped checkpoints.
 # The paper's loop with eval norm (today's) is in results/pusht/*_gd.json and results/pushobj/turn0.5_*_gd.json,
 # on the same episodes. Usage: bash results/norm/run.sh [queue]  (queues 1 and 2 run on one core each)
-# Table: python -m adajepa_mini tables adaptation results/norm/table.md results/norm/*_gd.json --clean results/norm/pusht_clean_gd.json
+# Table: python -m adajepa_mini tables adaptation results/norm/adaptation_norm.md results/norm/*_gd.json --clean results/norm/pusht_clean_gd.json
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 run() { .venv/bin/python -m adajepa_mini --threads 1 compare --planner gd --episodes 50 --seeds 0,1,2 --batch 50 \
