@@ -18,10 +18,10 @@ from tqdm.auto import tqdm
 
 from .checkpoint import load_checkpoint, trained_env
 from .data import ENVS, GOAL_FILTER_RANGES, Goal, TooFewGoals, load_goal_split, sample_goals
-from .envs import PLANNING_OBJECTIVES, SHAPES, PushObjEnv, wrap_angle
+from .envs import PLANNING_OBJECTIVES, SHAPES, SHIFTS, PushObjEnv, wrap_angle
 from .envs.layouts import EVAL_MAZES, evaluation_tasks
 from .envs.shifts import check_shift
-from .mpc import EpisodeRecord, MPCConfig, Problem, StepEvent, run_episodes
+from .mpc import EpisodeRecord, MPCConfig, Problem, ShiftSwitch, StepEvent, run_episodes
 from .oracle import MAZE_COSTS, OracleConfig, run_oracle
 from .reports import save_cumulative_plot
 from .result_files import check_result_output, write_result
@@ -86,6 +86,10 @@ class EvalConfig:
     """visual shift of the evaluation env (pushobj)"""
     shift_level: float | None = None
     """shift strength (None: the paper's level; pushobj)"""
+    shift_at: int = 0
+    """MPC step at which the shift switches on, in [0, max_steps - 1] (0: from the start; needs a shift;
+    pushobj): step K is the first to plan on a shifted observation and a shifted goal frame (the goal is
+    re-rendered under the shift then; see ``mpc.ShiftSwitch``)"""
     maze: str = "medium"
     """pointmaze goals: medium (medium maze: two open cells more than 3 apart) or heldout (the 5 held-out 8x8
     layouts, goal 3-5 cells away by BFS, balanced over them)"""
@@ -122,10 +126,16 @@ class EvalConfig:
     def validate(self) -> "EvalConfig":
         """Check every option before any work (one ValueError naming the option, the value and what is
         allowed), including options the planner ignores; returns self."""
+        if self.env == "pointmaze":
+            check_unused(self, ["shift_at"], "with env 'pointmaze' (it has no visual shift; its shifts are "
+                         "mass_scale and damping_scale)")
         check_env_options(self, ["shape", "shift", "shift_level", "data", "goal_offset", *GOAL_FILTERS],
                           "its goals come from the maze's goal generator")
         check_choice("shape", self.shape, SHAPES, kind="shape")
         check_shift(self.shift, self.shift_level)
+        if self.shift is None:
+            check_unused(self, ["shift_at"], f"without a shift (it is the step the shift switches on at; pass "
+                         f"shift, one of {', '.join(SHIFTS)})")
         planner = check_choice("mpc.planner", self.mpc.planner, PLANNERS, kind="planner")
         if planner == "oracle":  # knobs the planner ignores first: their own checks would mislead
             check_unused(self, ["batch"], "with planner 'oracle' (it plans one episode at a time)")
@@ -134,10 +144,14 @@ class EvalConfig:
             check_choice("oracle_maze_cost", self.oracle_maze_cost, MAZE_COSTS, kind="maze cost")
             check_unused(self.mpc, ["cost_mode", "alpha", "cem", "gd"],
                          "with planner 'oracle' (it plans with the simulator, not the latent cost)", "mpc.")
+            check_unused(self, ["shift_at"], "with planner 'oracle' (it plans with the simulator and never "
+                         "sees a frame)")
         else:
             check_unused(self, ["oracle_maze_cost"], f"with planner {planner!r} (it is the oracle's)")
             check_unused(self.mpc, ["gd" if planner == "cem" else "cem"], f"with planner {planner!r}", "mpc.")
         self.mpc.validate("mpc.", planners=PLANNERS)
+        if self.shift is not None:
+            self.shift_at = ShiftSwitch(self.shift_at, self.shift, self.shift_level).check(self.mpc.max_steps).at
         if planner == "oracle":
             check_unused(self, ["device"], "with planner 'oracle' (it plans with the simulator, on the CPU)")
         resolve_device(self.device)
@@ -163,12 +177,20 @@ class EvalConfig:
                              f"got {self.out!r}")
         return self
 
+    def switch(self) -> ShiftSwitch | None:
+        """The episodes' :class:`~adajepa_mini.mpc.ShiftSwitch` (None: no shift, or the shift from the start,
+        built into the env as always)."""
+        if self.shift is None or self.shift_at == 0:
+            return None
+        return ShiftSwitch(at=self.shift_at, shift=self.shift, level=self.shift_level).check(self.mpc.max_steps)
+
     def title(self) -> str:
         """What the episodes face, for plot titles: shape / shift, or maze / dynamics shift, and the planner."""
         if self.env == "pointmaze":
             what = maze_setting(asdict(self))
         else:
             what = f"{self.shape}{' / ' + self.shift if self.shift else ''}"
+            what += f" from step {self.shift_at}" if self.shift and self.shift_at else ""
         return f"{what}, {self.mpc.planner.upper()}"
 
     def to_dict(self) -> dict[str, Any]:
@@ -229,10 +251,11 @@ def make_problems(cfg: EvalConfig, data: str | None, physics: dict[str, Any] | N
                 raise
             option = next(name for name, arg in GOAL_FILTERS.items() if filters[arg])
             raise TooFewGoals(f"{option}: {e} (goals from {data})") from e
+        switch = cfg.switch()  # a shift from step K > 0: the env starts clean and switches then
         for i, g in enumerate(goals):
-            env = PushObjEnv(shape=g.shape, shift=cfg.shift, shift_level=cfg.shift_level, image_size=image_size,
-                             **physics)
-            problems.append(Problem(seed=seed, index=i, goal=g, env=env))
+            env = PushObjEnv(shape=g.shape, shift=None if switch else cfg.shift,
+                             shift_level=None if switch else cfg.shift_level, image_size=image_size, **physics)
+            problems.append(Problem(seed=seed, index=i, goal=g, env=env, switch=switch and replace(switch)))
     return problems
 
 

@@ -3,6 +3,7 @@
 Each MPC step: encode the last <= 3 real frames and the goal, plan H model steps (CEM or GD) from a
 warm start, execute the first model step (5 env actions), check success on the true state, record the
 latent prediction error of the executed chunk, and (optionally) let an adapter update the model.
+A :class:`ShiftSwitch` on a problem switches a visual shift on at an MPC step (``evaluate --shift-at``).
 ``run_episodes`` is a generator that yields a :class:`StepEvent` after every MPC step, so notebooks
 and the viewer can watch episodes as they run; :func:`collect_records` just drains it.
 """
@@ -17,9 +18,10 @@ import torch
 
 from .data import FRAMESKIP, Goal, proprio_from_states
 from .envs import wrap_angle
+from .envs.shifts import check_shift
 from .planning import (CEM_RANGES, COST_MODES, GD_RANGES, PLANNERS, CEMConfig, GDConfig, LatentCost, PlanResult,
                        make_planner, warm_start)
-from .validation import check_choice, check_number
+from .validation import check_choice, check_number, range_text
 
 MPC_RANGES = {"max_steps": (1, 1000), "alpha": (0.0, 1000.0)}
 """closed ranges of the MPC settings (the planners' own: ``planning.CEM_RANGES``, ``planning.GD_RANGES``)"""
@@ -84,6 +86,37 @@ class MPCConfig:
 
 
 @dataclass
+class ShiftSwitch:
+    """A visual shift that switches on during an episode (``evaluate --shift-at``, the viewer's Shift now).
+
+    The camera changes for the observation and the goal alike: MPC step ``at`` is the first to plan on a
+    shifted observation *and* a shifted goal frame. The env switches (``PushObjEnv.set_shift``) just before
+    step ``at - 1`` executes its chunk, so the frame that chunk returns is the first shifted one, and the
+    goal frame is re-rendered from the goal state under the shift right after it (the frames of the
+    history before it stay as they were seen). ``at`` 0 switches before the reset: the same episode as an
+    env built with the shift. Only PushObj has visual shifts.
+    """
+
+    at: int
+    """the first MPC step that plans on shifted frames (>= 0)"""
+    shift: str | None
+    """the shift switched on (``envs.SHIFTS``; None switches the camera back to clean)"""
+    level: float | None = None
+    """its ``shift_level`` (None: the paper's level)"""
+
+    def check(self, max_steps: int | None = None) -> "ShiftSwitch":
+        """Check the step (in [0, max_steps - 1] when given), the shift and its level; returns self."""
+        hi = None if max_steps is None else max_steps - 1
+        why = "" if hi is None else f" (the MPC steps of an episode of max_steps {max_steps})"
+        try:
+            self.at = check_number("shift_at", self.at, 0, hi, integer=True)
+        except ValueError:
+            raise ValueError(f"shift_at must be an integer in {range_text(0, hi)}{why}, got {self.at!r}") from None
+        self.level = check_shift(self.shift, self.level)
+        return self
+
+
+@dataclass
 class Problem:
     """One episode to solve: which seed/index it belongs to, the goal and the env to run it in."""
 
@@ -92,6 +125,9 @@ class Problem:
     goal: Goal
     env: Any
     """a PushObjEnv or PointMazeEnv (``envs.goal_env.GoalEnv``), reset to the start with the goal set"""
+    switch: ShiftSwitch | None = None
+    """a visual shift that switches on at an MPC step (PushObj only). ``run_episodes`` reads it at every
+    step, so a caller may set it between two steps of a running episode (the viewer does)."""
 
 
 @dataclass
@@ -190,8 +226,27 @@ def episode_generator(seed: int, index: int) -> torch.Generator:
     return torch.Generator().manual_seed(int(np.random.SeedSequence([seed, index, 17]).generate_state(1)[0]))
 
 
+def switch_shift(p: Problem) -> None:
+    """Switch the problem's env to its :attr:`Problem.switch` shift (a ValueError for an env without visual
+    shifts, e.g. PointMaze)."""
+    if not hasattr(p.env, "set_shift"):
+        raise ValueError(f"shift_at: {type(p.env).__name__} has no visual shift to switch on (only PushObj has "
+                         "visual shifts)")
+    p.env.set_shift(p.switch.shift, p.switch.level)
+
+
+def switches_at(p: Problem, step: int) -> bool:
+    """Whether the problem's shift switches on at MPC step ``step`` (see :class:`ShiftSwitch`)."""
+    return p.switch is not None and p.switch.at == step
+
+
 def start_episode(p: Problem) -> LiveEpisode:
-    """Reset the problem's env to its start (seeded by seed and index) and open the episode's record."""
+    """Reset the problem's env to its start (seeded by seed and index) and open the episode's record; a
+    :attr:`Problem.switch` at step 0 switches the shift on first."""
+    if p.switch is not None:
+        p.switch.check()
+        if p.switch.at == 0 or not hasattr(p.env, "set_shift"):
+            switch_shift(p)  # at 0: before the reset; an env without visual shifts: refused now, not at step at
     env_seed = int(np.random.SeedSequence([p.seed, p.index]).generate_state(1)[0])
     obs, info = p.env.reset(seed=env_seed, options={"state": p.goal.start_state, "goal_state": p.goal.goal_state})
     rec = EpisodeRecord(seed=p.seed, index=p.index, shape=p.goal.shape, start_state=p.goal.start_state.tolist(),
@@ -219,7 +274,8 @@ def run_episodes(model: Any, problems: list[Problem], cfg: MPCConfig, adapter: A
 
     ``model`` is the (frozen, eval-mode) world model; with an ``adapter``, planning uses
     ``adapter.model_for(ids)`` and every executed transition is passed to ``adapter.observe``.
-    ``stop`` (optional, e.g. a ``threading.Event``) ends the episodes early when set.
+    ``stop`` (optional, e.g. a ``threading.Event``) ends the episodes early when set. A problem's
+    :attr:`Problem.switch` switches its env's visual shift on at that MPC step, goal frame included.
     """
     planner = cfg.validate().make_planner()
     if problems:  # cost_mode / alpha left None: the task's objective (all problems of a batch share the env)
@@ -249,8 +305,13 @@ def run_episodes(model: Any, problems: list[Problem], cfg: MPCConfig, adapter: A
             executed = model.normalize_actions(raw.reshape(len(eps), -1))
         observations, transitions = [], []
         for k, e in enumerate(eps):
+            shifting = switches_at(e.problem, t + 1)  # this chunk's frame is the first step t + 1 plans on
+            if shifting:
+                switch_shift(e.problem)
             for a in raw[k].cpu().numpy():
                 obs, _, _, _, info = e.problem.env.step(a)
+            if shifting:  # the camera changes for the goal too
+                e.goal_pixels = e.problem.env.render_state(e.problem.goal.goal_state)
             observations.append(obs)
             transitions.append({"pixels": (e.pixels[-1], obs["pixels"]), "proprio": (e.proprio[-1], obs["proprio"]),
                                 "action": executed[k].cpu()})

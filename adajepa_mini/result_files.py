@@ -213,8 +213,9 @@ def read_result(path: str | Path, episodes: bool = False, kind: str | None = Non
 def command_of(config: dict) -> str:
     """The ``evaluate`` command that makes a result of this config (its ``--out`` aside)."""
     parts = ["python -m adajepa_mini evaluate"]
-    for key in ("checkpoint", "data", "env", "shape", "shift", "shift_level", "planner", "episodes", "max_steps"):
-        if config.get(key) is not None:
+    for key in ("checkpoint", "data", "env", "shape", "shift", "shift_level", "shift_at", "planner", "episodes",
+                "max_steps"):
+        if config.get(key) is not None and (key != "shift_at" or config[key]):  # shift_at 0: the default
             parts.append(f"--{key.replace('_', '-')} {config[key]}")
     parts.append("--seeds " + ",".join(str(s) for s in config["seeds"]))
     adapt = config.get("adapt") or {}

@@ -131,10 +131,11 @@ def err_span(curve: list) -> str:
 
 
 def setting_of(cfg: dict) -> str:
-    """``T (clean)``, ``T / blur 7``, ``PointMaze medium / damping 50``, ..."""
+    """``T (clean)``, ``T / blur 7``, ``T / dark 0.5 from step 5``, ``PointMaze medium / damping 50``, ..."""
     if cfg.get("env") == "pointmaze":
         return maze_setting(cfg)
     level = f" {cfg['shift_level']:g}" if cfg.get("shift_level") is not None else ""
+    level += f" from step {cfg['shift_at']}" if cfg.get("shift_at") else ""
     return cfg["shape"] + (f" / {cfg['shift']}{level}" if cfg.get("shift") else " (clean)")
 
 

@@ -138,6 +138,8 @@ OTHER_CASES = [  # (command + fixed args, the flag's args, the flag the message 
     ("evaluate", ["--shift-level", "3"], "--shift-level"), ("evaluate", ["--shift", "red_block", "--shift-level", "3"],
                                                              "--shift-level"),
     ("evaluate", ["--shift", "blur", "--shift-level", "1e9"], "--shift-level"),
+    ("evaluate", ["--shift-at", "3"], "--shift-at"), ("evaluate", ["--shift", "dark", "--shift-at", "20"], "--shift-at"),
+    ("evaluate --env pointmaze", ["--shift-at", "2"], "--shift-at"), ("compare", ["--shift-at", "2"], "--shift-at"),
     ("evaluate", ["--batch", "1000", "--cem-samples", "1000"], "--batch"),
     ("evaluate", ["--cem-topk", "300"], "--cem-topk"),
     ("compare", ["--grid", "lr_scale=1,3", "--lr-scale", "2"], "--grid"),

@@ -190,3 +190,26 @@ def test_shifts_leave_the_state_untouched(shift):
 def test_bad_shift_level_is_refused():
     with pytest.raises(ValueError, match="shift_level"):
         PushObjEnv(shift="snp1", shift_level=float("nan"))
+
+
+@pytest.mark.parametrize("shift,level", [("dark", 0.3), ("red_anchor", None), ("snp5", None), ("blur", 4.0)])
+def test_set_shift_switches_the_camera_like_an_env_built_with_it(shift, level):
+    """``set_shift`` on a clean env renders as an env built with the shift (same RNG stream), and back."""
+    env = PushObjEnv("T", image_size=64)
+    env.reset(seed=0, options={"state": STATE})
+    env.set_shift(shift, level)
+    built = PushObjEnv("T", shift=shift, shift_level=level, image_size=64)
+    built.reset(seed=0, options={"state": STATE})
+    env.np_random, built.np_random = np.random.default_rng(7), np.random.default_rng(7)
+    assert np.array_equal(env.render_state(STATE), built.render_state(STATE))
+    env.set_shift(None)
+    assert np.array_equal(env.render_state(STATE), env.render_state(STATE, clean=True))
+
+
+def test_set_shift_refuses_bad_values_and_changes_nothing():
+    env = PushObjEnv("T", shift="dark")
+    for args, match in ((("fog",), "valid shifts"), (("dark", 2.0), r"shift_level for 'dark' .*\[0, 1\]"),
+                        (("red_block", 0.5), "needs a pixel shift")):
+        with pytest.raises(ValueError, match=match):
+            env.set_shift(*args)
+        assert (env.shift, env.shift_level) == ("dark", 0.5)

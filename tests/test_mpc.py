@@ -8,7 +8,7 @@ import pytest
 from adajepa_mini.data import sample_goals
 from adajepa_mini.envs import PushObjEnv
 from adajepa_mini.evaluation import EvalConfig, cumulative_success, evaluate, wilson_interval
-from adajepa_mini.mpc import MPCConfig, Problem, collect_records, run_episodes
+from adajepa_mini.mpc import MPCConfig, Problem, ShiftSwitch, collect_records, run_episodes
 from adajepa_mini.oracle import OracleConfig, run_oracle
 from adajepa_mini.planning import CEMConfig, GDConfig
 
@@ -116,3 +116,94 @@ def test_wilson_interval_and_cumulative_success():
     recs = [EpisodeRecord(0, i, "T", [0] * 7, [0] * 7, success=s, mpc_steps=m)
             for i, (s, m) in enumerate([(True, 1), (True, 3), (False, 4)])]
     assert cumulative_success(recs, 4).tolist() == pytest.approx([1 / 3, 1 / 3, 2 / 3, 2 / 3])
+
+
+# ------------------------------------------------------------------------------ a shift that switches on mid-episode
+def _shift_run(model, goal, switch, max_steps=4):
+    p = Problem(0, 0, goal, PushObjEnv(goal.shape), switch=switch)
+    return list(run_episodes(model, [p], replace(SMALL, max_steps=max_steps)))
+
+
+def test_shift_at_k_changes_the_frames_and_the_goal_from_step_k_on(setup):
+    """Step K is the first to plan on a shifted frame and goal: event t carries the frame of time t + 1 (the one
+    step t + 1 plans on), clean before K and dark from K on; the goal frame follows; before K the episode is the
+    clean one, and the frame of time K surprises the model (its prediction error changes)."""
+    _, ds, model = setup
+    goal = sample_goals(ds["test"], 1, seed=2)[0]
+    goal.goal_state = goal.goal_state.copy()
+    goal.start_state = goal.start_state.copy()
+    k = 2
+    shifted, clean = _shift_run(model, goal, ShiftSwitch(at=k, shift="dark")), _shift_run(model, goal, None)
+    camera, dark = PushObjEnv(goal.shape), PushObjEnv(goal.shape, shift="dark")
+    assert len(shifted) == 4
+    for ev in shifted:
+        state = np.array(ev.episodes[0].steps[ev.step].state)  # (the record grows after the event)
+        frame, goal_frame = ev.observations[0]["pixels"], ev.goal_pixels[0]
+        on = ev.step + 1 >= k
+        assert np.array_equal(frame, (dark if on else camera).render_state(state)), ev.step
+        assert np.array_equal(frame, camera.render_state(state)) == (not on), ev.step
+        assert np.array_equal(goal_frame, (dark if on else camera).render_state(goal.goal_state)), ev.step
+    a, b = shifted[-1].episodes[0].steps, clean[-1].episodes[0].steps
+    assert [s.state for s in a[:k]] == [s.state for s in b[:k]]  # steps < K plan on clean frames: the clean run's
+    assert [s.pred_error for s in a[:k - 1]] == [s.pred_error for s in b[:k - 1]]
+    assert a[k - 1].pred_error != b[k - 1].pred_error  # the chunk of step K - 1 returned the first dark frame
+
+
+def test_shift_at_0_is_the_env_built_with_the_shift(setup):
+    _, ds, model = setup
+    goal = sample_goals(ds["test"], 1, seed=2)[0]
+    switched = _shift_run(model, goal, ShiftSwitch(at=0, shift="snp5"), max_steps=2)
+    built = list(run_episodes(model, [Problem(0, 0, goal, PushObjEnv(goal.shape, shift="snp5"))],
+                              replace(SMALL, max_steps=2)))
+    for x, y in zip(switched, built):
+        assert np.array_equal(x.observations[0]["pixels"], y.observations[0]["pixels"])
+        assert np.array_equal(x.goal_pixels[0], y.goal_pixels[0])
+        assert x.episodes[0].steps[x.step].pred_error == y.episodes[0].steps[y.step].pred_error
+
+
+def test_evaluate_shift_at_builds_clean_envs_that_switch_and_records_it(setup, tmp_path):
+    root, ds, model = setup
+    from adajepa_mini.checkpoint import save_checkpoint
+    from adajepa_mini.evaluation import make_problems
+    from adajepa_mini.result_files import command_of
+    from adajepa_mini.tables import setting_of
+
+    ckpt = tmp_path / "m.pt"
+    save_checkpoint(ckpt, model, dataset={"path": str(root / "data")})
+    cfg = EvalConfig(checkpoint=str(ckpt), shift="dark", shift_at=1, episodes=2, seeds=(0,), mpc=MPCConfig(max_steps=2))
+    probs = make_problems(cfg.validate(), str(root / "data"), physics={})
+    assert all(p.env.shift is None and p.switch == ShiftSwitch(1, "dark", 0.5) for p in probs)
+    assert probs[0].switch is not probs[1].switch  # each episode its own (the viewer changes one mid-run)
+    r = evaluate(cfg, progress=False)
+    assert r["config"]["shift_at"] == 1 and r["config"]["shift"] == "dark"
+    assert setting_of(r["config"]) == "T / dark from step 1" and "from step 1" in cfg.title()
+    assert "--shift-at 1" in command_of(r["config"]) and "--shift-at" not in command_of({**r["config"], "shift_at": 0})
+    assert make_problems(replace(cfg, shift_at=0).validate(), str(root / "data"), physics={})[0].env.shift == "dark"
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    ({"shift_at": 3}, r"shift_at=3 has no effect without a shift .*valid|one of blur, snp1"),
+    ({"shift": "dark", "shift_at": 20}, r"shift_at must be an integer in \[0, 19\] .*max_steps 20.*got 20"),
+    ({"shift": "dark", "shift_at": 5, "mpc": MPCConfig(max_steps=5)}, r"in \[0, 4\].*got 5"),
+    ({"shift": "dark", "shift_at": -1}, r"in \[0, 19\].*got -1"),
+    ({"shift": "dark", "shift_at": 2.0}, r"shift_at must be an integer"),
+    ({"shift": "dark", "shift_at": True}, r"shift_at must be an integer"),
+    ({"env": "pointmaze", "shift_at": 3}, r"shift_at=3 has no effect with env 'pointmaze' \(it has no visual shift"),
+    ({"shift": "dark", "shift_at": 3, "mpc": MPCConfig(planner="oracle")}, r"shift_at=3 has no effect with planner "
+                                                                           r"'oracle'"),
+])
+def test_bad_shift_at_is_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        EvalConfig(checkpoint="x", **kwargs).validate()
+
+
+def test_a_shift_switch_on_pointmaze_is_refused_before_the_first_step(tiny_maze_world, tmp_path):
+    from adajepa_mini.envs import PointMazeEnv
+    from adajepa_mini.evaluation import maze_problems
+
+    _, model = tiny_maze_world(tmp_path)
+    p = maze_problems(EvalConfig(env="pointmaze", episodes=1, seeds=(0,), mpc=MPCConfig(planner="oracle")))[0]
+    assert isinstance(p.env, PointMazeEnv)
+    p.switch = ShiftSwitch(2, "dark")
+    with pytest.raises(ValueError, match="PointMazeEnv has no visual shift"):
+        next(run_episodes(model, [p], SMALL))

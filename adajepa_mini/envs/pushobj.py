@@ -175,12 +175,24 @@ class PushObjEnv(GoalEnv):
         })
         self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.goal_state: np.ndarray | None = None
+        self._local_polys = np.stack(self.shape.polygons)  # (boxes, 4, 2)
+        self.set_shift(shift, self.shift_level)
+        self._build_space()
+
+    def set_shift(self, shift: str | None, shift_level: float | None = None) -> None:
+        """Switch the visual shift (None: clean camera) for every frame rendered from now on.
+
+        Checked as in the constructor (an unknown shift or a bad level raises a ValueError and changes
+        nothing). Frames already returned keep their look; the physics and the RNG are untouched. A colour
+        shift recolours the objects (and the anchor of the background), a pixel shift post-processes each
+        frame. ``mpc.run_episodes`` uses it to switch a shift on at an MPC step (``evaluate --shift-at``).
+        """
+        level = check_shift(shift, shift_level)
+        self.shift, self.shift_level = shift, level
         self._colours = {"block": BLOCK_COLOUR, "agent": AGENT_COLOUR, "anchor": ANCHOR_COLOUR}
         if shift in COLOUR_SHIFTS:
             self._colours[shift.removeprefix("red_")] = RED
-        self._local_polys = np.stack(self.shape.polygons)  # (boxes, 4, 2)
         self._background = self._draw_background()
-        self._build_space()
 
     # ----------------------------------------------------------------- physics
     @property
