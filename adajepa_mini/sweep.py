@@ -29,23 +29,22 @@ significant digits, no per-step ``state``); committed folders fold ``archive/`` 
 (:mod:`adajepa_mini.packs`), read the same way. A cell missing from ``cells/`` (a fresh checkout, another
 machine) whose archived fn and spec match is restored from there instead of computed, so a grid too big for
 one sitting accumulates across machines.
+
+The pool and Ray executors are :mod:`adajepa_mini.sweep_executors`, the records on disk (cell files, the
+archive, reuse) :mod:`adajepa_mini.sweep_records`; their public names are re-exported here.
 """
 from __future__ import annotations
 
 import argparse
 import contextlib
 import fnmatch
-import gzip
 import importlib
 import json
-import multiprocessing
 import os
 import re
-import signal
 import sys
 import time
 import traceback
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator
@@ -54,17 +53,16 @@ from tqdm.auto import tqdm
 
 from . import settings
 from .config_cli import value_parser
-from .packs import is_archived, packed_record, packed_records
-from .storage import atomic_write_bytes, atomic_write_json, check_writable_output, round_floats
+from .packs import is_archived
+from .storage import atomic_write_json
+from .sweep_executors import RAY_HINT, import_ray, local_outcomes, ray_outcomes
+from .sweep_records import (ARCHIVE_DIGITS, ARCHIVE_DROP, SUMMARY_FORMAT, check_reuse, is_sweep_dir,  # noqa: F401
+                            open_sweep_dir, read_record, reusable_records, slim_result, write_archive)
 from .validation import check_choice, check_number
 
 EXECUTORS = ("local", "ray")
-SUMMARY_FORMAT = "adajepa_mini.sweep"
 CELL_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._=,+-]{0,199}")
 """a cell id: a file name (letters, digits and ``._=,+-``, at most 200 characters)"""
-RAY_HINT = "pip install 'adajepa-mini[ray]' (or pip install ray)"
-ARCHIVE_DIGITS, ARCHIVE_DROP = 4, ("state",)
-"""an archived result: floats to 4 significant digits, without the per-step simulator states (bulky traces)"""
 
 
 @dataclass(frozen=True)
@@ -143,159 +141,9 @@ def _attempt(cell: Cell, threads: int) -> dict[str, Any]:
     return {**out, "wall_s": round(time.perf_counter() - t0, 3)}
 
 
-def _ignore_sigint() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the parent, which ends the workers
-
-
-def _pool_context(modules: list[str]) -> multiprocessing.context.BaseContext:
-    """Fresh worker processes, not forks of the caller (its threads and state stay its own): forked from a
-    forkserver that imported torch, this module and the cells' ``modules`` once per calling process, where
-    there is one (spawning imports them again in every worker, seconds each on a loaded machine), else
-    spawned. Scripts that run a sweep need the usual ``if __name__ == "__main__":`` guard."""
-    if "forkserver" not in multiprocessing.get_all_start_methods():
-        return multiprocessing.get_context("spawn")
-    ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload([__name__, *modules])  # no effect once this process's forkserver runs
-    return ctx
-
-
-def _local_outcomes(todo: list[Cell], threads: int, workers: int) -> Iterator[tuple[Cell, dict]]:
-    """(cell, outcome) as each finishes on a pool of ``workers`` fresh processes."""
-    if not todo:
-        return
-    modules = sorted({c.fn.partition(":")[0] for c in todo})
-    pool = ProcessPoolExecutor(workers, mp_context=_pool_context(modules), initializer=_ignore_sigint)
-    try:
-        futures = {pool.submit(_attempt, c, threads): c for c in todo}
-        for f in as_completed(futures):
-            try:
-                outcome = f.result()
-            except Exception as e:  # the worker died (killed, out of memory): a failed cell
-                outcome = {"error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}
-            yield futures[f], outcome
-    except BaseException:  # interrupted: end the running cells too (Python 3.11 has no terminate_workers)
-        for p in list((getattr(pool, "_processes", None) or {}).values()):
-            p.terminate()
-        pool.shutdown(wait=True, cancel_futures=True)
-        raise
-    pool.shutdown()
-
-
-def _import_ray() -> Any:
-    try:
-        import ray
-    except ImportError as e:
-        raise ImportError(f"executor 'ray' needs Ray, which is not installed: {RAY_HINT}") from e
-    return ray
-
-
-def _ray_outcomes(todo: list[Cell], threads: int, address: str | None) -> Iterator[tuple[Cell, dict]]:
-    """(cell, outcome) as each finishes on Ray: each cell a task asking for ``threads`` CPUs (and a GPU if it
-    needs one). Uses this process's Ray connection if there is one, else ``ray.init(address)``."""
-    if not todo:
-        return
-    ray = _import_ray()
-    started = not ray.is_initialized()
-    if started:
-        ray.init(address=address)
-    task = ray.remote(_attempt)
-    refs = {task.options(num_cpus=threads, num_gpus=1 if c.gpu else 0).remote(c, threads): c for c in todo}
-    pending = list(refs)
-    try:
-        while pending:
-            (ref,), pending = ray.wait(pending, num_returns=1)
-            try:
-                outcome = ray.get(ref)
-            except Exception as e:  # the task's worker or node died: a failed cell
-                outcome = {"error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}
-            yield refs[ref], outcome
-    except BaseException:
-        for ref in pending:
-            ray.cancel(ref, force=True)
-        raise
-    finally:
-        if started:
-            ray.shutdown()
-
-
-def _is_sweep_dir(path: Path) -> bool:
-    """Empty, or a sweep's: it has ``cells/``, or the ``summary.json`` a sweep writes (a fresh checkout of a
-    committed results folder, whose cells are not committed)."""
-    if not any(path.iterdir()) or (path / "cells").is_dir():
-        return True
-    try:
-        return json.loads((path / "summary.json").read_text()).get("format") == SUMMARY_FORMAT
-    except (OSError, ValueError, AttributeError):
-        return False
-
-
-def _recorded(path: Path) -> dict | None:
-    """A cell file's record (``cells/<id>.json`` or ``archive/<id>.json.gz``), or None when it cannot be read
-    (then the cell runs again). An archive record that is not loose is read from ``archive.json.xz``
-    (:mod:`adajepa_mini.packs`)."""
-    if path.suffix == ".gz" and not path.exists():
-        record = packed_record(path)
-        return record if isinstance(record, dict) and "result" in record else None
-    try:
-        data = path.read_bytes()
-        record = json.loads(gzip.decompress(data) if path.suffix == ".gz" else data)
-    except (OSError, ValueError, EOFError):
-        return None
-    return record if isinstance(record, dict) and "result" in record else None
-
-
 def _record_of(record: dict | None, cell: Cell) -> bool:
     """Whether ``record`` is a finished record of ``cell`` (its fn and spec)."""
     return record is not None and record.get("fn") == cell.fn and record.get("spec") == cell.spec
-
-
-def slim_result(result: Any) -> Any:
-    """What the archive keeps of a result: every float to ``ARCHIVE_DIGITS`` significant digits, every dict
-    key in ``ARCHIVE_DROP`` (per-step simulator states) left out; success flags, counts and step numbers exact."""
-    if isinstance(result, dict):
-        return {k: slim_result(v) for k, v in result.items() if k not in ARCHIVE_DROP}
-    if isinstance(result, list):
-        return [slim_result(v) for v in result]
-    return round_floats(result, ARCHIVE_DIGITS)
-
-
-def _write_archive(path: Path, record: dict) -> None:  # sorted keys, mtime 0: the same record, the same bytes
-    data = json.dumps({**record, "result": slim_result(record["result"]), "archived": True}, sort_keys=True)
-    atomic_write_bytes(path, gzip.compress(data.encode(), mtime=0))
-
-
-def _reusable(dirs: list[str | Path]) -> dict[str, tuple[Path, dict]]:
-    """fn and spec (canonical JSON) -> (file, record) of every finished cell in the sweep directories ``dirs``
-    (``cells/`` first, then ``archive/``; the first one found wins); a directory that does not exist is a
-    ValueError, one without either gives none."""
-    found: dict[str, tuple[Path, dict]] = {}
-    for d in check_reuse(dirs):
-        for path in [*sorted((Path(d) / "cells").glob("*.json")), *sorted((Path(d) / "archive").glob("*.json.gz"))]:
-            record = None if path.name.endswith(".error.json") else _recorded(path)
-            if record is not None and isinstance(record.get("fn"), str):
-                found.setdefault(json.dumps([record["fn"], record.get("spec")], sort_keys=True), (path, record))
-        for cid, record in sorted(packed_records(d).items()):  # then the archive pack, after the loose files
-            if isinstance(record, dict) and "result" in record and isinstance(record.get("fn"), str):
-                found.setdefault(json.dumps([record["fn"], record.get("spec")], sort_keys=True),
-                                 (Path(d) / "archive" / f"{cid}.json.gz", record))
-    return found
-
-
-def check_reuse(dirs: list[str | Path] | None) -> list[Path]:
-    """The ``reuse`` sweep directories as Paths; a ValueError for one that is not a directory (checked before
-    anything is written, so a refused run leaves nothing behind)."""
-    for d in dirs or []:
-        if not Path(d).is_dir():
-            raise ValueError(f"reuse: {str(d)!r} is not a directory (give sweep directories such as results/NAME)")
-    return [Path(d) for d in dirs or []]
-
-
-def open_sweep_dir(out_dir: str | Path) -> Path:
-    """``out_dir`` with its ``cells/`` created, after refusing a path that is neither empty nor a sweep's."""
-    out = check_writable_output(out_dir, "directory", overwrite=True, is_ours=_is_sweep_dir, what="sweep directory",
-                                option="out_dir")
-    (out / "cells").mkdir(parents=True, exist_ok=True)
-    return out
 
 
 def unfinished(cells: list[Cell], out_dir: str | Path, only: str | None = None) -> list[Cell]:
@@ -304,7 +152,7 @@ def unfinished(cells: list[Cell], out_dir: str | Path, only: str | None = None) 
     out = Path(out_dir)
 
     def done(c: Cell) -> bool:
-        return any(_record_of(_recorded(out / sub / f"{c.id}{ext}"), c)
+        return any(_record_of(read_record(out / sub / f"{c.id}{ext}"), c)
                    for sub, ext in (("cells", ".json"), ("archive", ".json.gz")))
     return [c for c in check_cells(cells) if (only is None or fnmatch.fnmatchcase(c.id, only)) and not done(c)]
 
@@ -313,6 +161,105 @@ def default_workers(n_cells: int, threads: int) -> int:
     """Local pool size: one worker per ``threads`` cores this process may use, at most one per cell."""
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     return max(1, min(n_cells, cores // threads))
+
+
+def _check_options(cells: list[Cell], executor: str, workers: int | None, ray_address: str | None,
+                   threads: int | None, only: str | None) -> tuple[list[Cell], int | None, int]:
+    """:func:`run_sweep`'s arguments checked before any work: (the checked grid, workers, threads)."""
+    check_choice("executor", executor, EXECUTORS, kind="executor")
+    if executor == "ray" and workers is not None:
+        raise ValueError("workers: applies to executor 'local'; Ray runs as many cells at once as the cluster's "
+                         "CPUs allow (set threads to give each cell more)")
+    if executor == "local" and ray_address is not None:
+        raise ValueError(f"ray_address={ray_address!r} needs executor 'ray' (valid executors: {', '.join(EXECUTORS)})")
+    threads = settings.resolve_threads(threads)
+    if workers is not None:
+        workers = check_number("workers", workers, 1, None, integer=True)
+    cells = check_cells(cells)
+    if only is not None and not any(fnmatch.fnmatchcase(c.id, only) for c in cells):
+        raise ValueError(f"only={only!r} matches none of the {len(cells)} cell ids (e.g. "
+                         f"{', '.join(c.id for c in cells[:3])}); use a glob pattern such as '*-gd-*'")
+    if executor == "ray":
+        import_ray()  # the missing extra fails before any work
+    return cells, workers, threads
+
+
+def _settle(c: Cell, cell_dir: Path, archive_dir: Path | None, elsewhere: dict) -> tuple[dict | None, str | None]:
+    """A cell's record before the run and how it stands: ``"skipped"`` (finished here; ``"restored"`` when read
+    back from the archive now) or ``"reused"`` (copied now from a ``reuse`` directory), else None (to run)."""
+    record = read_record(cell_dir / f"{c.id}.json")
+    finished = _record_of(record, c)
+    state = "skipped" if finished else None
+    if archive_dir is not None and finished and not is_archived(archive_dir / f"{c.id}.json.gz"):
+        write_archive(archive_dir / f"{c.id}.json.gz", record)
+    elif archive_dir is not None and not finished:
+        archived = read_record(archive_dir / f"{c.id}.json.gz")
+        if _record_of(archived, c):
+            record, state = archived, "restored"
+            atomic_write_json(cell_dir / f"{c.id}.json", record)
+    source = None if state else elsewhere.get(json.dumps([c.fn, c.spec], sort_keys=True))
+    if source is not None:
+        record, state = {**source[1], "id": c.id, "reused_from": str(source[0])}, "reused"
+        atomic_write_json(cell_dir / f"{c.id}.json", record)
+        if archive_dir is not None:
+            write_archive(archive_dir / f"{c.id}.json.gz", record)
+        (cell_dir / f"{c.id}.error.json").unlink(missing_ok=True)
+    return record, state
+
+
+def _plan(cells: list[Cell], out: Path, archive: bool, elsewhere: dict, only: str | None,
+          summary: dict, results: dict) -> list[Cell]:
+    """Fill ``summary``'s lists and ``results`` with what is finished already; returns the cells to run."""
+    todo = []
+    archive_dir = out / "archive" if archive else None
+    for c in cells:
+        record, state = _settle(c, out / "cells", archive_dir, elsewhere)
+        if state is not None:
+            results[c.id] = record["result"]
+            summary["reused" if state == "reused" else "skipped"].append(c.id)
+            if state == "restored":
+                summary["restored"].append(c.id)
+            if "wall_s" in record:
+                summary["cell_wall_s"][c.id] = record["wall_s"]
+            if "reused_from" in record:
+                summary["reused_from"][c.id] = record["reused_from"]
+        elif only is not None and not fnmatch.fnmatchcase(c.id, only):
+            summary["not_run"].append(c.id)
+        else:
+            if record is not None:
+                summary["changed"].append(c.id)
+                print(f"sweep: cell {c.id}: its spec or fn changed since cells/{c.id}.json was written; recomputing",
+                      file=sys.stderr)
+            todo.append(c)
+    return todo
+
+
+def _keep(c: Cell, outcome: dict, out: Path, archive: bool, summary: dict, results: dict) -> None:
+    """Write a cell's outcome the moment it arrives: its record, or its error record, and the summary's."""
+    cell_dir = out / "cells"
+    record = {"id": c.id, "fn": c.fn, "spec": c.spec, **outcome}
+    summary["cell_wall_s"][c.id] = outcome["wall_s"]
+    if "error" in outcome:
+        atomic_write_json(cell_dir / f"{c.id}.error.json", record)
+        summary["failed"].append(c.id)
+        summary["errors"][c.id] = outcome["error"]
+        return
+    atomic_write_json(cell_dir / f"{c.id}.json", record)
+    if archive:
+        write_archive(out / "archive" / f"{c.id}.json.gz", record)
+    (cell_dir / f"{c.id}.error.json").unlink(missing_ok=True)
+    results[c.id] = outcome["result"]
+    summary["done"].append(c.id)
+
+
+def _start(todo: list[Cell], executor: str, workers: int | None, threads: int, ray_address: str | None,
+           summary: dict) -> Iterator[tuple[Cell, dict]]:
+    """The cells' outcomes as they finish on the executor (its pool size or address noted in ``summary``)."""
+    if executor == "local":
+        summary["workers"] = workers or default_workers(len(todo), threads)
+        return local_outcomes(_attempt, todo, threads, summary["workers"])
+    summary["ray_address"] = ray_address
+    return ray_outcomes(_attempt, todo, threads, ray_address)
 
 
 def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", workers: int | None = None,
@@ -339,99 +286,29 @@ def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", w
             missing from ``cells/`` from it (see the module docstring).
 
     The summary lists the ids ``done`` (computed now), ``skipped`` (finished before, same spec; ``restored``:
-    those of them read back from the archive now), ``changed``
-    (recomputed because the spec changed), ``reused`` (copied from a ``reuse`` directory now), ``failed``
-    (``errors``: id -> message), ``not_run`` (left out by ``only``); ``reused_from`` (id -> source file of every
-    finished cell that is a copy, made now or before), ``cell_wall_s`` of every finished cell (a loaded one's from its record, so a rerun keeps the
-    timings), and the sweep's ``wall_s``; ``interrupted`` is true when it was stopped. Failures are also
+    those of them read back from the archive now), ``changed`` (recomputed because the spec changed),
+    ``reused`` (copied from a ``reuse`` directory now), ``failed`` (``errors``: id -> message), ``not_run``
+    (left out by ``only``); ``reused_from`` (id -> source file of every finished cell that is a copy, made
+    now or before), ``cell_wall_s`` of every finished cell (a loaded one's from its record, so a rerun keeps
+    the timings), and the sweep's ``wall_s``; ``interrupted`` is true when it was stopped. Failures are also
     printed at the end; they do not raise.
     """
-    check_choice("executor", executor, EXECUTORS, kind="executor")
-    if executor == "ray" and workers is not None:
-        raise ValueError("workers: applies to executor 'local'; Ray runs as many cells at once as the cluster's "
-                         "CPUs allow (set threads to give each cell more)")
-    if executor == "local" and ray_address is not None:
-        raise ValueError(f"ray_address={ray_address!r} needs executor 'ray' (valid executors: {', '.join(EXECUTORS)})")
-    threads = settings.resolve_threads(threads)
-    if workers is not None:
-        workers = check_number("workers", workers, 1, None, integer=True)
-    cells = check_cells(cells)
-    if only is not None and not any(fnmatch.fnmatchcase(c.id, only) for c in cells):
-        raise ValueError(f"only={only!r} matches none of the {len(cells)} cell ids (e.g. "
-                         f"{', '.join(c.id for c in cells[:3])}); use a glob pattern such as '*-gd-*'")
-    if executor == "ray":
-        _import_ray()  # the missing extra fails before any work
-    elsewhere = _reusable([d for d in reuse or [] if Path(d).resolve() != Path(out_dir).resolve()])
+    cells, workers, threads = _check_options(cells, executor, workers, ray_address, threads, only)
+    elsewhere = reusable_records([d for d in reuse or [] if Path(d).resolve() != Path(out_dir).resolve()])
     out = open_sweep_dir(out_dir)
-    cell_dir = out / "cells"
-    archive_dir = out / "archive" if archive else None
-    t0 = time.perf_counter()
-    results, skipped, reused, changed, todo, not_run, wall, origin, restored = {}, [], [], [], [], [], {}, {}, []
-    for c in cells:
-        record = _recorded(cell_dir / f"{c.id}.json")
-        finished = _record_of(record, c)
-        if archive_dir is not None and finished and not is_archived(archive_dir / f"{c.id}.json.gz"):
-            _write_archive(archive_dir / f"{c.id}.json.gz", record)
-        elif archive_dir is not None and not finished:
-            archived = _recorded(archive_dir / f"{c.id}.json.gz")
-            if _record_of(archived, c):
-                record, finished = archived, True
-                atomic_write_json(cell_dir / f"{c.id}.json", record)
-                restored.append(c.id)
-        source = None if finished else elsewhere.get(json.dumps([c.fn, c.spec], sort_keys=True))
-        if source is not None:
-            record = {**source[1], "id": c.id, "reused_from": str(source[0])}
-            atomic_write_json(cell_dir / f"{c.id}.json", record)
-            if archive_dir is not None:
-                _write_archive(archive_dir / f"{c.id}.json.gz", record)
-            (cell_dir / f"{c.id}.error.json").unlink(missing_ok=True)
-        if finished or source is not None:
-            results[c.id] = record["result"]
-            (skipped if finished else reused).append(c.id)
-            if "wall_s" in record:
-                wall[c.id] = record["wall_s"]
-            if "reused_from" in record:
-                origin[c.id] = record["reused_from"]
-            continue
-        if only is not None and not fnmatch.fnmatchcase(c.id, only):
-            not_run.append(c.id)
-            continue
-        if record is not None:
-            changed.append(c.id)
-            print(f"sweep: cell {c.id}: its spec or fn changed since cells/{c.id}.json was written; recomputing",
-                  file=sys.stderr)
-        todo.append(c)
+    t0, results = time.perf_counter(), {}
     summary: dict[str, Any] = {"format": SUMMARY_FORMAT, "executor": executor, "threads": threads,
-                               "cells": len(cells), "done": [], "skipped": skipped, "restored": restored,
-                               "reused": reused,
-                               "changed": changed, "reused_from": origin,
-                               "failed": [], "errors": {}, "not_run": not_run, "cell_wall_s": wall,
-                               "interrupted": False}
-    if executor == "local":
-        workers = workers or default_workers(len(todo), threads)
-        summary["workers"] = workers
-        outcomes = _local_outcomes(todo, threads, workers)
-    else:
-        summary["ray_address"] = ray_address
-        outcomes = _ray_outcomes(todo, threads, ray_address)
-    bar = tqdm(total=len(cells) - len(not_run), initial=len(skipped) + len(reused), desc="sweep", unit="cell",
-               disable=not progress)
+                               "cells": len(cells), "done": [], "skipped": [], "restored": [], "reused": [],
+                               "changed": [], "reused_from": {}, "failed": [], "errors": {}, "not_run": [],
+                               "cell_wall_s": {}, "interrupted": False}
+    todo = _plan(cells, out, archive, elsewhere, only, summary, results)
+    outcomes = _start(todo, executor, workers, threads, ray_address, summary)
+    bar = tqdm(total=len(cells) - len(summary["not_run"]), initial=len(summary["skipped"]) + len(summary["reused"]),
+               desc="sweep", unit="cell", disable=not progress)
     try:
         with contextlib.closing(outcomes):
             for c, outcome in outcomes:
-                record = {"id": c.id, "fn": c.fn, "spec": c.spec, **outcome}
-                summary["cell_wall_s"][c.id] = outcome["wall_s"]
-                if "error" in outcome:
-                    atomic_write_json(cell_dir / f"{c.id}.error.json", record)
-                    summary["failed"].append(c.id)
-                    summary["errors"][c.id] = outcome["error"]
-                else:
-                    atomic_write_json(cell_dir / f"{c.id}.json", record)
-                    if archive_dir is not None:
-                        _write_archive(archive_dir / f"{c.id}.json.gz", record)
-                    (cell_dir / f"{c.id}.error.json").unlink(missing_ok=True)
-                    results[c.id] = outcome["result"]
-                    summary["done"].append(c.id)
+                _keep(c, outcome, out, archive, summary, results)
                 bar.update(1)
                 bar.set_postfix(failed=len(summary["failed"]))
     except BaseException:
@@ -442,7 +319,7 @@ def run_sweep(cells: list[Cell], out_dir: str | Path, executor: str = "local", w
         summary["wall_s"] = round(time.perf_counter() - t0, 3)
         atomic_write_json(out / "summary.json", summary)
         for cid in summary["failed"]:
-            print(f"sweep: cell {cid} failed: {summary['errors'][cid]} (traceback: {cell_dir / cid}.error.json)",
+            print(f"sweep: cell {cid} failed: {summary['errors'][cid]} (traceback: {out / 'cells' / cid}.error.json)",
                   file=sys.stderr)
     return {**summary, "results": {c.id: results[c.id] for c in cells if c.id in results}}
 
