@@ -3,8 +3,9 @@
 Every function returns a matplotlib Figure with a title, axis labels (with units) and a legend where
 there is more than one series. Frozen runs are always ``FROZEN_COLOUR`` (tab:blue) and adapted runs
 ``ADAPTED_COLOUR`` (tab:red), as in the evaluation plots (:mod:`adajepa_mini.reports`) and the viewer.
-The numbers they draw come from the library or from :mod:`adajepa_mini.inspection`. A little over 400
-lines: one small function per notebook figure, kept in one module in the notebooks' order.
+The numbers they draw come from the library or from :mod:`adajepa_mini.inspection`: one small function per
+notebook figure, in the notebooks' order; PointMaze's figures are :mod:`adajepa_mini.maze_figures`,
+re-exported here.
 """
 from __future__ import annotations
 
@@ -18,6 +19,8 @@ from .envs import SHAPES, SHIFTS, PushObjEnv
 from .envs.pushobj import WORLD
 from .evaluation import cumulative_success
 from .inspection import GALLERY_STATE
+from .maze_figures import (plot_maze_episode_panels, plot_maze_layouts, plot_maze_paths,  # noqa: F401
+                           plot_maze_shift_demo)
 from .reports import ADAPTED_COLOUR, FROZEN_COLOUR, method_colour
 
 
@@ -285,106 +288,6 @@ def plot_cumulative(records: dict[str, list], max_steps: int, title: str = "Cumu
     ax.set(xlabel="MPC step (5 env steps each)", ylabel="cumulative success (%)", title=title, ylim=(-3, 103))
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    return fig
-
-
-# ------------------------------------------------------------------------------------- pointmaze
-def _draw_maze(ax, layout: Sequence[Sequence[int]]) -> None:
-    """Walls (dark) and floor (light) of a layout in world coordinates (x right, y up; 1 unit per cell)."""
-    grid = np.asarray(layout)
-    h, w = grid.shape
-    ax.imshow(grid, cmap="Greys", vmin=0, vmax=1.4, extent=(-w / 2, w / 2, -h / 2, h / 2), origin="upper")
-    ax.set(xlim=(-w / 2, w / 2), ylim=(-h / 2, h / 2), aspect="equal")
-
-
-def plot_maze_layouts(named: dict[str, Sequence[Sequence[int]]], cols: int = 6,
-                      title: str = "Maze layouts") -> plt.Figure:
-    """A grid of layouts (walls dark), each titled by its name."""
-    rows = -(-len(named) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(1.6 * cols, 1.75 * rows), squeeze=False)
-    for ax in axes.flat:
-        _hide(ax)
-        ax.axis("off")
-    for ax, (name, layout) in zip(axes.flat, named.items()):
-        ax.axis("on")
-        _draw_maze(ax, layout)
-        _hide(ax)
-        ax.set_title(name, fontsize=8)
-    fig.suptitle(title)
-    fig.tight_layout()
-    return fig
-
-
-def plot_maze_paths(layout: Sequence[Sequence[int]], paths: dict[str, np.ndarray], goal: np.ndarray | None = None,
-                    title: str = "Ball paths") -> plt.Figure:
-    """Ball paths (states (T, >=2): x, y first) on the maze, each from its start (square); frozen blue,
-    adapted red, other names in other colours; the goal (star) with its success radius if given."""
-    from .envs.pointmaze import SUCCESS_DISTANCE
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.6))
-    _draw_maze(ax, layout)
-    others = iter(["tab:green", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan"])
-    for name, st in paths.items():
-        n = name.lower()
-        c = method_colour(name) if ("frozen" in n or "adapt" in n) else next(others, "black")
-        ax.plot(st[:, 0], st[:, 1], ".-", color=c, ms=3, lw=1.2, label=name)
-        ax.plot(*st[0, :2], "s", color=c, ms=6)
-    if goal is not None:
-        ax.add_patch(plt.Circle(tuple(goal[:2]), SUCCESS_DISTANCE, color="gold", alpha=0.35))
-        ax.plot(*goal[:2], "*", color="gold", mec="k", ms=14, label="goal (success radius)")
-    ax.set(xlabel="x (maze cells)", ylabel="y (maze cells)", title=title)
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    fig.tight_layout()
-    return fig
-
-
-def plot_maze_episode_panels(panels: Sequence[dict], title: str, cols: int = 3) -> plt.Figure:
-    """Paired episodes side by side, as the paper's trajectory panels: per panel (a dict with ``layout``,
-    ``goal``, ``paths`` {method: states (T, >=2)} and ``title``) the maze, each method's executed ball path
-    from the common start (square; frozen blue, adapted red) and the goal (star, success radius)."""
-    from .envs.pointmaze import SUCCESS_DISTANCE
-
-    rows = -(-len(panels) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(3.3 * cols, 3.0 * rows + 0.5), squeeze=False)
-    for ax in axes.flat:
-        ax.axis("off")
-    for ax, panel in zip(axes.flat, panels):
-        ax.axis("on")
-        _hide(ax)
-        _draw_maze(ax, panel["layout"])
-        for name, st in panel["paths"].items():
-            st = np.asarray(st)
-            ax.plot(st[:, 0], st[:, 1], ".-", color=method_colour(name), ms=3, lw=1.3, label=name)
-            ax.plot(*st[0, :2], "s", color=method_colour(name), ms=5)
-        ax.add_patch(plt.Circle(tuple(panel["goal"][:2]), SUCCESS_DISTANCE, color="gold", alpha=0.35))
-        ax.plot(*panel["goal"][:2], "*", color="gold", mec="k", ms=12)
-        ax.set_title(panel["title"], fontsize=8)
-    axes.flat[0].legend(fontsize=7, loc="lower left")
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    return fig
-
-
-def plot_maze_shift_demo(demo: dict) -> plt.Figure:
-    """:func:`adajepa_mini.inspection.maze_shift_demo`: the paths on the maze and the speed per env step,
-    with the velocity clip."""
-    from .envs.pointmaze import FRAME_SKIP, TIMESTEP, VELOCITY_CLIP
-
-    fig, (ax, sp) = plt.subplots(1, 2, figsize=(10, 4.2))
-    _draw_maze(ax, demo["layout"])
-    for name, st in demo["states"].items():
-        line, = ax.plot(st[:, 0], st[:, 1], ".-", ms=3, lw=1.2, label=name)
-        sp.plot(np.arange(len(st)) * TIMESTEP * FRAME_SKIP, np.linalg.norm(st[:, 2:4], axis=1), color=line.get_color(),
-                label=name)
-    ax.plot(*next(iter(demo["states"].values()))[0, :2], "ks", ms=7, label="start")
-    ax.set(xlabel="x (maze cells)", ylabel="y (maze cells)", title="Same actions, different motion")
-    ax.legend(fontsize=7)
-    sp.axhline(VELOCITY_CLIP, color="gray", ls="--", lw=1, label="velocity clip")
-    sp.set(xlabel="time (s)", ylabel="ball speed (cells/s)",
-           title="Speed (each axis clipped to 5 at each step's start)")
-    sp.grid(alpha=0.3)
-    sp.legend(fontsize=7)
     fig.tight_layout()
     return fig
 
