@@ -295,6 +295,56 @@ def test_controls_start_at_the_library_defaults(app):
     assert set(SHIFT_LEVELS) == set(PIXEL_SHIFTS)
 
 
+def _press(button) -> None:
+    """What clicking a viser button does: its wired callbacks (the app guards each one)."""
+    for cb in button._impl.update_cb:
+        cb(None)
+
+
+def test_shift_now_switches_the_running_episodes_camera_and_goal_at_the_next_step(app, controls, monkeypatch):
+    """Shift now with "dark" selected, pressed while paused mid-episode: both agents' envs switch at the same
+    step K (the frame of step K - 1's chunk is the first dark one, the goal frame follows); before it every
+    frame is the clean camera's. Refused without a running episode and on PointMaze (its button hidden)."""
+    assert controls.shift_now_button.visible
+    controls.shift_in.value = "dark"
+    _press(controls.shift_now_button)
+    assert "press Run first" in app.last_notice and not app.running
+    spec = RunSpec(mode="side by side", max_steps=5, cem=SMALL_CEM)
+    last = app.stream
+    app.request_run(spec)
+    wait_for(lambda: app.stream is not last and app.stream.n_steps >= 1, 30, "a first MPC step")
+    app.pause(True)
+    controls.level_in.value = "0.3"
+    _press(controls.shift_now_button)
+    app.pause(False)
+    stream = app.wait_idle(60) and app.stream
+    assert stream and stream.finished and app.last_error is None
+    assert len(stream.shift_switches) == 1
+    k = stream.shift_switches[0]["at"]
+    assert stream.shift_switches[0]["shift_level"] == 0.3 and 2 <= k <= spec.max_steps, stream.shift_switches
+    goal = app.runner.problems[FROZEN].goal
+    camera, dark = PushObjEnv(goal.shape), PushObjEnv(goal.shape, shift="dark", shift_level=0.3)
+    for a in (FROZEN, ADAPTIVE):
+        assert app.runner.problems[a].env.shift == "dark" and app.runner.problems[a].switch.at == k  # flipped
+        for i, s in enumerate(stream.tracks[a].steps):  # step i returned the frame of time i + 1
+            on = i + 1 >= k
+            assert np.array_equal(s.observation, (dark if on else camera).render_state(s.state)), (a, i, k)
+            assert np.array_equal(s.goal_pixels, (dark if on else camera).render_state(goal.goal_state)), (a, i)
+    assert f"shift dark from MPC step {k}" in stream.status() and stream.to_json()["shift_switches"][0]["at"] == k
+    assert np.array_equal(stream.frames()["goal"], dark.render_state(goal.goal_state))
+    # PointMaze: the button is hidden and a press is refused (a running PointMaze episode, faked)
+    controls.env_in.value = "PointMaze"
+    controls.env_changed()
+    assert not controls.shift_now_button.visible
+    monkeypatch.setattr(type(app), "running", property(lambda self: True))
+    monkeypatch.setattr(app, "_spec", RunSpec.default("PointMaze"))
+    with pytest.raises(ValueError, match="PointMaze has no visual shift"):
+        app.shift_now("dark")
+    monkeypatch.undo()
+    controls.env_in.value = "PushObj"
+    controls.env_changed()
+
+
 # ------------------------------------------------------------------------------ hostile control values
 def _number_cases():
     for label, r in LIMITS.items():

@@ -29,7 +29,7 @@ from .controls import RunControls, ViewControls
 from .display import Display
 from .episode import EpisodeRunner
 from .export import check_export_dir, export_episode
-from .spec import ENV_LABELS, BusyError, RunSpec, shown
+from .spec import ENV_LABELS, ENVIRONMENTS, BusyError, RunSpec, check_choice, check_level, shown
 from .stream import EpisodeStream
 
 __all__ = ["DEFAULT_CHECKPOINT", "DEFAULT_EXPORT_DIR", "BusyError", "RunSpec", "ViewerApp", "launch"]
@@ -55,6 +55,8 @@ class ViewerApp:
         self.streaming = True
         """draw every step (False: the worker only records; used by the overhead benchmark)"""
         self.stream: EpisodeStream | None = None
+        self._spec: RunSpec | None = None
+        """the spec of the running (or last) episode"""
         self.last_error: str | None = None
         self.last_notice: str | None = None
         self.last_export: Path | None = None
@@ -112,6 +114,7 @@ class ViewerApp:
             if self._running:
                 raise BusyError(BUSY)
             self._running = True
+            self._spec = spec
             self._idle.clear()
             self._stop.clear()
             self._resume.set()
@@ -138,6 +141,21 @@ class ViewerApp:
         self.controls.pause_button.label = "Resume" if paused else "Pause"
         now = self.stream.status() if self.stream is not None else ""
         self.display.set_status(f"{now} · paused" if paused else now)
+
+    def shift_now(self, shift: str | None, level: float | None = None) -> None:
+        """Switch the running PushObj episode's camera to ``shift`` (None: clean) at its next MPC step, goal
+        frame included, for every agent at once (see :meth:`viewer.episode.EpisodeRunner.shift_now`).
+        ValueError without a running episode, on PointMaze (no visual shift) or for a bad shift or level."""
+        spec = self._spec
+        if not self.running or spec is None:
+            raise ValueError("Shift now acts on a running episode: press Run first")
+        if spec.env_key == "pointmaze":
+            raise ValueError("Shift now: PointMaze has no visual shift (its shifts are the mass and damping scales)")
+        if shift is not None:
+            check_choice("visual shift", shift, ENVIRONMENTS[spec.env].shifts)
+        self.runner.shift_now(shift, check_level(shift, level))
+        self.display.set_status(f"{self.stream.status() if self.stream else ''} · shift {shift or 'none'} "
+                                "from the next MPC step")
 
     def wait_idle(self, timeout: float | None = None) -> bool:
         return self._idle.wait(timeout)
@@ -173,6 +191,7 @@ class ViewerApp:
         c.pause_button.on_click(self._guard(lambda ev: self.pause(not self.paused) if self.running else None))
         c.stop_button.on_click(self._guard(lambda ev: self.stop_episode()))
         c.reset_button.on_click(self._guard(lambda ev: self._on_reset()))
+        c.shift_now_button.on_click(self._guard(lambda ev: self.shift_now(*c.read_shift())))
         v.light_in.on_update(self._guard(lambda ev: self.display.set_lighting(bool(v.light_in.value))))
         v.replay_in.on_update(self._guard(lambda ev: self._replay()))
         v.export_button.on_click(self._guard(self._on_export))

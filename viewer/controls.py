@@ -47,6 +47,10 @@ class RunControls:
             self.shift_in = gui.add_dropdown("visual shift", (NO_SHIFT, *pushobj.shifts),
                                              initial_value=spec.shift or NO_SHIFT)
             self.level_in = gui.add_text("shift level", "", hint=_level_hint())
+            self.shift_now_button = gui.add_button(
+                "Shift now", icon=viser.Icon.BOLT,
+                hint="switch the running episode's camera to the visual shift and level above (none: clean) from "
+                     "its next MPC step on, goal image included: the model loses the scene; watch it regain it")
             self.maze_in = gui.add_dropdown("maze", maze_options, initial_value=maze_options[0],
                                             hint="the goal set: medium (the medium maze) or heldout (the 5 "
                                                  "held-out 8x8 layouts); the ones this model plays")
@@ -101,7 +105,7 @@ class RunControls:
         :meth:`maze_changed` (PointMaze) or PushObj's defaults for planner, seed and index."""
         env = self.env_in.value
         maze = self.env_key == "pointmaze"
-        for h in (self.shape_in, self.shift_in, self.level_in):
+        for h in (self.shape_in, self.shift_in, self.level_in, self.shift_now_button):
             h.visible = not maze
         for h in (self.maze_in, self.mass_in, self.damping_in):
             h.visible = maze
@@ -125,6 +129,12 @@ class RunControls:
         for h, v in ((self.seed_in, spec.seed), (self.index_in, spec.index), (self.mass_in, spec.mass_scale),
                      (self.damping_in, spec.damping_scale)):
             h.value = float(v)
+
+    def read_shift(self) -> tuple[str | None, float | None]:
+        """The visual shift and level controls as (shift, level), checked (for Shift now)."""
+        pick = check_choice(self.shift_in.label, self.shift_in.value, tuple(self.shift_in.options))
+        shift = None if pick == NO_SHIFT else pick
+        return shift, parse_level(self.level_in.value, shift)
 
     def read(self) -> RunSpec:
         """The controls as a validated RunSpec (ValueError naming the control, the value and the range): the

@@ -115,6 +115,8 @@ class Display:
                 self.obs_img.image = imgs["observation"]
             if imgs["imagination"] is not None:
                 self.imag_img.image = imgs["imagination"]
+            if imgs["goal"] is not None:  # the episode's goal frame as of step k (Shift now re-renders it)
+                self.goal_img.image = imgs["goal"]
             self.plots.show(stream.error_series(k), stream.success_series(k))
             self.set_status(stream.status(k))
 

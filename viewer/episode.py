@@ -6,6 +6,7 @@ bundle's goal split, in the physics of the checkpoint's training data (``Bundle.
 problems from ``evaluation.maze_problems`` (the maze's goal generator, the env under the spec's mass and
 damping scales). Stop and Pause act between MPC steps (``mpc.run_episodes`` checks the stop flag too);
 the spec's validated ranges bound the work of one step, so a Stop always takes effect within seconds.
+Shift now (:meth:`EpisodeRunner.shift_now`) acts between MPC steps too, on every agent at the same step.
 """
 from __future__ import annotations
 
@@ -19,9 +20,10 @@ import torch
 from adajepa_mini.adaptation import Adapter
 from adajepa_mini.data import sample_goals
 from adajepa_mini.envs import PushObjEnv
+from adajepa_mini.envs.shifts import check_shift
 from adajepa_mini.evaluation import EvalConfig, maze_problems, model_image_size
 from adajepa_mini.model import to_uint8_image
-from adajepa_mini.mpc import Problem, run_episodes
+from adajepa_mini.mpc import Problem, ShiftSwitch, run_episodes
 from adajepa_mini.oracle import simulator
 
 from .bundle import Bundle
@@ -36,6 +38,27 @@ class EpisodeRunner:
         if not bundles:
             raise ValueError("the viewer needs at least one world model")
         self.bundles = dict(bundles)
+        self.problems: dict[str, Problem] = {}
+        """the running (or last) run's episode of each agent"""
+        self._shift_lock = threading.Lock()
+        self._pending_shift: tuple[str | None, float | None] | None = None
+
+    def shift_now(self, shift: str | None, level: float | None = None) -> None:
+        """Switch the running PushObj episode's camera to ``shift`` (None: clean) at its next MPC step, for
+        every agent at the same step (applied by :meth:`run` before the next round of steps).
+
+        The next step's chunk returns the first shifted frame and the goal frame is re-rendered with it: the
+        step after it is the first to plan on both (a ``mpc.ShiftSwitch`` at that step, as ``evaluate
+        --shift-at``). The caller checks that a PushObj episode runs; the shift and level are checked here.
+        """
+        check_shift(shift, level)
+        with self._shift_lock:
+            self._pending_shift = (shift, level)
+
+    def _take_shift(self) -> tuple[str | None, float | None] | None:
+        with self._shift_lock:
+            pending, self._pending_shift = self._pending_shift, None
+        return pending
 
     def bundle(self, spec: RunSpec) -> Bundle:
         """The bundle that plays ``spec`` (ValueError if this viewer has no model of its family, or the
@@ -83,7 +106,7 @@ class EpisodeRunner:
         ``on_begin(stream, problem)`` runs before the first MPC step, ``on_step(stream)`` after each one.
         """
         b = self.bundle(spec)
-        problems = {a: self.problem(spec) for a in spec.agents}
+        problems = self.problems = {a: self.problem(spec) for a in spec.agents}
         adapters = {a: (Adapter(b.model, 1, spec.adapt) if a == ADAPTIVE else None) for a in spec.agents}
         first = next(iter(problems.values()))
         config = {**spec.to_dict(), "checkpoint": str(b.checkpoint),  # the objective the loop plans with
@@ -98,6 +121,7 @@ class EpisodeRunner:
         active = list(spec.agents)
         try:
             while active and not stop.is_set():
+                self._switch(self._take_shift(), {a: problems[a] for a in active}, stream)
                 for a in list(active):
                     while not resume.wait(0.1) and not stop.is_set():
                         pass
@@ -114,6 +138,20 @@ class EpisodeRunner:
         finally:
             for g in gens.values():
                 g.close()
+            self._take_shift()  # a Shift now pressed as the run ended does not carry into the next one
         stream.stopped = stop.is_set() and any(not stream.done(a) for a in spec.agents)
         stream.finished = True
         return stream
+
+    @staticmethod
+    def _switch(pending: tuple[str | None, float | None] | None, problems: dict[str, Problem],
+                stream: EpisodeStream) -> None:
+        """A pending Shift now: each running agent's env switches before its next step's chunk."""
+        if pending is None or not problems:
+            return
+        shift, level = pending
+        steps = max(len(stream.tracks[a].steps) if a in stream.tracks else 0 for a in problems)
+        switch = ShiftSwitch(at=steps + 1, shift=shift, level=level).check()
+        for p in problems.values():
+            p.switch = ShiftSwitch(switch.at, switch.shift, switch.level)
+        stream.shift_switches.append({"at": switch.at, "shift": shift, "shift_level": switch.level})

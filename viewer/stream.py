@@ -77,6 +77,8 @@ class StepView:
     """(H*5+1, 2) pusher (or ball) path the planned actions drive, from the state before the chunk"""
     imagined_frames: np.ndarray | None = None
     """(H+1, S, S, 3) decoded imagination (None without a decoder)"""
+    goal_pixels: np.ndarray | None = None
+    """the goal frame as of this step (re-rendered when a visual shift switches on: Shift now)"""
 
     def to_dict(self) -> dict:
         return {"step": self.step, "state": [float(v) for v in self.state], "pred_error": self.pred_error,
@@ -131,6 +133,9 @@ class EpisodeStream:
         self.path_env = path_env
         """the env that simulates planned actions for the planned path"""
         self.tracks: dict[str, AgentTrack] = {}
+        self.shift_switches: list[dict] = []
+        """the visual shifts switched on during the run (Shift now): at (the first MPC step planning on them),
+        shift, shift_level"""
         self.finished = False
         self.stopped = False
 
@@ -158,7 +163,7 @@ class EpisodeStream:
                         plan_ms=float(st.plan_ms), plan_cost=float(st.plan_cost), success=bool(st.success),
                         adapt=st.adapt, observation=np.asarray(event.observations[0]["pixels"]),
                         imagined=event.imagined[0].detach().cpu().float().numpy(),
-                        planned_xy=self._planned(before, event.plan.actions[0]))
+                        planned_xy=self._planned(before, event.plan.actions[0]), goal_pixels=event.goal_pixels[0])
         if self.decode is not None:
             view.imagined_frames = self.decode(view.imagined)
         track.steps.append(view)
@@ -224,6 +229,9 @@ class EpisodeStream:
             if solved is not None and solved <= n:
                 item += f", solved at step {solved}"
             parts.append(item)
+        for sw in self.shift_switches:
+            if n >= sw["at"] - 1:  # pressed after step at - 1; "MPC step at" shows its first frame
+                parts.append(f"shift {sw['shift'] or 'none'} from MPC step {sw['at']}")
         if self.finished and upto is None:
             parts.append("stopped" if self.stopped else "finished")
         return " · ".join(parts)
@@ -240,15 +248,16 @@ class EpisodeStream:
             obs.append(upscale(s.observation, scale))
             if s.imagined_frames is not None:
                 imag.append(upscale(tile(list(s.imagined_frames), axis=1), strip_scale))
-            if t.goal_pixels is not None and not goal:
-                goal.append(upscale(t.goal_pixels, scale))
+            g = s.goal_pixels if s.goal_pixels is not None else t.goal_pixels
+            if g is not None and not goal:
+                goal.append(upscale(g, scale))
         return {"observation": tile(obs) if obs else None, "imagination": tile(imag, axis=0) if imag else None,
                 "goal": goal[0] if goal else None}
 
     def to_json(self) -> dict:
         """The per-step record of the run (for export)."""
         out: dict[str, Any] = {"config": self.config, "max_steps": self.max_steps, "finished": self.finished,
-                               "stopped": self.stopped, "agents": {}}
+                               "stopped": self.stopped, "shift_switches": self.shift_switches, "agents": {}}
         for a, t in self.tracks.items():
             out["agents"][a] = {"start_state": t.start_state.tolist(), "goal_state": t.goal_state.tolist(),
                                 "success": t.solved_at is not None, "solved_at": t.solved_at,
