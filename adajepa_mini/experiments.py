@@ -16,7 +16,7 @@ Writes under ``results/NAME/`` (``--quick``: ``results/NAME-quick/``): ``cells/`
 intervals, paired counts against frozen with McNemar's p, the cumulative curve),
 ``table.md`` and the Experiment's ``figures`` (``curves.png``; ``heatmaps.png``, ``latency.png``). ``--quick``
 runs every cell on 4 episodes of one seed, 5 MPC steps and small planners: minutes, for a smoke test; its
-numbers mean nothing.
+numbers mean nothing. The rows' statistics and the table are :mod:`adajepa_mini.experiment_stats`.
 """
 from __future__ import annotations
 
@@ -31,14 +31,16 @@ import numpy as np
 
 from .adaptation.config import AdaptConfig
 from .compare import paired
-from .evaluation import cumulative_success, wilson_interval
+from .evaluation import cumulative_success
+from .experiment_stats import (REPORT_STEPS, latency, rate, replans_both, seed_groups,  # noqa: F401
+                               success_within, table)
 from .grid_figures import FIGURES, plot_data_scale
 from .shipped import shipped_dir
 from .storage import atomic_write_bytes, atomic_write_json
 from .sweep import Cell, check_reuse, open_sweep_dir, run_sweep, unfinished
 from .validation import check_choice
 
-MAX_STEPS, REPORT_STEPS = 30, 20
+MAX_STEPS = 30
 SEEDS, EPISODES = (0, 1, 2), 50
 QUICK = {"seeds": (0,), "episodes": 4, "mpc": {"max_steps": 5, "cem": {"samples": 32, "topk": 5, "iterations": 2},
                                                "gd": {"steps": 10}}}
@@ -167,16 +169,6 @@ def cells(exp: Experiment, quick: bool = False, checkpoints: Path | None = None)
     return [c for _, c in grid(exp, quick, checkpoints)]
 
 
-def success_within(episodes: list[dict], steps: int) -> list[bool]:
-    return [bool(e["success"]) and e["mpc_steps"] <= steps for e in episodes]
-
-
-def rate(hits: list[bool]) -> dict[str, Any]:
-    k, n = sum(hits), len(hits)
-    lo, hi = wilson_interval(k, n)
-    return {"success": k / n if n else 0.0, "ci95": [round(lo, 4), round(hi, 4)], "solved": k, "episodes": n}
-
-
 def summarise(exp: Experiment, rows_cells: list[tuple[tuple[str, str, str], Cell]], results: dict[str, Any],
               max_steps: int) -> list[dict]:
     """One row per (setting, planner, method): success at 20 and max_steps steps, paired counts vs frozen."""
@@ -198,59 +190,6 @@ def summarise(exp: Experiment, rows_cells: list[tuple[tuple[str, str, str], Cell
             row["replans_both"] = replans_both(frozen, eps)
         rows.append(row)
     return rows
-
-
-def _median(xs: list[float]) -> float | None:
-    return round(float(np.median(xs)), 2) if xs else None
-
-
-def latency(episodes: list[dict]) -> dict[str, float | None]:
-    """Median ms per MPC step spent planning and adapting (per episode of a batch), and the median MPC steps
-    (replans) the solved episodes took."""
-    plan = [s["plan_ms"] for e in episodes for s in e["steps"]]
-    adapt = [s["adapt"]["adapt_ms"] for e in episodes for s in e["steps"] if s.get("adapt")]
-    solved = [e["mpc_steps"] for e in episodes if e["success"]]
-    return {"plan_ms": _median(plan), "adapt_ms": _median(adapt), "replans_to_success": _median(solved)}
-
-
-def replans_both(frozen: list[dict], adapted: list[dict]) -> dict[str, Any]:
-    """Median replans to success of frozen and of a method on the problems (seed, index) both solve: a method
-    that solves harder problems is not charged for their longer episodes."""
-    f = {(e["seed"], e["index"]): e for e in frozen}
-    both = [(f[k]["mpc_steps"], e["mpc_steps"]) for e in adapted
-            if (k := (e["seed"], e["index"])) in f and e["success"] and f[k]["success"]]
-    return {"episodes": len(both), "frozen": _median([b[0] for b in both]), "adapted": _median([b[1] for b in both])}
-
-
-def table(rows: list[dict], max_steps: int) -> list[str]:
-    report = min(REPORT_STEPS, max_steps)
-    lines = [f"| setting | planner | method | success % at {report} steps (95% CI) | at {max_steps} steps | "
-             f"only adapted / only frozen at {max_steps} (McNemar p) | plan ms | adapt ms | replans to success "
-             "(on the problems frozen and this both solve: frozen -> this, how many) |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        a, b = r[f"at{report}"], r[f"at{max_steps}"]
-        p = r.get("paired")
-        pair = f"{p['only_adapted']} / {p['only_frozen']} (p={p['mcnemar_p']:.2f})" if p else ""
-        ms = " | ".join("" if r.get(k) is None else f"{r[k]:g}" for k in ("plan_ms", "adapt_ms", "replans_to_success"))
-        both = r.get("replans_both") or {}
-        if both.get("episodes"):
-            ms += f" ({both['frozen']:g} -> {both['adapted']:g}, {both['episodes']})"
-        lines.append(f"| {r['setting']} | {r['planner']} | {r['method']} | {100 * a['success']:.1f} "
-                     f"({100 * a['ci95'][0]:.0f}-{100 * a['ci95'][1]:.0f}) | {100 * b['success']:.1f} | {pair} | "
-                     f"{ms} |")
-    return lines
-
-
-def seed_groups(ids: list[str]) -> list[str]:
-    """Cell ids with their seeds folded, in first-seen order: ``a-s0, a-s1, b-s2`` -> ``a-s{0,1}, b-s2``."""
-    seeds: dict[str, list[str]] = {}
-    for cid in ids:
-        m = re.fullmatch(r"(.*)-s(\d+)", cid)
-        base, seed = (m.group(1), m.group(2)) if m else (cid, None)
-        seeds.setdefault(base, []).append(seed)
-    return [base if s == [None] else f"{base}-s{s[0]}" if len(s) == 1 else f"{base}-s{{{','.join(s)}}}"
-            for base, s in seeds.items()]
 
 
 # --- data scale: one model per (shapes K, trajectories per shape), each evaluated on seen and unseen shapes
