@@ -3,19 +3,16 @@ schemes (the paper's learned absolute positions, or rotary positions with a slid
 cache for rollouts).
 
 One frame is one token; the predictor maps tokens (B, T, token_dim) to the predicted next observation
-latents (B, T, obs_dim). :class:`Predictor` is built from a :class:`~adajepa_mini.model.ModelConfig`.
+latents (B, T, obs_dim). :class:`Predictor` is built from a :class:`~adajepa_mini.model_config.ModelConfig`.
 """
 from __future__ import annotations
-
-from typing import TYPE_CHECKING
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 from torch import Tensor
 
-if TYPE_CHECKING:
-    from .model import ModelConfig
+from .model_config import ModelConfig
 
 POSITIONS = ("absolute", "rope")
 """``ModelConfig.positions``: the paper's learned absolute embedding, or rotary with a sliding window"""
