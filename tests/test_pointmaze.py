@@ -341,13 +341,6 @@ def test_a_ball_pressed_slightly_into_a_wall_is_accepted():
         env.reset(seed=0, options={"state": np.array([-3.15, -2.5, 0, 0])})
 
 
-@pytest.mark.parametrize("options,match", [({"start": CORNER}, r"unknown reset option\(s\) 'start'; valid: state, goal_state"),
-                                           ([CORNER], "reset options must be a dict")])
-def test_bad_reset_options_are_refused(options, match):
-    with pytest.raises(ValueError, match=match):
-        PointMazeEnv().reset(seed=0, options=options)
-
-
 def test_maze_shift_demo_replays_the_same_actions_under_each_shift():
     """The notebook's demo: one start and one action sequence for every setting; the default run is
     what the env gives for those actions, and heavy damping covers less ground than the default."""

@@ -18,8 +18,8 @@ from adajepa_mini import data as D
 from adajepa_mini import storage as S
 from adajepa_mini.checkpoint import CheckpointError, load_checkpoint, load_verified, read_checkpoint, torch_file_format
 from adajepa_mini.cli import main as cli_main
-from adajepa_mini.envs import (ENV_IDS, IMAGE_SIZE_RANGE, SHIFT_LEVEL_RANGES, STATE_FIELDS, STATE_RANGES, PushObjEnv,
-                               check_state)
+from adajepa_mini.envs import (ENV_IDS, IMAGE_SIZE_RANGE, SHIFT_LEVEL_RANGES, STATE_FIELDS, STATE_RANGES, PointMazeEnv,
+                               PushObjEnv, check_state)
 
 NAN, INF = float("nan"), float("inf")
 SHIPPED = Path(adajepa_mini.__file__).parent / "checkpoints"
@@ -150,11 +150,14 @@ def test_bad_reset_and_goal_states_are_refused_before_anything_changes(entry, ke
     np.testing.assert_array_equal(sim.goal_state, GOOD_STATE)
 
 
-@pytest.mark.parametrize("options,match", [({"sate": GOOD_STATE}, r"unknown reset option\(s\) 'sate'; valid: state, goal_state"),
-                                           ([GOOD_STATE], "reset options must be a dict")])
-def test_bad_reset_options_are_refused(options, match):
-    with pytest.raises(ValueError, match=match):
-        PushObjEnv().reset(seed=0, options=options)
+@pytest.mark.parametrize("make_env,state", [(PushObjEnv, GOOD_STATE), (PointMazeEnv, np.array([-2.5, -2.5, 0.0, 0.0]))],
+                         ids=["pushobj", "pointmaze"])
+def test_bad_reset_options_are_refused(make_env, state):
+    """Both envs name an unknown reset option and refuse options that are not a dict."""
+    with pytest.raises(ValueError, match=r"unknown reset option\(s\) 'sate'; valid: state, goal_state"):
+        make_env().reset(seed=0, options={"sate": state})
+    with pytest.raises(ValueError, match="reset options must be a dict"):
+        make_env().reset(seed=0, options=[state])
 
 
 def test_state_range_ends_are_accepted_and_goal_is_a_copy():
