@@ -286,7 +286,11 @@ def test_controls_start_at_the_library_defaults(app):
 
     c, spec = app.controls, app.spec_from_controls()
     default = AdaptConfig()
-    assert spec.max_steps == M().max_steps and spec.planner == M().planner and spec.seed == 0
+    start = RunSpec.default(spec.env)  # the library's defaults, and each env's showcase episode
+    assert spec.max_steps == M().max_steps and (spec.planner, spec.seed, spec.index, spec.shift) == (
+        start.planner, start.seed, start.index, start.shift)
+    if spec.env == "PushObj":  # the dark-shift episode where only the adapted agent reaches the goal
+        assert (spec.shift, spec.planner, spec.seed) == ("dark", "gd", 100)
     assert (spec.adapt.steps, spec.adapt.gate, spec.adapt.lr_scale, spec.adapt.preset, spec.adapt.buffer,
             spec.adapt.buffer_size) == (default.steps, default.gate, default.lr_scale, default.preset,
                                         default.buffer, default.buffer_size)
@@ -586,7 +590,8 @@ def test_app_plays_pointmaze_through_the_harness(app):
             assert words in str(e.value) and not app.running
     finally:
         c.env_in.value = "PushObj"
-    assert (c.planner_in.value, c.seed_in.value) == (RunSpec().planner, RunSpec().seed)  # PushObj's start again
+    start = RunSpec.default("PushObj")  # PushObj's start again (its showcase episode)
+    assert (c.planner_in.value, c.seed_in.value, c.shift_in.value) == (start.planner, start.seed, start.shift)
     assert d.board.visible and not d.maze.visible and app.stream is None
 
 
@@ -668,6 +673,7 @@ def test_browser_run_plot_stop_and_two_tabs(app, tmp_path):
     hard = max(range(20), key=distance)  # a far goal: not solved by chance within a few steps
     c = app.controls
     c.fast_in.value, c.steps_in.value, c.mode_in.value, c.index_in.value = True, 500, "side by side", hard
+    c.seed_in.value, c.planner_in.value = float(RunSpec().seed), RunSpec().planner  # the episode measured above
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         try:

@@ -126,6 +126,8 @@ class RunControls:
 
     def _start_at(self, spec: RunSpec) -> None:
         self.planner_in.value = spec.planner
+        if spec.env_key != "pointmaze":
+            self.shift_in.value = spec.shift or NO_SHIFT
         for h, v in ((self.seed_in, spec.seed), (self.index_in, spec.index), (self.mass_in, spec.mass_scale),
                      (self.damping_in, spec.damping_scale)):
             h.value = float(v)

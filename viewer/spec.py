@@ -169,6 +169,13 @@ defaults (the medium maze's objective, the default adaptation) frozen solves 5 o
 episodes and adapted 9 (results/pointmaze_tuning2/all0_damping50_gate0.md); in episode 14 the frozen ball
 misses the goal in 20 MPC steps and the adapted one reaches it at step 14"""
 
+PUSHOBJ_SHOWCASE = {"shift": "dark", "planner": "gd", "seed": 100, "index": 5}
+"""where the PushObj controls start beyond the library's defaults: the shipped PushT model under the dark shift
+with GD, tuning seed 100, episode 5. With the library's defaults (the paper's loop with train-mode
+normalisation statistics) frozen solves 4 of that seed's 50 episodes and adapted 14
+(results/norm/tune/dark_ref_init.json); in episode 5 the frozen agent ends 261 px from the goal and the
+adapted one reaches it at step 7 (seeds 0-2: frozen 2.7%, adapted 40.7%, results/norm/)"""
+
 
 class BusyError(RuntimeError):
     """Run was pressed while an episode is running."""
@@ -202,11 +209,11 @@ class RunSpec:
 
     @classmethod
     def default(cls, env: str = "PushObj", maze: str | None = None) -> "RunSpec":
-        """Where the controls of ``env`` start: the library's defaults, and for PointMaze ``maze`` (default:
-        the library's) with its :data:`MAZE_SHOWCASE` setting."""
+        """Where the controls of ``env`` start: the library's defaults with :data:`PUSHOBJ_SHOWCASE`, and for
+        PointMaze ``maze`` (default: the library's) with its :data:`MAZE_SHOWCASE` setting."""
         check_choice("environment", env, tuple(ENVIRONMENTS))
         if ENVIRONMENTS[env].key != "pointmaze":
-            return cls(env=env)
+            return cls(env=env, **PUSHOBJ_SHOWCASE)
         maze = _EVAL.maze if maze is None else check_choice("maze", maze, EVAL_MAZES)
         return cls(env=env, maze=maze, **MAZE_SHOWCASE.get(maze, {}))
 
