@@ -2,7 +2,7 @@
 # Normalisation adaptation, issue 38: frozen vs `norm-only` vs the paper's loop with train norm
 # (`predlast+enclast`, the project's defaults), seeds 0-2 x 50, 20 MPC steps, GD, shipped checkpoints.
 # The paper's loop with eval norm (today's) is in results/pusht/*_gd.json and results/pushobj/turn0.5_*_gd.json,
-# on the same episodes. Usage: bash results/norm/run.sh [queue]  (queues 1 and 2 run on one core each)
+# on the same episodes. Usage: bash results/norm/run.sh [queue]  (queues 1-3, one core each)
 # Table: python -m adajepa_mini tables adaptation results/norm/adaptation_norm.md results/norm/*_gd.json --clean results/norm/pusht_clean_gd.json
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -23,4 +23,10 @@ q2() {
   run $O --shape + --out results/norm/pushobj_+_gd.json
   run $T --shift blur --out results/norm/pusht_blur_gd.json
 }
-case "${1:-all}" in 1) q1 ;; 2) q2 ;; all) q1; q2 ;; *) echo "queue: 1, 2 or all" >&2; exit 2 ;; esac
+M="--checkpoint adajepa_mini/checkpoints/pointmaze.pt --env pointmaze"
+q3() {  # PointMaze: its encoder's BatchNorm statistics follow too (the shifts are physical, not visual)
+  run $M --maze medium --damping-scale 50 --out results/norm/pointmaze_damping50_gd.json
+  run --checkpoint adajepa_mini/checkpoints/pointmaze_diverse.pt --env pointmaze --maze heldout \
+      --out results/norm/pointmaze_heldout_gd.json
+}
+case "${1:-all}" in 1) q1 ;; 2) q2 ;; 3) q3 ;; all) q1; q2; q3 ;; *) echo "queue: 1, 2, 3 or all" >&2; exit 2 ;; esac
