@@ -38,7 +38,7 @@ ADAPT_RENAMES = {ADAPT_PREFIX + k: v for k, v in {
     "preset": "adapt", "pred_lr": "pred-lr", "enc_lr": "enc-lr", "lr_scale": "lr-scale", "lr_decay": "lr-decay",
     "optimizer": "optimizer", "buffer": "buffer", "stop_grad": "stop-grad", "gate": "gate", "gate_on": "gate-on",
     "norm_mode": "norm-mode", "norm_momentum": "norm-momentum", "norm_prior": "norm-prior", "norm_blocks": "norm-blocks",
-    "norm_init": "norm-init", "train_dropout": "train-dropout"}.items()}
+    "norm_gate": "norm-gate", "norm_init": "norm-init", "train_dropout": "train-dropout"}.items()}
 """AdaptConfig flags under their earlier names (``steps`` and ``every`` are ``--adapt-steps``, ``--adapt-every``)"""
 ADAPT_SKIP = (ADAPT_PREFIX + "buffer_size",)
 """set through ``--buffer recentN`` / ``hardN``"""

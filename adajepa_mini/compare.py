@@ -53,11 +53,11 @@ def loss_curve(result: dict, max_steps: int) -> list[float | None]:
 
 GRID_KEYS = ("lr_scale", "pred_lr", "enc_lr", "steps", "optimizer", "buffer", "every", "stop_grad", "gate", "gate_on",
              "lr_decay", "norm_mode", "norm_momentum", "norm_prior", "norm_blocks",
-             "norm_init")
+             "norm_gate", "norm_init")
 """the AdaptConfig fields ``--grid`` may sweep"""
 GRID_VALUE_CONTEXT = {"gate_on": {"gate": 1.0}, "norm_momentum": {"norm_mode": "train"},
                       "norm_prior": {"norm_mode": "train"}, "norm_init": {"norm_mode": "train"},
-                      "norm_blocks": {"norm_mode": "train"}}
+                      "norm_blocks": {"norm_mode": "train"}, "norm_gate": {"norm_mode": "train"}}
 """what a grid value needs to be checked alone (a gate signal means nothing with gate 0, the default; a
 statistics knob nothing with norm_mode eval); the
 combinations with the other flags are checked by :func:`variants`"""

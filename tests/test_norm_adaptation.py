@@ -222,3 +222,36 @@ def test_norm_blocks_limits_which_statistics_follow(setup):
     with torch.no_grad():
         torch.testing.assert_close(ad.features(frame[None], [0])[0], ref.trunk_features(torch.from_numpy(frame)),
                                    rtol=1e-4, atol=1e-4)
+
+
+def test_norm_gate_follows_a_shifted_camera_and_leaves_an_ordinary_episode_alone(setup):
+    model = copy.deepcopy(setup[2])  # source statistics of clean frames, as a trained model has
+    for bn in batchnorm_layers(model.encoder).values():
+        bn.reset_running_stats()
+        bn.momentum = None  # a cumulative average
+    model.encoder.train()
+    with torch.no_grad():
+        for seed in range(10, 16):
+            model.trunk_features(buffer_frames(transitions(5, seed=seed)))
+    model.eval()
+    probe = Adapter(model, 2, AdaptConfig(preset="norm-only", **TRAIN))
+    recs = probe.observe([0, 1], [transitions(1)[0], transitions(1, shift="dark")[0]])
+    clean, dark = (r["norm_divergence"] for r in recs)
+    assert dark > 2 * clean  # the dark frames' statistics are far from the source's
+    gate = (clean + dark) / 2
+    for cfg in (AdaptConfig(preset="norm-only", norm_gate=gate, **TRAIN),
+                AdaptConfig(norm_gate=gate, **TRAIN, **FAST)):
+        ad = Adapter(model, 2, cfg)
+        for a, b in zip(transitions(3), transitions(3, shift="dark")):
+            recs = ad.observe([0, 1], [a, b])
+        assert [r["norm_moved"] for r in recs] == [False, True] and ad.norms.version == [0, 3]
+        for k, bn in batchnorm_layers(model.encoder).items():  # the ordinary episode keeps the source's
+            assert torch.equal(ad.norms.mean[k][0], bn.running_mean)
+    # held back, the weight update sees the episode's own (source) statistics: as eval norm does
+    ev = Adapter(model, 1, AdaptConfig(norm_mode="eval", **FAST))
+    held = Adapter(model, 1, AdaptConfig(norm_gate=gate, **TRAIN, **FAST))
+    for t in transitions(2):
+        ev.observe([0], [t])
+        held.observe([0], [t])
+    for k, v in ev.episode_tensors(0).items():
+        torch.testing.assert_close(held.episode_tensors(0)[k], v, rtol=0, atol=STEP_ATOL)

@@ -93,7 +93,8 @@ class Adapter:
         self.dyn_keys = [k for k in init if k not in self.enc_keys]
         self.trunk_adapted = any(k.startswith("encoder.") and not k.startswith("encoder.proj.") for k in init)
         self.norm_mode = cfg.resolved_norm_mode(bool(batchnorm_layers(model.encoder)))
-        self.norms = (EpisodeStatistics(model.encoder, self.n, cfg.norm_momentum, cfg.norm_prior, cfg.norm_blocks)
+        self.norms = (EpisodeStatistics(model.encoder, self.n, cfg.norm_momentum, cfg.norm_prior, cfg.norm_blocks,
+                                         cfg.norm_gate)
                       if self.norm_mode == "train" else None)
         """each episode's BatchNorm running statistics (norm_mode train), else None (the source's, fixed)"""
         if self.norms is not None and self.trunk_adapted:
@@ -311,8 +312,15 @@ class Adapter:
             params = {k: v.index_select(0, idx) for k, v in params.items()}
         x, p, a = (torch.stack(t).to(dev) for t in zip(*(self.buffers[e].segments() for e in ids)))
         if self.norms is not None:  # train norm: each episode's buffer frames under their own batch statistics
+            frames = x
             with stream_statistics(self.model.encoder, None, groups=len(ids), blocks=cfg.norm_blocks) as stats:
-                x = self.model.trunk_features(x)
+                x = self.model.trunk_features(frames)
+            held = [i for i, f in enumerate(self.norms.follows(stats)) if not f]
+            if held:  # below the statistics gate: those episodes' loss sees their own running statistics
+                per = frames.shape[1] * frames.shape[2]
+                rows = self.norms.rows([ids[i] for i in held for _ in range(per)])
+                with stream_statistics(self.model.encoder, rows, blocks=cfg.norm_blocks):
+                    x[held] = self.model.trunk_features(frames[held].flatten(0, 2)).reshape(len(held), *x.shape[1:])
         cached, rows = not self.trunk_adapted, x.shape[1] * x.shape[2]
         terms = lambda q, x, p, a: self.weights.call(q, _loss_terms, x, p, a, cfg.stop_grad, cached)  # noqa: E731
         skipped = torch.zeros(len(ids), dtype=torch.bool)
@@ -351,10 +359,12 @@ class Adapter:
             if params is not self.params:  # write the copies back
                 for k, v in params.items():
                     self.params[k].index_copy_(0, idx, v)
-        moved = [False] * len(ids)
+        moved, div = [False] * len(ids), None
         if self.norms is not None and adapt:  # the running statistics follow (once per train-mode forward)
-            moved = self.norms.update(ids, stats, times=cfg.steps if params and cfg.steps else 1)
-            skipped |= ~torch.tensor(moved) if not params else torch.zeros_like(skipped)
+            div = self.norms.divergence(stats).tolist()
+            moved, finite = self.norms.update(ids, stats, times=cfg.steps if params and cfg.steps else 1)
+            skipped |= ~torch.tensor(finite) if not params else torch.zeros_like(skipped)
+            gated |= ~torch.tensor(moved) & torch.tensor(finite) if not params else torch.zeros_like(gated)
         change = [math.hypot(*(torch.linalg.vector_norm(torch.sub(v[i], self.init[k], out=self._scratch(k + "/1", v[i])))
                                .item() for k, v in params.items())) for i in range(len(ids))]  # no fresh temporaries
         recs = {}
@@ -369,6 +379,8 @@ class Adapter:
                        "param_change": float(change[i]), "buffer": len(self.buffers[e])}
             if self.norms is not None:
                 recs[e]["norm_moved"] = bool(moved[i])
+                if div is not None:
+                    recs[e]["norm_divergence"] = round(float(div[i]), 4)
         return recs
 
     def start(self, episode_ids: list[int], frames: list[Any]) -> None:

@@ -33,7 +33,8 @@ ADAPT_RANGES: dict[str, tuple[float, float, bool]] = {
     "lr_decay": (0.0, 1.0, True), "buffer_size": (1, 1000, False), "every": (1, 1000, False),
     "gate": (0.0, 1000.0, False), "lora_rank": (1, 256, False), "lora_alpha": (0.0, 10_000.0, True),
     "chunk_rows": (1, 1_000_000, False), "norm_momentum": (0.0, 1.0, True), "norm_prior": (0.0, 1e6, False),
-    "norm_blocks": (1, 5, False)}
+    "norm_blocks": (1, 5, False),
+    "norm_gate": (0.0, 100.0, False)}
 """(low, high, low end excluded) of each numeric knob: bounded work per MPC step (``steps`` gradient steps,
 ``buffer_size`` transitions, ``lora_rank``)"""
 
@@ -100,6 +101,11 @@ class AdaptConfig:
     norm_blocks: int = 5
     """train norm: the BatchNorm layers of encoder stages rb1..rbK follow the stream; deeper ones keep the
     source statistics (5: all, as the reference; not in the paper)"""
+    norm_gate: float = 0.0
+    """train norm: the statistics follow only a batch whose first BatchNorm layer's statistics are at least
+    this far from the source's (mean over channels of |d mean| / std + |log var ratio| / 2; 6-frame PushT
+    buffers: clean 0.05-0.10, blur 0.1-0.15, snp1 0.45, red_block 0.6, snp5 1.3, dark 4.8); 0: always,
+    as the reference (not in the paper or its code)"""
     norm_init: bool = True
     """train norm: also move the statistics toward those of the first observation and the goal frame
     before the first plan (not in the reference, which plans its first step on the source statistics;
@@ -155,7 +161,8 @@ class AdaptConfig:
             if self.preset == "norm-only":
                 raise ValueError(f"{prefix}preset 'norm-only' adapts only the normalisation statistics: it needs "
                                  f"norm_mode 'train' (--norm-mode train)")
-            self._refuse_changed(["norm_momentum", "norm_prior", "norm_blocks", "norm_init", "train_dropout"], prefix,
+            self._refuse_changed(["norm_momentum", "norm_prior", "norm_blocks", "norm_gate", "norm_init", "train_dropout"],
+                                 prefix,
                                  "with norm_mode 'eval' (the statistics stay the source's)")
         if self.norm_prior > 0:
             self._refuse_changed(["norm_momentum"], prefix, "with norm_prior > 0 (the prior replaces the momentum)")

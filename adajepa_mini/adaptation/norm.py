@@ -86,12 +86,13 @@ class EpisodeStatistics:
     ``mean[name]`` / ``var[name]`` are (E, C), starting at the source model's; ``version[e]`` counts the
     updates of episode e (0: it still has the source statistics), so a feature cache can key on it.
     ``momentum`` and ``prior`` set the rule (see the module docstring; ``prior`` > 0 wins); ``blocks`` K:
-    only the layers of ``rb1..rbK`` follow the stream (None: all).
+    only the layers of ``rb1..rbK`` follow the stream (None: all); ``gate`` > 0: only batches whose
+    :meth:`divergence` from the source reaches it (a shifted camera, not an ordinary episode).
     """
 
     def __init__(self, model: nn.Module, n_episodes: int, momentum: float = 0.1, prior: float = 0.0,
-                 blocks: int | None = None):
-        self.blocks = blocks
+                 blocks: int | None = None, gate: float = 0.0):
+        self.blocks, self.gate = blocks, float(gate)
         self.layers = batchnorm_layers(model, blocks)
         if not self.layers:
             raise ValueError("norm_mode 'train' needs an encoder with BatchNorm layers; this model has none "
@@ -108,18 +109,32 @@ class EpisodeStatistics:
         idx = torch.as_tensor(owners, dtype=torch.long)
         return {k: (self.mean[k].index_select(0, idx), self.var[k].index_select(0, idx)) for k in self.layers}
 
-    def update(self, ids: list[int], record: list, times: int = 1) -> list[bool]:
+    def divergence(self, record: list) -> Tensor:
+        """How far each group's batch statistics at the first layer are from the source's: the mean over
+        channels of |mean - source mean| / source std + |log(var / source var)| / 2, (groups,)."""
+        (k, bn), (mean, var, _, _) = next(iter(self.layers.items())), record[0]
+        m0, v0 = self.source[k]
+        return (((mean - m0).abs() / (v0 + bn.eps).sqrt()).mean(1)
+                + 0.5 * torch.log((var + bn.eps) / (v0 + bn.eps)).abs().mean(1)).cpu()
+
+    def follows(self, record: list) -> list[bool]:
+        """Which groups' statistics are far enough from the source's to follow (all, with gate 0)."""
+        return [True] * len(record[0][0]) if self.gate <= 0 else (self.divergence(record) >= self.gate).tolist()
+
+    def update(self, ids: list[int], record: list, times: int = 1) -> tuple[list[bool], list[bool]]:
         """Move episodes ``ids``' statistics toward the batch statistics in ``record`` (one entry per layer,
         in module order, as :func:`stream_statistics` recorded them for groups = ids), ``times`` times.
-        An episode whose batch statistics are not finite keeps its own; returns which moved."""
+        An episode whose batch statistics are not finite, or below the gate (:meth:`follows`), keeps its own;
+        returns (which moved, which were finite)."""
         if len(record) != len(self.layers):
             raise RuntimeError(f"recorded {len(record)} BatchNorm calls for {len(self.layers)} layers")
-        ok = torch.ones(len(ids), dtype=torch.bool)
+        finite = torch.ones(len(ids), dtype=torch.bool)
         for mean, var, _, _ in record:
-            ok &= torch.isfinite(mean).all(1).cpu() & torch.isfinite(var).all(1).cpu()
+            finite &= torch.isfinite(mean).all(1).cpu() & torch.isfinite(var).all(1).cpu()
+        ok = finite & torch.tensor(self.follows(record))
         idx = torch.as_tensor(ids, dtype=torch.long)[ok]
         if not len(idx):
-            return ok.tolist()
+            return ok.tolist(), finite.tolist()
         for k, (mean, var, n, frames) in zip(self.layers, record):
             mean, var = mean[ok], var[ok] * (n / max(n - 1, 1))  # running_var is unbiased, as in PyTorch
             if self.prior > 0:  # Schneider et al.: source and batch mixed with weight N / (N + n frames)
@@ -134,7 +149,7 @@ class EpisodeStatistics:
             self.var[k].index_copy_(0, idx, new_v)
         for e in idx.tolist():
             self.version[e] += 1
-        return ok.tolist()
+        return ok.tolist(), finite.tolist()
 
     def reset(self, e: int) -> None:
         """Give episode e the source statistics back."""
