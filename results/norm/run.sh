@@ -15,13 +15,11 @@ q1() {
   run $T --out results/norm/pusht_clean_gd.json
   run $O --shape T --out results/norm/pushobj_T_gd.json
   run $O --shape Z --out results/norm/pushobj_Z_gd.json
-  run $T --shift snp1 --out results/norm/pusht_snp1_gd.json
 }
 q2() {
   run $T --shift snp5 --out results/norm/pusht_snp5_gd.json
   run $O --shape L --out results/norm/pushobj_L_gd.json
   run $O --shape + --out results/norm/pushobj_+_gd.json
-  run $T --shift blur --out results/norm/pusht_blur_gd.json
 }
 M="--checkpoint adajepa_mini/checkpoints/pointmaze.pt --env pointmaze"
 q3() {  # PointMaze: its encoder's BatchNorm statistics follow too (the shifts are physical, not visual)
