@@ -167,7 +167,8 @@ MAZE_SHOWCASE = {"medium": {"damping_scale": 50.0, "planner": "gd", "seed": 100,
 damping 50 with GD, tuning seed 100, episode 14, where adaptation changes the outcome. With the library's
 defaults (the medium maze's objective, the default adaptation) frozen solves 5 of that seed's first 20
 episodes and adapted 9 (results/pointmaze_tuning2/all0_damping50_gate0.md); in episode 14 the frozen ball
-misses the goal in 20 MPC steps and the adapted one reaches it at step 14"""
+misses the goal in 20 MPC steps and the adapted one reaches it at step 14 (eval norm; with the default train-mode
+statistics since issue 38: step 13, and frozen 4 vs adapted 7 of the first 15 episodes)"""
 
 PUSHOBJ_SHOWCASE = {"shift": "dark", "planner": "gd", "seed": 100, "index": 5}
 """where the PushObj controls start beyond the library's defaults: the shipped PushT model under the dark shift

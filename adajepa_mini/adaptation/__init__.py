@@ -16,6 +16,7 @@ This package imports nothing from the rest of the project. Its rooms:
   if vmap fails and the path when a trunk stage adapts (``Encoder.trunk`` needs channels_last).
 - ``update``: a fresh Adam every MPC step (as official: the first step moves each weight by ~lr) or SGD;
   with ``lr_decay`` < 1 an episode's later updates shrink geometrically (not in the paper).
+- ``loss``: the adaptation loss on a buffer (from frames or cached trunk features).
 - ``norm``: per-episode BatchNorm statistics and the context that makes the shared trunk use them.
 - ``adapter``: :class:`Adapter` and :class:`AdaptedModel`, the planner's view of the adapted weights.
   Norm layers (``norm_mode``): ``eval`` keeps every BatchNorm on the source running statistics during

@@ -20,25 +20,11 @@ from torch import Tensor
 from torch.func import grad_and_value
 
 from .buffer import TransitionBuffer
+from .loss import loss_terms, observation_latents
 from .config import AdaptConfig
 from .norm import EpisodeStatistics, batchnorm_layers, stream_statistics
 from .store import EpisodeWeights, eval_mode, index_copy_tree
 from .update import Scratch, optimizer_step
-
-
-def _head(m: nn.Module, feats: Tensor, proprio: Tensor) -> Tensor:
-    """Trunk features + raw proprio -> observation latents (encoder.proj and the proprio encoder)."""
-    return torch.cat([m.encoder.proj(feats), m.encode_proprio(proprio)], dim=-1)
-
-
-def _loss_terms(m: nn.Module, x: Tensor, pr: Tensor, a: Tensor, stop_grad: bool, cached: bool):
-    """Buffer segments x (S, L, ...) -> (mean loss, (per-segment losses (S,), newest-transition loss))."""
-    S, L = x.shape[:2]
-    xf, pf = x.flatten(0, 1), pr.flatten(0, 1)
-    z = (_head(m, xf, pf) if cached else m.encode(xf, pf)).reshape(S, L, -1)
-    loss = m.sequence_loss(z, a, stop_grad)
-    seg = torch.stack([m.sequence_loss(z[s:s + 1], a[s:s + 1]) for s in range(S)]) if S > 1 else loss[None]
-    return loss, (seg, m.sequence_loss(z[-1:, -2:], a[-1:, -1:]))
 
 
 FOLD_MIN_ROWS = 16
@@ -203,9 +189,11 @@ class Adapter:
                         q, x, pr, rows=rows, batched=False), ep, pixels, proprio)
             feats = self.features(pixels, ids).to(dev)
             if not ep:
-                return _head(self.model, feats, proprio)
-            return self._by_episode(ids, lambda f, pr: _head(self.model, f, pr), lambda q, f, pr: self.weights.map(
-                lambda p, f, pr: self.weights.call(p, _head, f, pr), q, f, pr, rows=rows), ep, feats, proprio)
+                return observation_latents(self.model, feats, proprio)
+            return self._by_episode(
+                ids, lambda f, pr: observation_latents(self.model, f, pr), lambda q, f, pr: self.weights.map(
+                    lambda p, f, pr: self.weights.call(p, observation_latents, f, pr), q, f, pr, rows=rows),
+                ep, feats, proprio)
 
     def _rollout_from(self, params: dict[str, Tensor], z_hist: Tensor, a_hist: Tensor | None,
                       ids: list[int]) -> Callable[[Tensor], Tensor]:
@@ -322,7 +310,7 @@ class Adapter:
                 with stream_statistics(self.model.encoder, rows, blocks=cfg.norm_blocks):
                     x[held] = self.model.trunk_features(frames[held].flatten(0, 2)).reshape(len(held), *x.shape[1:])
         cached, rows = not self.trunk_adapted, x.shape[1] * x.shape[2]
-        terms = lambda q, x, p, a: self.weights.call(q, _loss_terms, x, p, a, cfg.stop_grad, cached)  # noqa: E731
+        terms = lambda q, x, p, a: self.weights.call(q, loss_terms, x, p, a, cfg.stop_grad, cached)  # noqa: E731
         skipped = torch.zeros(len(ids), dtype=torch.bool)
         gated = torch.zeros(len(ids), dtype=torch.bool)
         check = not adapt or cfg.gate > 0 or not params  # without a gate the first gradient call gives it
