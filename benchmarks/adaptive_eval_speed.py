@@ -1,11 +1,12 @@
 """Wall time of a 50-episode adaptive evaluation vs the frozen one on the same episodes (CEM, batched).
 
 Usage: python benchmarks/adaptive_eval_speed.py [--checkpoint CKPT] [--planner cem|gd] [--episodes 50] [--max-steps 8]
-[--shift dark]
+[--shift dark] [--preset norm-only] [--norm-mode eval|train]
 Target: adaptive (predlast+enclast) wall time <= 1.3x frozen. Episodes stop on success, so the ratio per
 executed MPC step (wall time / steps run) is reported beside the raw ratio. Tuning seed 100, not 0-2.
 The default loop has no gate (every step updates).
-Writes benchmarks/results/adaptive_eval_speed[_gd][_SHIFT].json.
+Writes benchmarks/results/adaptive_eval_speed[_gd][_SHIFT][_PRESET][_NORM].json (preset and norm mode named when
+not the defaults).
 """
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ def main() -> None:
     p.add_argument("--planner", default="cem", help="cem or gd")
     p.add_argument("--preset", default="predlast+enclast")
     p.add_argument("--shift", default=None, help="visual shift of the evaluation (default: none)")
+    p.add_argument("--norm-mode", default=AdaptConfig.norm_mode, help="auto, eval or train (AdaptConfig.norm_mode)")
     args = p.parse_args()
     model, payload = load_checkpoint(args.checkpoint)
     cfg = EvalConfig(checkpoint=args.checkpoint, data=default_goal_source(args.checkpoint, payload),
@@ -36,7 +38,8 @@ def main() -> None:
                      batch=args.episodes)
     runs = {"frozen": evaluate(cfg, model=model, progress=True),
             args.preset: evaluate(cfg, model=model, progress=True, label=args.preset,
-                                  adapter_factory=make_adapter_factory(AdaptConfig(preset=args.preset)))}
+                                  adapter_factory=make_adapter_factory(AdaptConfig(preset=args.preset,
+                                                                                  norm_mode=args.norm_mode)))}
     out = {}
     for name, r in runs.items():
         steps = sum(e["mpc_steps"] for e in r["episodes"])
@@ -44,8 +47,11 @@ def main() -> None:
                      "success_rate": r["success_rate"], "plan_ms_median": r["plan_ms_median"],
                      "adapt_ms_median": r.get("adapt_ms_median")}
     f, a = out["frozen"], out[args.preset]
-    name = "adaptive_eval_speed" + ("_gd" if args.planner == "gd" else "") + (f"_{args.shift}" if args.shift else "")
+    name = ("adaptive_eval_speed" + ("_gd" if args.planner == "gd" else "") + (f"_{args.shift}" if args.shift else "")
+            + (f"_{args.preset}" if args.preset != AdaptConfig.preset else "")
+            + (f"_{args.norm_mode}" if args.norm_mode != AdaptConfig.norm_mode else ""))
     report(name, {"checkpoint": args.checkpoint, "planner": args.planner, "shift": args.shift, "episodes": args.episodes,
+                  "preset": args.preset, "norm_mode": args.norm_mode,
                   "max_steps": args.max_steps, "runs": out,
                   "wall_ratio": round(a["wall_s"] / f["wall_s"], 3),
                   "per_step_ratio": round(a["ms_per_mpc_step"] / f["ms_per_mpc_step"], 3),
