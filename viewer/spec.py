@@ -168,7 +168,9 @@ damping 50 with GD, tuning seed 100, episode 14, where adaptation changes the ou
 defaults (the medium maze's objective, the default adaptation) frozen solves 5 of that seed's first 20
 episodes and adapted 9 (results/pointmaze_tuning2/all0_damping50_gate0.md); in episode 14 the frozen ball
 misses the goal in 20 MPC steps and the adapted one reaches it at step 14 (eval norm; with the default train-mode
-statistics since issue 38: step 13, and frozen 4 vs adapted 7 of the first 15 episodes)"""
+statistics since issue 38: step 13, and frozen 4 vs adapted 7 of the first 15 episodes: `compare --checkpoint
+adajepa_mini/checkpoints/pointmaze.pt --env pointmaze --maze medium --damping-scale 50 --planner gd --episodes 15
+--seeds 100 --batch 15 --presets predlast+enclast`)"""
 
 PUSHOBJ_SHOWCASE = {"shift": "dark", "planner": "gd", "seed": 100, "index": 5}
 """where the PushObj controls start beyond the library's defaults: the shipped PushT model under the dark shift

@@ -78,10 +78,9 @@ class Adapter:
         self.enc_keys = [k for k in init if k.startswith(("encoder.", "proprio_encoder."))]
         self.dyn_keys = [k for k in init if k not in self.enc_keys]
         self.trunk_adapted = any(k.startswith("encoder.") and not k.startswith("encoder.proj.") for k in init)
-        self.norm_mode = cfg.resolved_norm_mode(bool(batchnorm_layers(model.encoder)))
         self.norms = (EpisodeStatistics(model.encoder, self.n, cfg.norm_momentum, cfg.norm_prior, cfg.norm_blocks,
                                          cfg.norm_gate)
-                      if self.norm_mode == "train" else None)
+                      if cfg.resolved_norm_mode(bool(batchnorm_layers(model.encoder))) == "train" else None)
         """each episode's BatchNorm running statistics (norm_mode train), else None (the source's, fixed)"""
         if self.norms is not None and self.trunk_adapted:
             raise ValueError(f"norm_mode 'train' needs a frozen trunk (rb1..rb5), but preset {cfg.preset!r} adapts "
@@ -140,20 +139,18 @@ class Adapter:
         missing = list(dict.fromkeys(k for k in keys if k not in self._cache))
         if missing:
             first = {k: i for i, k in reversed(list(enumerate(keys)))}
-            rows = [first[k] for k in missing]
-            own = [i for i in rows if owner[i] >= 0]  # frames under an episode's moved statistics
-            src = [i for i in rows if owner[i] < 0]
+            todo = [first[k] for k in missing]
+            own = [i for i in todo if owner[i] >= 0]  # frames under an episode's moved statistics
+            src = [i for i in todo if owner[i] < 0]
             with torch.no_grad(), eval_mode(self.model):
-                for sel, stats in ((src, None), (own, own and self.norms.rows([owner[i] for i in own]))):
-                    if not sel:
-                        continue
-                    frames = torch.from_numpy(np.stack([flat[i] for i in sel]))
-                    if stats is None:
-                        new = self.model.trunk_features(frames)
-                    else:
-                        with stream_statistics(self.model.encoder, stats, blocks=self.cfg.norm_blocks):
-                            new = self.model.trunk_features(frames)
-                    self._cache.update((keys[i], f) for i, f in zip(sel, new))
+                if src:
+                    new = self.model.trunk_features(torch.from_numpy(np.stack([flat[i] for i in src])))
+                    self._cache.update((keys[i], f) for i, f in zip(src, new))
+                if own:
+                    rows = self.norms.rows([owner[i] for i in own])
+                    with stream_statistics(self.model.encoder, rows, blocks=self.cfg.norm_blocks):
+                        new = self.model.trunk_features(torch.from_numpy(np.stack([flat[i] for i in own])))
+                    self._cache.update((keys[i], f) for i, f in zip(own, new))
         out = torch.stack([self._cache[k] for k in keys]).reshape(*x.shape[:-3], -1)
         for k in keys:
             self._cache.move_to_end(k)
@@ -303,7 +300,9 @@ class Adapter:
             frames = x
             with stream_statistics(self.model.encoder, None, groups=len(ids), blocks=cfg.norm_blocks) as stats:
                 x = self.model.trunk_features(frames)
-            held = [i for i, f in enumerate(self.norms.follows(stats)) if not f]
+            div = self.norms.divergence(stats)
+            follow = self.norms.follows(div)
+            held = (~follow).nonzero()[:, 0].tolist()
             if held:  # below the statistics gate: those episodes' loss sees their own running statistics
                 per = frames.shape[1] * frames.shape[2]
                 rows = self.norms.rows([ids[i] for i in held for _ in range(per)])
@@ -347,12 +346,13 @@ class Adapter:
             if params is not self.params:  # write the copies back
                 for k, v in params.items():
                     self.params[k].index_copy_(0, idx, v)
-        moved, div = [False] * len(ids), None
+        moved = [False] * len(ids)
         if self.norms is not None and adapt:  # the running statistics follow (once per train-mode forward)
-            div = self.norms.divergence(stats).tolist()
-            moved, finite = self.norms.update(ids, stats, times=cfg.steps if params and cfg.steps else 1)
-            skipped |= ~torch.tensor(finite) if not params else torch.zeros_like(skipped)
-            gated |= ~torch.tensor(moved) & torch.tensor(finite) if not params else torch.zeros_like(gated)
+            moved, finite = self.norms.update(ids, stats, times=cfg.steps if params and cfg.steps else 1,
+                                              follow=follow)
+            if not params:  # norm-only: the statistics are the update (non-finite: skipped; below the gate: gated)
+                skipped |= ~torch.tensor(finite)
+                gated |= ~torch.tensor(moved) & torch.tensor(finite)
         change = [math.hypot(*(torch.linalg.vector_norm(torch.sub(v[i], self.init[k], out=self._scratch(k + "/1", v[i])))
                                .item() for k, v in params.items())) for i in range(len(ids))]  # no fresh temporaries
         recs = {}
@@ -367,8 +367,7 @@ class Adapter:
                        "param_change": float(change[i]), "buffer": len(self.buffers[e])}
             if self.norms is not None:
                 recs[e]["norm_moved"] = bool(moved[i])
-                if div is not None:
-                    recs[e]["norm_divergence"] = round(float(div[i]), 4)
+                recs[e]["norm_divergence"] = round(float(div[i]), 4)
         return recs
 
     def start(self, episode_ids: list[int], frames: list[Any]) -> None:

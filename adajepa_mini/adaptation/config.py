@@ -104,8 +104,8 @@ class AdaptConfig:
     norm_gate: float = 0.0
     """train norm: the statistics follow only a batch whose first BatchNorm layer's statistics are at least
     this far from the source's (mean over channels of |d mean| / std + |log var ratio| / 2; 6-frame PushT
-    buffers: clean 0.05-0.10, blur 0.1-0.15, snp1 0.45, red_block 0.6, snp5 1.3, dark 4.8); 0: always,
-    as the reference (not in the paper or its code)"""
+    buffers: clean 0.05-0.10, blur 0.1-0.15, red_agent 0.14-0.18, snp1 0.45, red_block 0.6, snp5 1.3, dark
+    4.8: benchmarks/norm_divergence.py); 0: always, as the reference (not in the paper or its code)"""
     norm_init: bool = True
     """train norm: also move the statistics toward those of the first observation and the goal frame
     before the first plan (not in the reference, which plans its first step on the source statistics;

@@ -117,21 +117,22 @@ class EpisodeStatistics:
         return (((mean - m0).abs() / (v0 + bn.eps).sqrt()).mean(1)
                 + 0.5 * torch.log((var + bn.eps) / (v0 + bn.eps)).abs().mean(1)).cpu()
 
-    def follows(self, record: list) -> list[bool]:
-        """Which groups' statistics are far enough from the source's to follow (all, with gate 0)."""
-        return [True] * len(record[0][0]) if self.gate <= 0 else (self.divergence(record) >= self.gate).tolist()
+    def follows(self, divergence: Tensor) -> Tensor:
+        """Which groups (their :meth:`divergence`) are far enough from the source to follow (all, with gate 0)."""
+        return divergence >= self.gate if self.gate > 0 else torch.ones(len(divergence), dtype=torch.bool)
 
-    def update(self, ids: list[int], record: list, times: int = 1) -> tuple[list[bool], list[bool]]:
+    def update(self, ids: list[int], record: list, times: int = 1,
+               follow: Tensor | None = None) -> tuple[list[bool], list[bool]]:
         """Move episodes ``ids``' statistics toward the batch statistics in ``record`` (one entry per layer,
         in module order, as :func:`stream_statistics` recorded them for groups = ids), ``times`` times.
-        An episode whose batch statistics are not finite, or below the gate (:meth:`follows`), keeps its own;
-        returns (which moved, which were finite)."""
+        An episode whose batch statistics are not finite, or below the gate (``follow``, default
+        :meth:`follows` of the record), keeps its own; returns (which moved, which were finite)."""
         if len(record) != len(self.layers):
             raise RuntimeError(f"recorded {len(record)} BatchNorm calls for {len(self.layers)} layers")
         finite = torch.ones(len(ids), dtype=torch.bool)
         for mean, var, _, _ in record:
             finite &= torch.isfinite(mean).all(1).cpu() & torch.isfinite(var).all(1).cpu()
-        ok = finite & torch.tensor(self.follows(record))
+        ok = finite & (self.follows(self.divergence(record)) if follow is None else follow)
         idx = torch.as_tensor(ids, dtype=torch.long)[ok]
         if not len(idx):
             return ok.tolist(), finite.tolist()
